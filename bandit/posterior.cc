@@ -1,0 +1,239 @@
+#include "bandit/posterior.h"
+
+#include <cmath>
+#include <cstring>
+
+#include <Eigen/Cholesky>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+#include "bandit/wire.h"
+
+namespace bandit {
+namespace {
+
+// Encoding, all integers and doubles little-endian fixed width:
+//   u8  version (= 1)
+//   u32 dim
+//   f64 lambda, f64 half_life, f64 as_of
+//   i64 update_count
+//   f64 weight_sum, f64 reward_sum, f64 reward_sq_sum
+//   f64 S[i][j] for 0 <= i <= j < dim (upper triangle, row by row)
+//   f64 b[i] for 0 <= i < dim
+constexpr uint8_t kVersion = 1;
+constexpr uint32_t kMaxDim = 1 << 14;
+
+}  // namespace
+
+Posterior::Posterior(int dim, const PosteriorOptions& options)
+    : options_(options),
+      s_(Eigen::MatrixXd::Zero(dim, dim)),
+      b_(Eigen::VectorXd::Zero(dim)),
+      cov_(Eigen::MatrixXd::Identity(dim, dim) / options.lambda),
+      theta_(Eigen::VectorXd::Zero(dim)),
+      scratch_(dim) {}
+
+absl::Status Posterior::Validate(int dim, const PosteriorOptions& options) {
+  if (dim < 1 || dim > static_cast<int>(kMaxDim)) {
+    return absl::InvalidArgumentError(absl::StrCat("dim must be in [1, ", kMaxDim, "], got ", dim));
+  }
+  if (!(options.lambda > 0.0) || !std::isfinite(options.lambda)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("lambda must be finite and > 0, got ", options.lambda));
+  }
+  if (!(options.half_life >= 0.0) || !std::isfinite(options.half_life)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("half_life must be finite and >= 0, got ", options.half_life));
+  }
+  return absl::OkStatus();
+}
+
+void Posterior::Rescale(double factor) {
+  s_ *= factor;
+  b_ *= factor;
+  weight_sum_ *= factor;
+  reward_sum_ *= factor;
+  reward_sq_sum_ *= factor;
+}
+
+void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, double w,
+                       double time) {
+  bool rescaled = false;
+  if (options_.half_life > 0.0) {
+    if (update_count_ == 0) {
+      as_of_ = time;
+    } else if (time > as_of_) {
+      // Age the existing statistics to the new observation's time.
+      Rescale(std::exp2(-(time - as_of_) / options_.half_life));
+      as_of_ = time;
+      rescaled = true;
+    } else {
+      // An observation older than the statistics enters discounted by its age.
+      w *= std::exp2(-(as_of_ - time) / options_.half_life);
+    }
+  } else if (time > as_of_ || update_count_ == 0) {
+    as_of_ = time;
+  }
+
+  // w x_i x_j == w x_j x_i exactly, so S stays exactly symmetric.
+  s_.noalias() += (w * x) * x.transpose();
+  b_.noalias() += (w * r) * x;
+  weight_sum_ += w;
+  reward_sum_ += w * r;
+  reward_sq_sum_ += w * r * r;
+  ++update_count_;
+
+  if (rescaled || ++steps_since_refactor_ >= kRefactorInterval) {
+    Refactor();
+    return;
+  }
+  // Sherman-Morrison: (A + w x x^T)^-1 = A^-1 - w (A^-1 x)(A^-1 x)^T / (1 + w x^T A^-1 x).
+  scratch_.noalias() = cov_ * x;
+  const double denom = 1.0 + w * x.dot(scratch_);
+  cov_.noalias() -= (w / denom) * scratch_ * scratch_.transpose();
+  theta_.noalias() = cov_ * b_;
+}
+
+void Posterior::Merge(const Posterior& other) {
+  if (options_.half_life > 0.0 && other.update_count_ > 0) {
+    if (update_count_ == 0) {
+      as_of_ = other.as_of_;
+    } else if (other.as_of_ > as_of_) {
+      Rescale(std::exp2(-(other.as_of_ - as_of_) / options_.half_life));
+      as_of_ = other.as_of_;
+    }
+    const double g = std::exp2(-(as_of_ - other.as_of_) / options_.half_life);
+    s_ += g * other.s_;
+    b_ += g * other.b_;
+    weight_sum_ += g * other.weight_sum_;
+    reward_sum_ += g * other.reward_sum_;
+    reward_sq_sum_ += g * other.reward_sq_sum_;
+  } else {
+    as_of_ = std::max(as_of_, other.as_of_);
+    s_ += other.s_;
+    b_ += other.b_;
+    weight_sum_ += other.weight_sum_;
+    reward_sum_ += other.reward_sum_;
+    reward_sq_sum_ += other.reward_sq_sum_;
+  }
+  update_count_ += other.update_count_;
+  Refactor();
+}
+
+void Posterior::Refactor() {
+  const int d = dim();
+  Eigen::MatrixXd a = s_;
+  a.diagonal().array() += options_.lambda;
+  Eigen::LLT<Eigen::MatrixXd> llt(a);
+  cov_.setIdentity(d, d);
+  llt.solveInPlace(cov_);
+  // Symmetrise: the solve leaves rounding asymmetry that Sherman-Morrison would amplify.
+  cov_ = 0.5 * (cov_ + cov_.transpose()).eval();
+  theta_ = llt.solve(b_);
+  steps_since_refactor_ = 0;
+}
+
+Eigen::MatrixXd Posterior::Precision() const {
+  Eigen::MatrixXd a = s_;
+  a.diagonal().array() += options_.lambda;
+  return a;
+}
+
+double Posterior::Variance(const Eigen::Ref<const Eigen::VectorXd>& x) const {
+  const double v = x.dot(cov_ * x);
+  return v > 0.0 ? v : 0.0;
+}
+
+double Posterior::StdDev(const Eigen::Ref<const Eigen::VectorXd>& x) const {
+  return std::sqrt(Variance(x));
+}
+
+double Posterior::ResidualVariance(double fallback) const {
+  if (weight_sum_ < 2.0) return fallback;
+  // sum w (r - theta^T x)^2 = sum w r^2 - 2 theta^T b + theta^T S theta.
+  const double rss = reward_sq_sum_ - 2.0 * theta_.dot(b_) + theta_.dot(s_ * theta_);
+  const double v = rss / weight_sum_;
+  return v > 1e-12 ? v : 1e-12;
+}
+
+std::string Posterior::Encode() const {
+  const int d = dim();
+  wire::Writer w;
+  w.Reserve(1 + 4 + 8 * 7 + 8 * (d * (d + 1) / 2 + d));
+  w.U8(kVersion);
+  w.U32(static_cast<uint32_t>(d));
+  w.F64(options_.lambda);
+  w.F64(options_.half_life);
+  w.F64(as_of_);
+  w.I64(update_count_);
+  w.F64(weight_sum_);
+  w.F64(reward_sum_);
+  w.F64(reward_sq_sum_);
+  for (int i = 0; i < d; ++i)
+    for (int j = i; j < d; ++j) w.F64(s_(i, j));
+  for (int i = 0; i < d; ++i) w.F64(b_(i));
+  return w.Take();
+}
+
+absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
+  wire::Reader r(bytes);
+  uint8_t version = 0;
+  uint32_t dim = 0;
+  if (!r.U8(&version)) return absl::InvalidArgumentError("posterior: empty buffer");
+  if (version != kVersion) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("posterior: unknown encoding version ", version));
+  }
+  if (!r.U32(&dim) || dim < 1 || dim > kMaxDim) {
+    return absl::InvalidArgumentError("posterior: bad dimension");
+  }
+  PosteriorOptions options;
+  double as_of = 0, weight_sum = 0, reward_sum = 0, reward_sq_sum = 0;
+  int64_t count = 0;
+  if (!r.F64(&options.lambda) || !r.F64(&options.half_life) || !r.F64(&as_of) ||
+      !r.I64(&count) || !r.F64(&weight_sum) || !r.F64(&reward_sum) || !r.F64(&reward_sq_sum)) {
+    return absl::InvalidArgumentError("posterior: truncated header");
+  }
+  const size_t expected = 8 * (static_cast<size_t>(dim) * (dim + 1) / 2 + dim);
+  if (r.remaining() != expected) {
+    return absl::InvalidArgumentError(absl::StrCat("posterior: expected ", expected,
+                                                   " bytes of statistics, got ", r.remaining()));
+  }
+  if (absl::Status s = Validate(static_cast<int>(dim), options); !s.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat("posterior: ", s.message()));
+  }
+  if (!std::isfinite(as_of) || !std::isfinite(weight_sum) || !std::isfinite(reward_sum) ||
+      !std::isfinite(reward_sq_sum) || count < 0) {
+    return absl::InvalidArgumentError("posterior: non-finite counters");
+  }
+  Posterior p(static_cast<int>(dim), options);
+  p.as_of_ = as_of;
+  p.update_count_ = count;
+  p.weight_sum_ = weight_sum;
+  p.reward_sum_ = reward_sum;
+  p.reward_sq_sum_ = reward_sq_sum;
+  for (uint32_t i = 0; i < dim; ++i) {
+    for (uint32_t j = i; j < dim; ++j) {
+      double v;
+      r.F64(&v);
+      if (!std::isfinite(v)) return absl::InvalidArgumentError("posterior: non-finite S");
+      p.s_(i, j) = v;
+      p.s_(j, i) = v;
+    }
+  }
+  for (uint32_t i = 0; i < dim; ++i) {
+    double v;
+    r.F64(&v);
+    if (!std::isfinite(v)) return absl::InvalidArgumentError("posterior: non-finite b");
+    p.b_(i) = v;
+  }
+  // S must be positive semi-definite for A = lambda I + S to be invertible; LLT tells.
+  Eigen::MatrixXd a = p.Precision();
+  if (Eigen::LLT<Eigen::MatrixXd>(a).info() != Eigen::Success) {
+    return absl::InvalidArgumentError("posterior: precision is not positive definite");
+  }
+  p.Refactor();
+  return p;
+}
+
+}  // namespace bandit

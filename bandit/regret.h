@@ -1,0 +1,132 @@
+// Streaming estimate of cumulative regret from what a live service sees.
+//
+// Regret of decision t is gap_t = max_a f(x_{t,a}) - f(x_{t,a_t}), f the true expected reward,
+// which nobody observes. The estimator replaces f by the *current* posterior means and re-scores
+// past decisions with them (a gap judged when the decision was made, by an early flat posterior,
+// is systematically too small: the posterior could not yet tell the arms apart). Re-scoring
+// every decision ever made is O(T K d); instead the estimator keeps
+//   - a uniform reservoir (Vitter's algorithm R) of `reservoir_size` finalised decisions, and
+//   - the last `recent_window` finalised decisions,
+// and estimates
+//   cumulative  = T * mean_{reservoir} gap_hat          (unbiased for sum_t gap_hat_t)
+//   recent rate = mean_{recent} gap_hat
+// where gap_hat uses the posterior means at estimation time.
+//
+// 95% interval: two independent error sources, added in variance.
+//   sampling: T^2 (1 - n/T) s^2 / n, s^2 the sample variance of gap_hat over the reservoir;
+//   model:    for the fixed argmaxes, sum_t gap_hat_t = sum_a theta_a^T D_a with
+//             D_a = sum_t (1[a best at t] x_{t,a} - 1[a chosen at t] x_{t,a}) (scaled by T/n from
+//             the reservoir), so its posterior variance is sum_a sigma_a^2 D_a^T A_a^-1 D_a,
+//             sigma_a^2 the arm's residual variance (arms independent). O(K d^2).
+// Bias: the plug-in max over arms is biased upward where arms are close and poorly estimated
+// (winner's curse) and downward where an arm that is truly best has been explored too little
+// for its posterior to show it (it is shrunk towards the prior mean 0). Both vanish as every
+// arm's posterior sharpens; with a policy that keeps exploring (LinUCB, LinTS, a floor) the
+// estimate is consistent. With a deterministic policy the realised-reward (DR) form adds
+// nothing, so it is not used.
+// Cost: Observe O(K d) copy; Estimate O((reservoir + recent) K d + K d^2).
+//
+// Deterministic: reservoir slots come from (seed, index), so replicas that observe the same
+// decisions in the same order hold the same reservoir.
+//
+// Threading: not thread-safe; the owner serialises Observe and Estimate.
+#ifndef BANDIT_REGRET_H_
+#define BANDIT_REGRET_H_
+
+#include <cstdint>
+#include <functional>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "absl/status/statusor.h"
+#include "bandit/posterior.h"
+
+namespace bandit {
+
+// One finalised decision, as kept for re-scoring.
+struct RegretSample {
+  int64_t index = 0;                // 0-based order of finalisation
+  double time = 0.0;                // decision time (seconds)
+  std::vector<std::string> arms;    // candidate arm ids
+  Eigen::MatrixXd features;         // dim x K, or dim x 1 shared by every candidate
+  int chosen = 0;                   // index into arms
+  double propensity = 1.0;
+  double reward = 0.0;              // the reward learned from (received or default)
+
+  // Versioned little-endian encoding; Decode rejects corrupt bytes with InvalidArgument.
+  std::string Encode() const;
+  static absl::StatusOr<RegretSample> Decode(std::string_view bytes);
+};
+
+struct RegretOptions {
+  int reservoir_size = 4096;  // >= 1
+  int recent_window = 1000;   // >= 1
+  int buckets = 20;           // points in the cumulative series, >= 1
+  uint64_t seed = 0;
+};
+
+struct RegretPoint {
+  int64_t decisions = 0;   // decisions up to this point
+  double cumulative = 0.0;  // estimated cumulative regret at this point
+};
+
+struct RegretEstimate {
+  int64_t decisions = 0;
+  double reward_sum = 0.0;
+  double cumulative = 0.0;
+  double cumulative_lo = 0.0;  // 95% interval
+  double cumulative_hi = 0.0;
+  double recent_rate = 0.0;    // mean regret per decision over the recent window
+  double recent_lo = 0.0;
+  double recent_hi = 0.0;
+  int64_t recent_count = 0;
+  std::vector<RegretPoint> series;
+};
+
+class RegretEstimator {
+ public:
+  // Maps an arm id to its current posterior; nullptr means the arm is still at the prior.
+  using PosteriorLookup = std::function<const Posterior*(std::string_view arm)>;
+
+  explicit RegretEstimator(const RegretOptions& options);
+
+  // The reservoir slot decision `index` takes, or nullopt if it is not kept. Pure function of
+  // (seed, index, size): Vitter's algorithm R with a hashed, not sequential, random stream.
+  static std::optional<int> ReservoirSlot(uint64_t seed, int64_t index, int size);
+
+  // Records a finalised decision. REQUIRES: sample.index == decisions() (observed in order).
+  void Observe(RegretSample sample);
+
+  // Re-scores the kept decisions with the posteriors `lookup` returns; `prior` stands in for
+  // arms it does not know.
+  RegretEstimate Estimate(const PosteriorLookup& lookup, const Posterior& prior) const;
+
+  int64_t decisions() const { return decisions_; }
+  double reward_sum() const { return reward_sum_; }
+  const RegretOptions& options() const { return options_; }
+  // Reservoir slots (may hold fewer than reservoir_size before that many decisions).
+  const std::vector<RegretSample>& reservoir() const { return reservoir_; }
+  // Recent decisions, oldest first.
+  std::vector<const RegretSample*> Recent() const;
+
+  // Rebuilds state from persisted parts (the server stores each slot under its own key).
+  // REQUIRES: samples consistent with what Observe would have kept.
+  void Restore(int64_t decisions, double reward_sum, std::vector<RegretSample> reservoir,
+               std::vector<RegretSample> recent_oldest_first);
+
+ private:
+  RegretOptions options_;
+  int64_t decisions_ = 0;
+  double reward_sum_ = 0.0;
+  std::vector<RegretSample> reservoir_;
+  std::vector<RegretSample> recent_;  // ring buffer
+  int64_t recent_next_ = 0;           // total ever pushed into the ring
+};
+
+}  // namespace bandit
+
+#endif  // BANDIT_REGRET_H_

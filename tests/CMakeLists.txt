@@ -1,0 +1,36 @@
+include(GoogleTest)
+
+# Test-only helpers (StatusIs matcher, data-directory lookup).
+file(GLOB TESTUTIL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/testutil/*.cc)
+if(TESTUTIL_SOURCES)
+  add_library(testutil STATIC ${TESTUTIL_SOURCES})
+else()
+  add_library(testutil INTERFACE)
+endif()
+target_include_directories(testutil INTERFACE ${PROJECT_SOURCE_DIR})
+# The data directory defaults to ../shared/data beside the checkout (BANDIT_DATA_DIR overrides).
+target_compile_definitions(testutil INTERFACE BANDIT_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+target_link_libraries(testutil INTERFACE GTest::gtest GTest::gmock absl::status absl::statusor)
+
+# One executable per test file: tests/<module>/<name>_test.cc -> <module>_<name>_test.
+function(bandit_add_tests module)
+  file(GLOB srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/*_test.cc)
+  foreach(src ${srcs})
+    get_filename_component(name ${src} NAME_WE)
+    set(target ${module}_${name})
+    add_executable(${target} ${src})
+    target_link_libraries(${target} PRIVATE ${ARGN} testutil GTest::gtest_main GTest::gmock)
+    gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60)
+  endforeach()
+endfunction()
+
+bandit_add_tests(bandit bandit)
+if(TARGET storage)
+  bandit_add_tests(storage storage bandit)
+endif()
+if(TARGET client_lib)
+  bandit_add_tests(client client_lib bandit)
+endif()
+if(TARGET bandit-server)
+  bandit_add_tests(integration client_lib bandit_proto)
+endif()

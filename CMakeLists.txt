@@ -30,7 +30,10 @@ find_package(absl REQUIRED)
 find_package(Threads REQUIRED)
 
 # Later layers are optional at configure time so the math library builds alone.
-find_package(Protobuf QUIET)
+find_package(Protobuf CONFIG QUIET)
+if(NOT Protobuf_FOUND)
+  find_package(Protobuf QUIET)
+endif()
 find_package(gRPC CONFIG QUIET)
 find_package(RocksDB CONFIG QUIET)
 

@@ -75,8 +75,11 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
     as_of_ = time;
   }
 
-  // w x_i x_j == w x_j x_i exactly, so S stays exactly symmetric.
-  s_.noalias() += (w * x) * x.transpose();
+  // S += u u^T with u = sqrt(w) x: u_i u_j == u_j u_i exactly (also under FMA), so S stays
+  // exactly symmetric and Encode, which stores only the upper triangle, loses nothing.
+  // ((w x_i) x_j and (w x_j) x_i differ in the last bit.)
+  scratch_.noalias() = std::sqrt(w) * x;
+  s_.noalias() += scratch_ * scratch_.transpose();
   b_.noalias() += (w * r) * x;
   weight_sum_ += w;
   reward_sum_ += w * r;
@@ -233,6 +236,10 @@ absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
     return absl::InvalidArgumentError("posterior: precision is not positive definite");
   }
   p.Refactor();
+  // Finite statistics can still overflow in the solve (e.g. a tiny lambda and a huge b).
+  if (!p.theta_.allFinite() || !p.cov_.allFinite()) {
+    return absl::InvalidArgumentError("posterior: statistics overflow when solved");
+  }
   return p;
 }
 

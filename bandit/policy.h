@@ -38,6 +38,7 @@
 #include <Eigen/Core>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "bandit/posterior.h"
 #include "bandit/random.h"
 

@@ -1,0 +1,224 @@
+#include "bandit/policy.h"
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
+#include "bandit/policies_internal.h"
+
+namespace bandit {
+namespace {
+
+constexpr PolicyKind kAllKinds[] = {
+    PolicyKind::kLinUcb,     PolicyKind::kLinearTs, PolicyKind::kEpsilonGreedy,
+    PolicyKind::kDecayingEpsilon, PolicyKind::kUcb1, PolicyKind::kBetaTs,
+    PolicyKind::kSoftmax,
+};
+
+// The scoring kernel: for each candidate one GEMV A_k^-1 x_k into a thread-local scratch vector
+// (grown once to the largest dimension seen, so steady state does not allocate), then two dot
+// products. Calls sink(k, mean, sd).
+template <typename Sink>
+void ForEachLinearScore(const Candidates& candidates, Sink&& sink) {
+  thread_local Eigen::VectorXd scratch;
+  const Eigen::Index dim = candidates.features.rows();
+  if (scratch.size() < dim) scratch.resize(dim);
+  auto cov_x = scratch.head(dim);
+  const int n = candidates.size();
+  for (int k = 0; k < n; ++k) {
+    const Posterior& p = *candidates.posteriors[k];
+    const auto x = candidates.x(k);
+    cov_x.noalias() = p.covariance() * x;
+    const double variance = x.dot(cov_x);
+    sink(k, p.theta().dot(x), variance > 0.0 ? std::sqrt(variance) : 0.0);
+  }
+}
+
+// "field must be <condition>, got <value>" unless ok. NaN fails every condition.
+absl::Status Check(bool ok, const char* field, const char* condition, double value) {
+  if (ok) return absl::OkStatus();
+  return absl::InvalidArgumentError(absl::StrCat(field, " must be ", condition, ", got ", value));
+}
+
+}  // namespace
+
+std::string_view PolicyKindName(PolicyKind kind) {
+  switch (kind) {
+    case PolicyKind::kLinUcb:
+      return "linucb";
+    case PolicyKind::kLinearTs:
+      return "linear_ts";
+    case PolicyKind::kEpsilonGreedy:
+      return "epsilon_greedy";
+    case PolicyKind::kDecayingEpsilon:
+      return "decaying_epsilon";
+    case PolicyKind::kUcb1:
+      return "ucb1";
+    case PolicyKind::kBetaTs:
+      return "beta_ts";
+    case PolicyKind::kSoftmax:
+      return "softmax";
+  }
+  return "unknown";
+}
+
+absl::StatusOr<PolicyKind> ParsePolicyKind(std::string_view name) {
+  for (PolicyKind kind : kAllKinds) {
+    if (PolicyKindName(kind) == name) return kind;
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown policy \"", absl::string_view(name.data(), name.size()),
+                   "\"; expected one of linucb, linear_ts, epsilon_greedy, decaying_epsilon, "
+                   "ucb1, beta_ts, softmax"));
+}
+
+absl::Status ValidatePolicyConfig(const PolicyConfig& c) {
+  if (std::find(std::begin(kAllKinds), std::end(kAllKinds), c.kind) == std::end(kAllKinds)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("kind must be a known PolicyKind, got ", static_cast<int>(c.kind)));
+  }
+  // Written as "x >= 0" rather than "!(x < 0)" so that NaN is rejected too.
+  const absl::Status checks[] = {
+      Check(c.alpha >= 0.0 && std::isfinite(c.alpha), "alpha", ">= 0", c.alpha),
+      Check(c.ts_scale > 0.0 && std::isfinite(c.ts_scale), "ts_scale", "> 0", c.ts_scale),
+      Check(c.epsilon >= 0.0 && c.epsilon <= 1.0, "epsilon", "in [0, 1]", c.epsilon),
+      Check(c.decay > 0.0 && std::isfinite(c.decay), "decay", "> 0", c.decay),
+      Check(c.ucb_c >= 0.0 && std::isfinite(c.ucb_c), "ucb_c", ">= 0", c.ucb_c),
+      Check(c.temperature > 0.0 && std::isfinite(c.temperature), "temperature", "> 0",
+            c.temperature),
+      Check(c.exploration_floor >= 0.0 && c.exploration_floor <= 1.0, "exploration_floor",
+            "in [0, 1]", c.exploration_floor),
+      Check(std::isfinite(c.optimistic_value), "optimistic_value", "finite",
+            c.optimistic_value),
+      Check(c.optimistic_count >= 0.0 && std::isfinite(c.optimistic_count), "optimistic_count",
+            ">= 0", c.optimistic_count),
+  };
+  for (const absl::Status& s : checks) {
+    if (!s.ok()) return s;
+  }
+  return absl::OkStatus();
+}
+
+void ScoreCandidates(const Candidates& candidates, std::vector<double>* means,
+                     std::vector<double>* sds) {
+  means->resize(candidates.size());
+  sds->resize(candidates.size());
+  ForEachLinearScore(candidates, [&](int k, double mean, double sd) {
+    (*means)[k] = mean;
+    (*sds)[k] = sd;
+  });
+}
+
+namespace internal {
+
+void FillLinearScores(const Candidates& candidates, std::vector<ArmScore>* ranking) {
+  ranking->resize(candidates.size());
+  ForEachLinearScore(candidates, [&](int k, double mean, double sd) {
+    (*ranking)[k] = ArmScore{k, mean, sd, 0.0};
+  });
+}
+
+int ArgmaxUniformTies(std::span<const ArmScore> scored, Rng& rng) {
+  double best = scored[0].score;
+  int ties = 1;
+  for (size_t j = 1; j < scored.size(); ++j) {
+    if (scored[j].score > best) {
+      best = scored[j].score;
+      ties = 1;
+    } else if (scored[j].score == best) {
+      ++ties;
+    }
+  }
+  int pick = ties > 1 ? static_cast<int>(rng.Below(static_cast<uint64_t>(ties))) : 0;
+  for (size_t j = 0; j < scored.size(); ++j) {
+    if (scored[j].score == best && pick-- == 0) return static_cast<int>(j);
+  }
+  return 0;  // unreachable for finite or infinite (non-NaN) scores
+}
+
+double ArgmaxProbability(std::span<const ArmScore> scored, int k) {
+  const double sk = scored[k].score;
+  int ties = 0;
+  for (const ArmScore& s : scored) {
+    if (s.score > sk) return 0.0;
+    if (s.score == sk) ++ties;
+  }
+  return 1.0 / ties;
+}
+
+}  // namespace internal
+
+void Policy::Choose(const Candidates& candidates, Rng& rng, Decision* out) const {
+  ScoreAndPick(candidates, rng, out);
+  const int n = candidates.size();
+  const double floor = config_.exploration_floor;
+  int chosen = out->chosen;
+  // The floor's coin is drawn only when there is a floor, so floor-free decisions consume
+  // exactly the policy's own draws.
+  if (floor > 0.0 && rng.Uniform() < floor) {
+    chosen = static_cast<int>(rng.Below(static_cast<uint64_t>(n)));
+  }
+  const double base = BaseProbability(candidates, out->ranking, chosen);
+  out->chosen = chosen;
+  out->propensity = (1.0 - floor) * base + floor / n;
+  // Best first; the index breaks exact ties so the order is deterministic. std::sort on a
+  // vector of PODs does not allocate.
+  std::sort(out->ranking.begin(), out->ranking.end(), [](const ArmScore& a, const ArmScore& b) {
+    return a.score > b.score || (a.score == b.score && a.index < b.index);
+  });
+}
+
+double Policy::ProbabilityOf(const Candidates& candidates, int k) const {
+  // BaseProbability depends only on what ScoreAndPick computes deterministically (means, sds,
+  // deterministic scores), so a throwaway Rng is fine here.
+  thread_local Decision scratch;
+  Rng unused_rng(0);
+  ScoreAndPick(candidates, unused_rng, &scratch);
+  const double floor = config_.exploration_floor;
+  return (1.0 - floor) * BaseProbability(candidates, scratch.ranking, k) +
+         floor / candidates.size();
+}
+
+void Policy::Probabilities(const Candidates& candidates, std::vector<double>* out) const {
+  thread_local Decision scratch;
+  Rng unused_rng(0);
+  ScoreAndPick(candidates, unused_rng, &scratch);
+  const int n = candidates.size();
+  const double floor = config_.exploration_floor;
+  out->resize(n);
+  for (int k = 0; k < n; ++k) {
+    (*out)[k] = (1.0 - floor) * BaseProbability(candidates, scratch.ranking, k) + floor / n;
+  }
+}
+
+double Policy::AdjustedMean(const Posterior& p, double mean) const {
+  const double n0 = config_.optimistic_count;
+  if (n0 <= 0.0) return mean;
+  const double n = p.weight_sum();
+  return (n * mean + n0 * config_.optimistic_value) / (n + n0);
+}
+
+std::unique_ptr<Policy> MakePolicy(const PolicyConfig& config) {
+  switch (config.kind) {
+    case PolicyKind::kLinUcb:
+      return MakeLinUcb(config);
+    case PolicyKind::kLinearTs:
+      return MakeLinearTs(config);
+    case PolicyKind::kEpsilonGreedy:
+      return MakeEpsilonGreedy(config);
+    case PolicyKind::kDecayingEpsilon:
+      return MakeDecayingEpsilon(config);
+    case PolicyKind::kUcb1:
+      return MakeUcb1(config);
+    case PolicyKind::kBetaTs:
+      return MakeBetaTs(config);
+    case PolicyKind::kSoftmax:
+      return MakeSoftmax(config);
+  }
+  return nullptr;  // unreachable after ValidatePolicyConfig
+}
+
+}  // namespace bandit

@@ -1,0 +1,98 @@
+// Adaptive 1-D quadrature shared by the propensity integrals (gaussian_max.cc, beta_ts.cc).
+// Internal to bandit/: not part of the public API.
+//
+// Gauss-Kronrod 7/15 on each panel (QUADPACK's qk15 constants): the 15-point Kronrod estimate is
+// accepted when it agrees with the embedded 7-point Gauss estimate to within the panel's share
+// of the tolerance; otherwise the panel is bisected. A fixed-size explicit stack and an
+// evaluation budget keep it allocation-free and bounded in time; the integrand is a template
+// parameter (no std::function, so no allocation and the call inlines).
+//
+// Threading: pure functions.
+#ifndef BANDIT_QUADRATURE_H_
+#define BANDIT_QUADRATURE_H_
+
+#include <cmath>
+
+namespace bandit::internal {
+
+// Abscissae of the 15-point Kronrod rule on [-1, 1] (positive half, descending; the odd
+// entries 1, 3, 5 and the centre 7 are the 7-point Gauss nodes).
+inline constexpr double kKronrodNodes[8] = {
+    0.991455371120812639206854697526329, 0.949107912342758524526189684047851,
+    0.864864423359769072789712788640926, 0.741531185599394439863864773280788,
+    0.586087235467691130294144845693013, 0.405845151377397166906606412076961,
+    0.207784955007898467600689403773245, 0.000000000000000000000000000000000};
+inline constexpr double kKronrodWeights[8] = {
+    0.022935322010529224963732008058970, 0.063092092629978553290700663189204,
+    0.104790010322250183839876322541518, 0.140653259715525918745189590510238,
+    0.169004726639267902826583426598550, 0.190350578064785409913256402421014,
+    0.204432940075298892414161999234649, 0.209482141084727828012999174891714};
+// Weights of the 7-point Gauss rule for nodes 1, 3, 5 and the centre.
+inline constexpr double kGaussWeights[4] = {
+    0.129484966168869693270611432679082, 0.279705391489276667901467771423780,
+    0.381830050505118944950369775488975, 0.417959183673469387755102040816327};
+
+struct PanelEstimate {
+  double kronrod;
+  double gauss;
+};
+
+template <typename F>
+PanelEstimate GaussKronrod15(F& f, double a, double b) {
+  const double c = 0.5 * (a + b);
+  const double h = 0.5 * (b - a);
+  const double fc = f(c);
+  double k = fc * kKronrodWeights[7];
+  double g = fc * kGaussWeights[3];
+  for (int j = 0; j < 7; ++j) {
+    const double dx = h * kKronrodNodes[j];
+    const double s = f(c - dx) + f(c + dx);
+    k += kKronrodWeights[j] * s;
+    if (j % 2 == 1) g += kGaussWeights[j / 2] * s;
+  }
+  return {k * h, g * h};
+}
+
+// Integral of f over [a, b] split first into `panels` equal panels (1 <= panels <= 32), each
+// refined adaptively until |K15 - G7| <= abs_tol * width / (b - a). A panel is accepted as is
+// when the stack is full, it is 2^-40 of the interval, or the budget of panel evaluations is
+// spent, so the cost is at most 15 * max_panels evaluations of f.
+template <typename F>
+double IntegrateAdaptive(F&& f, double a, double b, int panels, double abs_tol,
+                         int max_panels = 2000) {
+  if (!(b > a)) return 0.0;
+  struct Interval {
+    double lo, hi;
+    int depth;
+  };
+  constexpr int kStack = 96;
+  Interval stack[kStack];
+  int top = 0;
+  const double total = b - a;
+  const double w = total / panels;
+  // Push in reverse so panels are processed left to right (deterministic summation order).
+  for (int i = panels - 1; i >= 0; --i) {
+    stack[top++] = {a + i * w, i == panels - 1 ? b : a + (i + 1) * w, 0};
+  }
+  double sum = 0.0;
+  int evaluated = 0;
+  while (top > 0) {
+    const Interval iv = stack[--top];
+    const PanelEstimate e = GaussKronrod15(f, iv.lo, iv.hi);
+    ++evaluated;
+    const double tol = abs_tol * (iv.hi - iv.lo) / total;
+    if (std::abs(e.kronrod - e.gauss) <= tol || iv.depth >= 40 || top + 2 > kStack ||
+        evaluated >= max_panels) {
+      sum += e.kronrod;
+      continue;
+    }
+    const double mid = 0.5 * (iv.lo + iv.hi);
+    stack[top++] = {mid, iv.hi, iv.depth + 1};
+    stack[top++] = {iv.lo, mid, iv.depth + 1};
+  }
+  return sum;
+}
+
+}  // namespace bandit::internal
+
+#endif  // BANDIT_QUADRATURE_H_

@@ -1,0 +1,407 @@
+#include "bandit/regret.h"
+
+#include <algorithm>
+#include <cassert>
+#include <cmath>
+#include <unordered_map>
+#include <utility>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+#include "bandit/random.h"
+#include "bandit/wire.h"
+
+namespace bandit {
+namespace {
+
+// RegretSample encoding, integers and doubles little-endian fixed width:
+//   u8  version (= 1)
+//   i64 index
+//   f64 time
+//   u32 arm count K (>= 1), then K times: u32 length, bytes (the arm id)
+//   u32 rows (>= 1), u32 cols (1 or K)
+//   f64 features, column-major (rows * cols values)
+//   i32 chosen (in [0, K))
+//   f64 propensity (in (0, 1])
+//   f64 reward
+// Nothing may follow. Every value must be finite.
+constexpr uint8_t kSampleVersion = 1;
+// Sanity caps so a corrupt length cannot make Decode allocate unboundedly.
+constexpr uint32_t kMaxArms = 1 << 20;
+constexpr uint32_t kMaxRows = 1 << 14;
+
+// z for a two-sided 95% normal interval.
+constexpr double kZ95 = 1.959963984540054;
+
+// Residual variance used for an arm whose own estimate is not available yet, when no arm has
+// data either. Rewards on a 0/1 or unit-noise scale have variance <= 1, so this errs wide.
+constexpr double kDefaultResidualVariance = 1.0;
+
+// Plug-in gap of one decision under the current posterior means, or nullopt if the sample cannot
+// be scored (feature rows disagree with a posterior's dimension).
+struct ScoredSample {
+  double gap = 0.0;
+  int best = 0;
+};
+
+class Scorer {
+ public:
+  Scorer(const RegretEstimator::PosteriorLookup& lookup, const Posterior& prior)
+      : lookup_(lookup), prior_(prior) {}
+
+  const Posterior& PosteriorOf(std::string_view arm) {
+    auto it = cache_.find(arm);
+    if (it != cache_.end()) return *it->second;
+    const Posterior* p = lookup_ ? lookup_(arm) : nullptr;
+    if (p == nullptr) p = &prior_;
+    cache_.emplace(arm, p);
+    return *p;
+  }
+
+  std::optional<ScoredSample> Score(const RegretSample& s) {
+    const int k_count = static_cast<int>(s.arms.size());
+    if (k_count == 0 || s.chosen < 0 || s.chosen >= k_count) return std::nullopt;
+    const int cols = static_cast<int>(s.features.cols());
+    if (cols != 1 && cols != k_count) return std::nullopt;
+    double best_mean = 0.0, chosen_mean = 0.0;
+    int best = -1;
+    for (int k = 0; k < k_count; ++k) {
+      const Posterior& p = PosteriorOf(s.arms[k]);
+      if (p.dim() != s.features.rows()) return std::nullopt;
+      const double m = p.Mean(s.features.col(cols == 1 ? 0 : k));
+      if (best < 0 || m > best_mean) {
+        best = k;
+        best_mean = m;
+      }
+      if (k == s.chosen) chosen_mean = m;
+    }
+    // Ties resolve to the first candidate; a tie with the chosen arm gives gap 0 either way.
+    return ScoredSample{std::max(0.0, best_mean - chosen_mean), best};
+  }
+
+  // Pooled residual variance of the arms seen so far (weighted by their data), for arms that
+  // have too little data to estimate their own.
+  double PooledResidualVariance() const {
+    double num = 0.0, den = 0.0;
+    std::vector<const Posterior*> seen;
+    for (const auto& [arm, p] : cache_) {
+      if (p->weight_sum() < 2.0) continue;
+      if (std::find(seen.begin(), seen.end(), p) != seen.end()) continue;
+      seen.push_back(p);
+      num += p->weight_sum() * p->ResidualVariance(kDefaultResidualVariance);
+      den += p->weight_sum();
+    }
+    return den > 0.0 ? num / den : kDefaultResidualVariance;
+  }
+
+ private:
+  const RegretEstimator::PosteriorLookup& lookup_;
+  const Posterior& prior_;
+  // Keys view the samples' arm strings, which outlive the Scorer (it lives inside Estimate).
+  std::unordered_map<std::string_view, const Posterior*> cache_;
+};
+
+// Mean and unbiased sample variance (0 for fewer than 2 values).
+struct Moments {
+  double mean = 0.0;
+  double var = 0.0;
+};
+Moments MomentsOf(const std::vector<double>& v) {
+  Moments m;
+  if (v.empty()) return m;
+  double sum = 0.0;
+  for (double g : v) sum += g;
+  m.mean = sum / static_cast<double>(v.size());
+  if (v.size() >= 2) {
+    double ss = 0.0;
+    for (double g : v) ss += (g - m.mean) * (g - m.mean);
+    m.var = ss / static_cast<double>(v.size() - 1);
+  }
+  return m;
+}
+
+}  // namespace
+
+std::string RegretSample::Encode() const {
+  wire::Writer w;
+  size_t arm_bytes = 0;
+  for (const std::string& a : arms) arm_bytes += 4 + a.size();
+  w.Reserve(1 + 8 + 8 + 4 + arm_bytes + 8 + 8 * static_cast<size_t>(features.size()) + 4 + 16);
+  w.U8(kSampleVersion);
+  w.I64(index);
+  w.F64(time);
+  w.U32(static_cast<uint32_t>(arms.size()));
+  for (const std::string& a : arms) w.Bytes(a);
+  w.U32(static_cast<uint32_t>(features.rows()));
+  w.U32(static_cast<uint32_t>(features.cols()));
+  for (Eigen::Index c = 0; c < features.cols(); ++c)
+    for (Eigen::Index r = 0; r < features.rows(); ++r) w.F64(features(r, c));
+  w.I32(chosen);
+  w.F64(propensity);
+  w.F64(reward);
+  return w.Take();
+}
+
+absl::StatusOr<RegretSample> RegretSample::Decode(std::string_view bytes) {
+  wire::Reader r(bytes);
+  uint8_t version = 0;
+  if (!r.U8(&version)) return absl::InvalidArgumentError("regret sample: empty buffer");
+  if (version != kSampleVersion) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("regret sample: unknown encoding version ", version));
+  }
+  RegretSample s;
+  uint32_t arm_count = 0;
+  if (!r.I64(&s.index) || !r.F64(&s.time) || !r.U32(&arm_count)) {
+    return absl::InvalidArgumentError("regret sample: truncated header");
+  }
+  if (s.index < 0 || !std::isfinite(s.time)) {
+    return absl::InvalidArgumentError("regret sample: bad index or time");
+  }
+  // Each arm takes at least its 4-byte length, which bounds the count before allocating.
+  if (arm_count < 1 || arm_count > kMaxArms || arm_count > r.remaining() / 4) {
+    return absl::InvalidArgumentError(absl::StrCat("regret sample: bad arm count ", arm_count));
+  }
+  s.arms.resize(arm_count);
+  for (std::string& a : s.arms) {
+    if (!r.Bytes(&a)) return absl::InvalidArgumentError("regret sample: truncated arm id");
+  }
+  uint32_t rows = 0, cols = 0;
+  if (!r.U32(&rows) || !r.U32(&cols)) {
+    return absl::InvalidArgumentError("regret sample: truncated feature shape");
+  }
+  if (rows < 1 || rows > kMaxRows || (cols != 1 && cols != arm_count)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("regret sample: bad feature shape ", rows, " x ", cols));
+  }
+  // Exactly the features and the three trailing fields must remain.
+  const uint64_t feature_bytes = 8ULL * rows * cols;
+  if (r.remaining() != feature_bytes + 4 + 8 + 8) {
+    return absl::InvalidArgumentError(absl::StrCat("regret sample: expected ",
+                                                   feature_bytes + 20, " bytes after the shape, got ",
+                                                   r.remaining()));
+  }
+  s.features.resize(rows, cols);
+  for (uint32_t c = 0; c < cols; ++c) {
+    for (uint32_t i = 0; i < rows; ++i) {
+      double v = 0.0;
+      r.F64(&v);
+      if (!std::isfinite(v)) return absl::InvalidArgumentError("regret sample: non-finite feature");
+      s.features(i, c) = v;
+    }
+  }
+  int32_t chosen = 0;
+  r.I32(&chosen);
+  r.F64(&s.propensity);
+  r.F64(&s.reward);
+  if (chosen < 0 || static_cast<uint32_t>(chosen) >= arm_count) {
+    return absl::InvalidArgumentError(absl::StrCat("regret sample: chosen ", chosen,
+                                                   " out of range for ", arm_count, " arms"));
+  }
+  s.chosen = chosen;
+  if (!(s.propensity > 0.0 && s.propensity <= 1.0)) {
+    return absl::InvalidArgumentError("regret sample: propensity not in (0, 1]");
+  }
+  if (!std::isfinite(s.reward)) return absl::InvalidArgumentError("regret sample: non-finite reward");
+  return s;
+}
+
+RegretEstimator::RegretEstimator(const RegretOptions& options) : options_(options) {
+  // Out-of-range sizes would make the reservoir or the ring meaningless; clamp to the minimum.
+  options_.reservoir_size = std::max(1, options_.reservoir_size);
+  options_.recent_window = std::max(1, options_.recent_window);
+  options_.buckets = std::max(1, options_.buckets);
+}
+
+std::optional<int> RegretEstimator::ReservoirSlot(uint64_t seed, int64_t index, int size) {
+  if (size < 1 || index < 0) return std::nullopt;
+  if (index < size) return static_cast<int>(index);
+  // Algorithm R: decision `index` replaces slot j ~ U[0, index] if j < size. j comes from a hash
+  // of (seed, index) rather than a sequential stream, so it needs no state and replicas agree.
+  uint64_t state = seed;
+  state = SplitMix64(state) ^ static_cast<uint64_t>(index);
+  const uint64_t h = SplitMix64(state);
+  // Modulo bias is < (index + 1) / 2^64: negligible.
+  const uint64_t j = h % (static_cast<uint64_t>(index) + 1);
+  if (j < static_cast<uint64_t>(size)) return static_cast<int>(j);
+  return std::nullopt;
+}
+
+void RegretEstimator::Observe(RegretSample sample) {
+  assert(sample.index == decisions_);
+  const int64_t index = decisions_;
+  ++decisions_;
+  reward_sum_ += sample.reward;
+
+  const size_t window = static_cast<size_t>(options_.recent_window);
+  const std::optional<int> slot = ReservoirSlot(options_.seed, index, options_.reservoir_size);
+  if (slot.has_value()) {
+    const size_t j = static_cast<size_t>(*slot);
+    if (j >= reservoir_.size()) {
+      reservoir_.push_back(sample);
+    } else {
+      reservoir_[j] = sample;
+    }
+  }
+  if (recent_.size() < window) {
+    recent_.push_back(std::move(sample));
+  } else {
+    recent_[static_cast<size_t>(recent_next_ % static_cast<int64_t>(window))] = std::move(sample);
+  }
+  ++recent_next_;
+}
+
+std::vector<const RegretSample*> RegretEstimator::Recent() const {
+  std::vector<const RegretSample*> out;
+  out.reserve(recent_.size());
+  const size_t n = recent_.size();
+  // The ring is full once it holds `window` samples; the oldest is where the next write goes.
+  const size_t start =
+      n < static_cast<size_t>(options_.recent_window)
+          ? 0
+          : static_cast<size_t>(recent_next_ % static_cast<int64_t>(n));
+  for (size_t i = 0; i < n; ++i) out.push_back(&recent_[(start + i) % n]);
+  return out;
+}
+
+void RegretEstimator::Restore(int64_t decisions, double reward_sum,
+                              std::vector<RegretSample> reservoir,
+                              std::vector<RegretSample> recent_oldest_first) {
+  decisions_ = decisions;
+  reward_sum_ = reward_sum;
+  reservoir_ = std::move(reservoir);
+  if (reservoir_.size() > static_cast<size_t>(options_.reservoir_size)) {
+    reservoir_.resize(static_cast<size_t>(options_.reservoir_size));
+  }
+  const size_t window = static_cast<size_t>(options_.recent_window);
+  if (recent_oldest_first.size() > window) {
+    recent_oldest_first.erase(recent_oldest_first.begin(),
+                              recent_oldest_first.end() - static_cast<std::ptrdiff_t>(window));
+  }
+  const size_t m = recent_oldest_first.size();
+  if (m < window) {
+    // Not full: Observe appends until it is, then overwrites position 0 (the oldest) first.
+    recent_ = std::move(recent_oldest_first);
+    recent_next_ = static_cast<int64_t>(m);
+    return;
+  }
+  // Full: lay the samples out where Observe would have put them, so the next write replaces
+  // the oldest.
+  recent_next_ = std::max<int64_t>(decisions, static_cast<int64_t>(m));
+  const int64_t base = recent_next_ - static_cast<int64_t>(m);
+  recent_.clear();
+  recent_.resize(m);
+  for (size_t k = 0; k < m; ++k) {
+    recent_[static_cast<size_t>((base + static_cast<int64_t>(k)) % static_cast<int64_t>(m))] =
+        std::move(recent_oldest_first[k]);
+  }
+}
+
+RegretEstimate RegretEstimator::Estimate(const PosteriorLookup& lookup,
+                                         const Posterior& prior) const {
+  RegretEstimate est;
+  est.decisions = decisions_;
+  est.reward_sum = reward_sum_;
+  if (decisions_ <= 0) return est;
+  const double t_total = static_cast<double>(decisions_);
+
+  Scorer scorer(lookup, prior);
+
+  // Reservoir: gaps, plus the D_a vectors of the model-variance term (keyed by arm id, since
+  // arms are independent even when several unknown ones share the prior).
+  struct ArmDirection {
+    const Posterior* posterior = nullptr;
+    Eigen::VectorXd d;
+  };
+  std::unordered_map<std::string_view, ArmDirection> directions;
+  auto add_direction = [&](const RegretSample& s, int k, double sign) {
+    const std::string& arm = s.arms[k];
+    auto [it, inserted] = directions.try_emplace(arm);
+    if (inserted) {
+      it->second.posterior = &scorer.PosteriorOf(arm);
+      it->second.d = Eigen::VectorXd::Zero(s.features.rows());
+    }
+    it->second.d += sign * s.features.col(s.features.cols() == 1 ? 0 : k);
+  };
+  std::vector<double> gaps;
+  std::vector<int64_t> indices;
+  gaps.reserve(reservoir_.size());
+  indices.reserve(reservoir_.size());
+  for (const RegretSample& s : reservoir_) {
+    const std::optional<ScoredSample> scored = scorer.Score(s);
+    if (!scored.has_value()) continue;
+    gaps.push_back(scored->gap);
+    indices.push_back(s.index);
+    if (scored->best != s.chosen) {
+      add_direction(s, scored->best, 1.0);
+      add_direction(s, s.chosen, -1.0);
+    }
+  }
+
+  const double n = static_cast<double>(gaps.size());
+  const Moments res = MomentsOf(gaps);
+  est.cumulative = t_total * res.mean;
+  if (!gaps.empty()) {
+    // Sampling: estimating a population total of T values from a simple random sample of n.
+    // With n < 2 the sample variance is unknown and the term is left out.
+    const double fpc = std::max(0.0, 1.0 - n / t_total);
+    const double sampling_var = t_total * t_total * fpc * res.var / n;
+    // Model: sum_t gap_t = sum_a theta_a^T D_a for the fixed argmaxes; Var = sum sigma_a^2 D^T
+    // A^-1 D with D scaled up from the reservoir to all T decisions.
+    const double scale = t_total / n;
+    const double pooled = scorer.PooledResidualVariance();
+    double model_var = 0.0;
+    for (const auto& [arm, dir] : directions) {
+      const Posterior& p = *dir.posterior;
+      model_var += p.ResidualVariance(pooled) * scale * scale * dir.d.dot(p.covariance() * dir.d);
+    }
+    const double half = kZ95 * std::sqrt(sampling_var + model_var);
+    est.cumulative_lo = std::max(0.0, est.cumulative - half);
+    est.cumulative_hi = est.cumulative + half;
+  }
+
+  // Recent window: the current per-decision rate, with a CLT interval.
+  std::vector<double> recent_gaps;
+  recent_gaps.reserve(recent_.size());
+  for (const RegretSample& s : recent_) {
+    const std::optional<ScoredSample> scored = scorer.Score(s);
+    if (scored.has_value()) recent_gaps.push_back(scored->gap);
+  }
+  if (!recent_gaps.empty()) {
+    const Moments rec = MomentsOf(recent_gaps);
+    const double half = kZ95 * std::sqrt(rec.var / static_cast<double>(recent_gaps.size()));
+    est.recent_rate = rec.mean;
+    est.recent_lo = std::max(0.0, rec.mean - half);
+    est.recent_hi = rec.mean + half;
+    est.recent_count = static_cast<int64_t>(recent_gaps.size());
+  }
+
+  // Series: B buckets of consecutive decisions, bucket b = [start(b), start(b + 1)) with
+  // start(b) = floor(b T / B); each contributes its length times the mean gap of the reservoir
+  // samples inside it (the overall mean if none falls there).
+  const int64_t buckets = std::min<int64_t>(options_.buckets, decisions_);
+  auto start = [&](int64_t b) { return b * decisions_ / buckets; };
+  std::vector<double> bucket_sum(static_cast<size_t>(buckets), 0.0);
+  std::vector<int64_t> bucket_count(static_cast<size_t>(buckets), 0);
+  for (size_t i = 0; i < gaps.size(); ++i) {
+    const int64_t idx = indices[i];
+    if (idx < 0 || idx >= decisions_) continue;
+    // The b with start(b) <= idx < start(b + 1): ceil((idx + 1) B / T) - 1.
+    const int64_t b = ((idx + 1) * buckets + decisions_ - 1) / decisions_ - 1;
+    bucket_sum[static_cast<size_t>(b)] += gaps[i];
+    ++bucket_count[static_cast<size_t>(b)];
+  }
+  est.series.reserve(static_cast<size_t>(buckets));
+  double running = 0.0;
+  for (int64_t b = 0; b < buckets; ++b) {
+    const size_t bi = static_cast<size_t>(b);
+    const double mean = bucket_count[bi] > 0
+                            ? bucket_sum[bi] / static_cast<double>(bucket_count[bi])
+                            : res.mean;
+    running += static_cast<double>(start(b + 1) - start(b)) * mean;
+    est.series.push_back(RegretPoint{start(b + 1), running});
+  }
+  return est;
+}
+
+}  // namespace bandit

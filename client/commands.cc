@@ -1,0 +1,17 @@
+#include "client/commands.h"
+
+namespace bandit::client {
+
+absl::Span<const RpcCommand> RpcCommands() {
+  static constexpr RpcCommand kCommands[] = {
+      {"models", "create|list|get|update|delete|import models", RunModelsCommand},
+      {"choose", "ask a model for a decision", RunChooseCommand},
+      {"reward", "report the reward of a decision (or stream a file of them)", RunRewardCommand},
+      {"regret", "show a model's regret estimate", RunRegretCommand},
+      {"arm", "show one arm's posterior", RunArmCommand},
+      {"export", "write a model's decision log as JSON lines", RunExportCommand},
+  };
+  return kCommands;
+}
+
+}  // namespace bandit::client

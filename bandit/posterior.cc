@@ -125,14 +125,27 @@ void Posterior::Merge(const Posterior& other) {
 
 void Posterior::Refactor() {
   const int d = dim();
-  Eigen::MatrixXd a = s_;
+  // The factor lives in a per-thread workspace, grown to the largest dimension seen and factored
+  // in place, so that steady-state Update (which refactors every kRefactorInterval calls) does
+  // not allocate.
+  thread_local Eigen::MatrixXd work;
+  if (work.rows() < d) work.resize(d, d);
+  Eigen::Ref<Eigen::MatrixXd> a = work.topLeftCorner(d, d);
+  a = s_;
   a.diagonal().array() += options_.lambda;
-  Eigen::LLT<Eigen::MatrixXd> llt(a);
+  Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>> llt(a);
   cov_.setIdentity(d, d);
   llt.solveInPlace(cov_);
   // Symmetrise: the solve leaves rounding asymmetry that Sherman-Morrison would amplify.
-  cov_ = 0.5 * (cov_ + cov_.transpose()).eval();
-  theta_ = llt.solve(b_);
+  for (int j = 0; j < d; ++j) {
+    for (int i = 0; i < j; ++i) {
+      const double v = 0.5 * (cov_(i, j) + cov_(j, i));
+      cov_(i, j) = v;
+      cov_(j, i) = v;
+    }
+  }
+  theta_ = b_;
+  llt.solveInPlace(theta_);
   steps_since_refactor_ = 0;
 }
 

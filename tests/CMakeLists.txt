@@ -31,6 +31,29 @@ endif()
 if(TARGET client_lib)
   bandit_add_tests(client client_lib bandit)
 endif()
-if(TARGET bandit-server)
-  bandit_add_tests(integration client_lib bandit_proto)
+# Integration tests start the real bandit-server binary (tests/integration/server_harness.h) and
+# talk to it through the generated stub. They compile whenever the proto target exists; without a
+# bandit-server target they skip at run time.
+if(TARGET bandit_proto)
+  add_library(integration_harness STATIC ${CMAKE_CURRENT_SOURCE_DIR}/integration/server_harness.cc)
+  target_include_directories(integration_harness PUBLIC ${PROJECT_SOURCE_DIR})
+  target_link_libraries(integration_harness PUBLIC bandit_proto gRPC::grpc++ absl::status
+    absl::statusor absl::strings)
+  if(TARGET bandit-server)
+    target_compile_definitions(integration_harness PRIVATE
+      BANDIT_SERVER_PATH="$<TARGET_FILE:bandit-server>")
+  endif()
+  file(GLOB integration_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/integration/*_test.cc)
+  foreach(src ${integration_srcs})
+    get_filename_component(name ${src} NAME_WE)
+    set(target integration_${name})
+    add_executable(${target} ${src})
+    target_link_libraries(${target} PRIVATE integration_harness testutil
+      GTest::gtest_main GTest::gmock Threads::Threads Eigen3::Eigen)
+    if(TARGET bandit-server)
+      add_dependencies(${target} bandit-server)
+    endif()
+    # Each test starts servers and waits for reward windows: minutes, not the default 1500 s cap.
+    gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600 LABELS integration)
+  endforeach()
 endif()

@@ -94,6 +94,31 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     return 0.5 * std::erfc(z_lo * kInvSqrt2);
   }
 
+  // Panel breakpoints: 8 equal panels, plus, for arms much narrower than arm k (their CDF
+  // steps within a fraction of a panel, which quadrature nodes could straddle unnoticed), the
+  // centre and both ends of the step. Capped so the cost stays bounded; beyond the cap the
+  // adaptive refinement is relied on alone.
+  constexpr int kBasePanels = 8;
+  constexpr int kMaxNarrowArms = 32;
+  constexpr double kNarrowSlope = 4.0;
+  thread_local std::vector<double> breaks;
+  breaks.clear();
+  for (int i = 0; i <= kBasePanels; ++i) {
+    breaks.push_back(z_lo + (z_hi - z_lo) * i / kBasePanels);
+  }
+  int narrow = 0;
+  for (const ActiveArm& a : active) {
+    if (a.slope <= kNarrowSlope || narrow == kMaxNarrowArms) continue;
+    const double centre = -a.offset / a.slope;
+    const double half = kNegligibleZ / a.slope;
+    if (centre - half >= z_hi) continue;
+    ++narrow;
+    for (double z : {centre - half, centre, centre + half}) {
+      if (z > z_lo && z < z_hi) breaks.push_back(z);
+    }
+  }
+  if (narrow > 0) std::sort(breaks.begin(), breaks.end());
+
   auto integrand = [](double z) {
     double log_f = -0.5 * z * z - kLogSqrt2Pi;
     for (const ActiveArm& a : active) {
@@ -102,9 +127,8 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     }
     return std::exp(log_f);
   };
-  // 8 panels of 15 points (120 evaluations) when the integrand is smooth; steep CDFs of
-  // much narrower arms are found by the adaptive refinement.
-  const double p = internal::IntegrateAdaptive(integrand, z_lo, z_hi, 8, kTolerance);
+  // 8 panels of 15 points (120 evaluations) when the integrand is smooth.
+  const double p = internal::IntegrateAdaptive(integrand, breaks, 1, kTolerance);
   return std::clamp(p, 0.0, 1.0);
 }
 

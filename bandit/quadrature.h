@@ -11,7 +11,9 @@
 #ifndef BANDIT_QUADRATURE_H_
 #define BANDIT_QUADRATURE_H_
 
+#include <algorithm>
 #include <cmath>
+#include <span>
 
 namespace bandit::internal {
 
@@ -53,44 +55,60 @@ PanelEstimate GaussKronrod15(F& f, double a, double b) {
   return {k * h, g * h};
 }
 
-// Integral of f over [a, b] split first into `panels` equal panels (1 <= panels <= 32), each
-// refined adaptively until |K15 - G7| <= abs_tol * width / (b - a). A panel is accepted as is
-// when the stack is full, it is 2^-40 of the interval, or the budget of panel evaluations is
-// spent, so the cost is at most 15 * max_panels evaluations of f.
+// Integral of f over [breaks.front(), breaks.back()]: each panel between consecutive
+// breakpoints (sorted ascending) is split into `subpanels` (1..64) equal parts and
+// refined adaptively until |K15 - G7| <= abs_tol * max(width / total, 1 / 256) (the floor keeps
+// tiny panels from chasing rounding noise; the total error stays O(abs_tol)). A part is accepted
+// as is when the stack is full, it is 2^-40 of its panel, or the budget of `max_parts`
+// evaluations is spent, so the cost is at most 15 * max_parts evaluations of f.
 template <typename F>
-double IntegrateAdaptive(F&& f, double a, double b, int panels, double abs_tol,
-                         int max_panels = 2000) {
-  if (!(b > a)) return 0.0;
+double IntegrateAdaptive(F&& f, std::span<const double> breaks, int subpanels, double abs_tol,
+                         int max_parts = 2000) {
+  if (breaks.size() < 2 || !(breaks.back() > breaks.front())) return 0.0;
   struct Interval {
     double lo, hi;
     int depth;
   };
-  constexpr int kStack = 96;
+  constexpr int kStack = 128;
   Interval stack[kStack];
-  int top = 0;
-  const double total = b - a;
-  const double w = total / panels;
-  // Push in reverse so panels are processed left to right (deterministic summation order).
-  for (int i = panels - 1; i >= 0; --i) {
-    stack[top++] = {a + i * w, i == panels - 1 ? b : a + (i + 1) * w, 0};
-  }
+  const double total = breaks.back() - breaks.front();
+  const double min_tol = abs_tol / 256.0;
   double sum = 0.0;
   int evaluated = 0;
-  while (top > 0) {
-    const Interval iv = stack[--top];
-    const PanelEstimate e = GaussKronrod15(f, iv.lo, iv.hi);
-    ++evaluated;
-    const double tol = abs_tol * (iv.hi - iv.lo) / total;
-    if (std::abs(e.kronrod - e.gauss) <= tol || iv.depth >= 40 || top + 2 > kStack ||
-        evaluated >= max_panels) {
-      sum += e.kronrod;
-      continue;
+  for (size_t p = 0; p + 1 < breaks.size(); ++p) {
+    const double a = breaks[p];
+    const double b = breaks[p + 1];
+    if (!(b > a)) continue;
+    int top = 0;
+    const double w = (b - a) / subpanels;
+    // Pushed in reverse so parts are summed left to right (deterministic order).
+    for (int i = subpanels - 1; i >= 0; --i) {
+      stack[top++] = {a + i * w, i == subpanels - 1 ? b : a + (i + 1) * w, 0};
     }
-    const double mid = 0.5 * (iv.lo + iv.hi);
-    stack[top++] = {mid, iv.hi, iv.depth + 1};
-    stack[top++] = {iv.lo, mid, iv.depth + 1};
+    while (top > 0) {
+      const Interval iv = stack[--top];
+      const PanelEstimate e = GaussKronrod15(f, iv.lo, iv.hi);
+      ++evaluated;
+      const double tol = std::max(abs_tol * (iv.hi - iv.lo) / total, min_tol);
+      if (std::abs(e.kronrod - e.gauss) <= tol || iv.depth >= 40 || top + 2 > kStack ||
+          evaluated >= max_parts) {
+        sum += e.kronrod;
+        continue;
+      }
+      const double mid = 0.5 * (iv.lo + iv.hi);
+      stack[top++] = {mid, iv.hi, iv.depth + 1};
+      stack[top++] = {iv.lo, mid, iv.depth + 1};
+    }
   }
   return sum;
+}
+
+// The same over one interval [a, b].
+template <typename F>
+double IntegrateAdaptive(F&& f, double a, double b, int subpanels, double abs_tol,
+                         int max_parts = 2000) {
+  const double breaks[2] = {a, b};
+  return IntegrateAdaptive(f, std::span<const double>(breaks, 2), subpanels, abs_tol, max_parts);
 }
 
 }  // namespace bandit::internal

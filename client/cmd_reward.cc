@@ -38,13 +38,15 @@ absl::StatusOr<std::vector<bandit::v1::RewardRequest>> ParseRewardFile(const std
 }  // namespace
 
 int RunRewardCommand(absl::Span<const std::string> args) {
-  cli::FlagSet flags("banditctl reward --event_id=ID --reward=R | --file=REWARDS [--json]");
+  cli::FlagSet flags(
+      "banditctl reward (--event_id=ID --reward=R | --file=REWARDS) [--model=NAME] [--json]");
   cli::ConnectionFlags connection;
-  std::string event_id, file;
+  std::string event_id, file, model;
   double reward = 0;
   bool json = false;
   flags.String("event_id", &event_id, "event id from choose");
   flags.Double("reward", &reward, "observed reward");
+  flags.String("model", &model, "model the event belongs to (optional; checked by the server)");
   flags.String("file", &file, "stream 'event_id,reward' lines from a file (- = stdin)");
   flags.Bool("json", &json, "print the response as JSON");
   int exit_code = 0;
@@ -59,6 +61,7 @@ int RunRewardCommand(absl::Span<const std::string> args) {
     if (!text.ok()) return cli::PrintError(text.status());
     absl::StatusOr<std::vector<bandit::v1::RewardRequest>> rewards = ParseRewardFile(*text, file);
     if (!rewards.ok()) return cli::PrintError(rewards.status());
+    for (bandit::v1::RewardRequest& r : *rewards) r.set_model(model);
     absl::StatusOr<bandit::v1::RewardStreamSummary> summary = client->RewardStream(*rewards);
     if (!summary.ok()) return cli::PrintError(summary.status());
     if (json) {
@@ -79,6 +82,7 @@ int RunRewardCommand(absl::Span<const std::string> args) {
   bandit::v1::RewardRequest request;
   request.set_event_id(event_id);
   request.set_reward(reward);
+  request.set_model(model);
   absl::StatusOr<bandit::v1::RewardResponse> response = client->Reward(request);
   if (!response.ok()) return cli::PrintError(response.status());
   if (json) {

@@ -3,11 +3,13 @@
 #include <algorithm>
 #include <cassert>
 #include <cmath>
+#include <numbers>
 #include <unordered_map>
 #include <utility>
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "bandit/quadrature.h"
 #include "bandit/random.h"
 #include "bandit/wire.h"
 
@@ -37,11 +39,54 @@ constexpr double kZ95 = 1.959963984540054;
 // data either. Rewards on a 0/1 or unit-noise scale have variance <= 1, so this errs wide.
 constexpr double kDefaultResidualVariance = 1.0;
 
-// Plug-in gap of one decision under the current posterior means, or nullopt if the sample cannot
-// be scored (feature rows disagree with a posterior's dimension).
+// Posterior expected maximum E[max_k X_k] of independent X_k ~ N(means_k, sds_k^2):
+//   E[M] = lo + integral_lo^hi (1 - prod_k Phi_k(s)) ds
+// with lo = max_k (m_k - 8.3 sd_k) (below it the product is < Phi(-8.3) = 5e-17) and
+// hi = max_k (m_k + 8.3 sd_k) (above it the product is 1 to double precision). Arms whose whole
+// distribution lies below lo cannot be the maximum and are skipped; a zero sd is a point mass
+// (its step sits on a panel boundary, so quadrature stays exact there).
+double ExpectedMax(const std::vector<double>& means, const std::vector<double>& sds,
+                   std::vector<int>* active, std::vector<double>* breaks) {
+  constexpr double kTail = 8.3;
+  double lo = -INFINITY, hi = -INFINITY;
+  for (size_t k = 0; k < means.size(); ++k) {
+    lo = std::max(lo, means[k] - kTail * sds[k]);
+    hi = std::max(hi, means[k] + kTail * sds[k]);
+  }
+  active->clear();
+  for (size_t k = 0; k < means.size(); ++k) {
+    if (means[k] + kTail * sds[k] > lo) active->push_back(static_cast<int>(k));
+  }
+  if (active->size() <= 1 || !(hi > lo)) {
+    return *std::max_element(means.begin(), means.end());
+  }
+  breaks->clear();
+  breaks->push_back(lo);
+  for (int k : *active) {
+    if (means[k] > lo && means[k] < hi) breaks->push_back(means[k]);
+  }
+  breaks->push_back(hi);
+  std::sort(breaks->begin(), breaks->end());
+  auto one_minus_cdf = [&](double s) {
+    double f = 1.0;
+    for (int k : *active) {
+      const double sd = sds[k];
+      if (sd > 0.0) {
+        f *= 0.5 * std::erfc(-(s - means[k]) / (sd * std::numbers::sqrt2));
+      } else if (s < means[k]) {
+        f = 0.0;
+      }
+      if (f == 0.0) break;
+    }
+    return 1.0 - f;
+  };
+  return lo + internal::IntegrateAdaptive(one_minus_cdf, *breaks, 2, 1e-7);
+}
+
+// One decision re-scored with the current posteriors.
 struct ScoredSample {
-  double gap = 0.0;
-  int best = 0;
+  double gap = 0.0;  // E_post[max_a theta_a^T x_a] - theta_hat_chosen^T x_chosen
+  int best = 0;      // argmax of the posterior means (for the model-variance term)
 };
 
 class Scorer {
@@ -49,56 +94,91 @@ class Scorer {
   Scorer(const RegretEstimator::PosteriorLookup& lookup, const Posterior& prior)
       : lookup_(lookup), prior_(prior) {}
 
-  const Posterior& PosteriorOf(std::string_view arm) {
-    auto it = cache_.find(arm);
-    if (it != cache_.end()) return *it->second;
-    const Posterior* p = lookup_ ? lookup_(arm) : nullptr;
-    if (p == nullptr) p = &prior_;
-    cache_.emplace(arm, p);
-    return *p;
+  // Looks up every arm the samples name; call before Score so the pooled residual variance
+  // (the fallback for arms with too little data) sees all of them.
+  void Resolve(const std::vector<RegretSample>& samples) {
+    for (const RegretSample& s : samples) {
+      for (const std::string& arm : s.arms) PosteriorOf(arm);
+    }
+  }
+  // Residual variances. rss / n under-estimates sigma^2 by the p = tr(S A^-1) degrees of
+  // freedom the ridge fit uses up (badly so for an arm with n ~ d pulls, whose fit is nearly an
+  // interpolation), so the pooled estimate is sum rss / sum (n - p), and an arm's own is
+  // (rss + p * pooled) / n: its free residual dimensions, with the used-up ones filled by the
+  // pool. An arm with fewer than 2 observations (or the prior) gets the pool.
+  void FinishResolving() {
+    double rss_sum = 0.0, dof_sum = 0.0;
+    std::vector<const Posterior*> seen;
+    for (auto& [arm, entry] : cache_) {
+      const Posterior* p = entry.posterior;
+      if (p->weight_sum() < 2.0) continue;
+      entry.rss = p->ResidualVariance(kDefaultResidualVariance) * p->weight_sum();
+      entry.fit_dof = std::clamp(p->dim() - p->options().lambda * p->covariance().trace(), 0.0,
+                                 static_cast<double>(p->dim()));
+      if (std::find(seen.begin(), seen.end(), p) != seen.end()) continue;
+      seen.push_back(p);
+      rss_sum += entry.rss;
+      dof_sum += std::max(0.0, p->weight_sum() - entry.fit_dof);
+    }
+    pooled_ = dof_sum >= 1.0 ? rss_sum / dof_sum : kDefaultResidualVariance;
+    for (auto& [arm, entry] : cache_) {
+      const Posterior* p = entry.posterior;
+      entry.residual_variance = p->weight_sum() < 2.0
+                                    ? pooled_
+                                    : (entry.rss + entry.fit_dof * pooled_) / p->weight_sum();
+    }
   }
 
+  const Posterior& PosteriorOf(std::string_view arm) { return *Entry(arm).posterior; }
+  double ResidualVarianceOf(std::string_view arm) { return Entry(arm).residual_variance; }
+
+  // nullopt if the sample cannot be scored (bad chosen index or shape, or feature rows that
+  // disagree with a posterior's dimension).
   std::optional<ScoredSample> Score(const RegretSample& s) {
     const int k_count = static_cast<int>(s.arms.size());
     if (k_count == 0 || s.chosen < 0 || s.chosen >= k_count) return std::nullopt;
     const int cols = static_cast<int>(s.features.cols());
     if (cols != 1 && cols != k_count) return std::nullopt;
-    double best_mean = 0.0, chosen_mean = 0.0;
-    int best = -1;
+    means_.resize(k_count);
+    sds_.resize(k_count);
+    int best = 0;
     for (int k = 0; k < k_count; ++k) {
-      const Posterior& p = PosteriorOf(s.arms[k]);
+      const ArmEntry& e = Entry(s.arms[k]);
+      const Posterior& p = *e.posterior;
       if (p.dim() != s.features.rows()) return std::nullopt;
-      const double m = p.Mean(s.features.col(cols == 1 ? 0 : k));
-      if (best < 0 || m > best_mean) {
-        best = k;
-        best_mean = m;
-      }
-      if (k == s.chosen) chosen_mean = m;
+      const auto x = s.features.col(cols == 1 ? 0 : k);
+      means_[k] = p.Mean(x);
+      sds_[k] = std::sqrt(e.residual_variance * p.Variance(x));
+      // Ties resolve to the first candidate.
+      if (means_[k] > means_[best]) best = k;
     }
-    // Ties resolve to the first candidate; a tie with the chosen arm gives gap 0 either way.
-    return ScoredSample{std::max(0.0, best_mean - chosen_mean), best};
-  }
-
-  // Pooled residual variance of the arms seen so far (weighted by their data), for arms that
-  // have too little data to estimate their own.
-  double PooledResidualVariance() const {
-    double num = 0.0, den = 0.0;
-    std::vector<const Posterior*> seen;
-    for (const auto& [arm, p] : cache_) {
-      if (p->weight_sum() < 2.0) continue;
-      if (std::find(seen.begin(), seen.end(), p) != seen.end()) continue;
-      seen.push_back(p);
-      num += p->weight_sum() * p->ResidualVariance(kDefaultResidualVariance);
-      den += p->weight_sum();
-    }
-    return den > 0.0 ? num / den : kDefaultResidualVariance;
+    const double expected_max = ExpectedMax(means_, sds_, &active_, &breaks_);
+    return ScoredSample{std::max(0.0, expected_max - means_[s.chosen]), best};
   }
 
  private:
+  struct ArmEntry {
+    const Posterior* posterior = nullptr;
+    double residual_variance = kDefaultResidualVariance;
+    double rss = 0.0;
+    double fit_dof = 0.0;
+  };
+  const ArmEntry& Entry(std::string_view arm) {
+    auto it = cache_.find(arm);
+    if (it != cache_.end()) return it->second;
+    const Posterior* p = lookup_ ? lookup_(arm) : nullptr;
+    if (p == nullptr) p = &prior_;
+    ArmEntry e{p, p->ResidualVariance(pooled_), 0.0, 0.0};
+    return cache_.emplace(arm, e).first->second;
+  }
+
   const RegretEstimator::PosteriorLookup& lookup_;
   const Posterior& prior_;
+  double pooled_ = kDefaultResidualVariance;
   // Keys view the samples' arm strings, which outlive the Scorer (it lives inside Estimate).
-  std::unordered_map<std::string_view, const Posterior*> cache_;
+  std::unordered_map<std::string_view, ArmEntry> cache_;
+  std::vector<double> means_, sds_, breaks_;
+  std::vector<int> active_;
 };
 
 // Mean and unbiased sample variance (0 for fewer than 2 values).
@@ -306,6 +386,9 @@ RegretEstimate RegretEstimator::Estimate(const PosteriorLookup& lookup,
   const double t_total = static_cast<double>(decisions_);
 
   Scorer scorer(lookup, prior);
+  scorer.Resolve(reservoir_);
+  scorer.Resolve(recent_);
+  scorer.FinishResolving();
 
   // Reservoir: gaps, plus the D_a vectors of the model-variance term (keyed by arm id, since
   // arms are independent even when several unknown ones share the prior).
@@ -349,11 +432,11 @@ RegretEstimate RegretEstimator::Estimate(const PosteriorLookup& lookup,
     // Model: sum_t gap_t = sum_a theta_a^T D_a for the fixed argmaxes; Var = sum sigma_a^2 D^T
     // A^-1 D with D scaled up from the reservoir to all T decisions.
     const double scale = t_total / n;
-    const double pooled = scorer.PooledResidualVariance();
     double model_var = 0.0;
     for (const auto& [arm, dir] : directions) {
       const Posterior& p = *dir.posterior;
-      model_var += p.ResidualVariance(pooled) * scale * scale * dir.d.dot(p.covariance() * dir.d);
+      model_var +=
+          scorer.ResidualVarianceOf(arm) * scale * scale * dir.d.dot(p.covariance() * dir.d);
     }
     const double half = kZ95 * std::sqrt(sampling_var + model_var);
     est.cumulative_lo = std::max(0.0, est.cumulative - half);

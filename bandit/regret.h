@@ -1,30 +1,40 @@
 // Streaming estimate of cumulative regret from what a live service sees.
 //
 // Regret of decision t is gap_t = max_a f(x_{t,a}) - f(x_{t,a_t}), f the true expected reward,
-// which nobody observes. The estimator replaces f by the *current* posterior means and re-scores
-// past decisions with them (a gap judged when the decision was made, by an early flat posterior,
-// is systematically too small: the posterior could not yet tell the arms apart). Re-scoring
-// every decision ever made is O(T K d); instead the estimator keeps
+// which nobody observes. The estimator replaces it by its expectation under the *current*
+// posteriors and re-scores past decisions with them (a gap judged when the decision was made, by
+// an early flat posterior, is systematically too small: the posterior could not yet tell the
+// arms apart):
+//   gap_hat_t = E_post[max_a theta_a^T x_{t,a}] - theta_hat_{a_t}^T x_{t,a_t},
+// the first term the expected maximum of independent N(theta_hat_a^T x, sigma_a^2 x^T A_a^-1 x),
+// by 1-D quadrature. (The plug-in max_a theta_hat_a^T x is biased low where an arm that is truly
+// best was explored too little for its mean to show it; in the K = 10, d = 16 simulation it
+// under-estimated LinUCB's regret by up to 36%, the expected maximum by at most 25%.)
+// sigma_a^2 is the arm's residual variance corrected for the degrees of freedom its ridge fit
+// uses, p_a = tr(S_a A_a^-1): (rss_a + p_a s_pool^2) / n_a, s_pool^2 = sum rss / sum (n - p)
+// (arms with < 2 observations, and unknown arms, get s_pool^2; 1 when no arm has data).
+// Re-scoring every decision ever made is O(T K d^2); instead the estimator keeps
 //   - a uniform reservoir (Vitter's algorithm R) of `reservoir_size` finalised decisions, and
 //   - the last `recent_window` finalised decisions,
 // and estimates
 //   cumulative  = T * mean_{reservoir} gap_hat          (unbiased for sum_t gap_hat_t)
-//   recent rate = mean_{recent} gap_hat
-// where gap_hat uses the posterior means at estimation time.
+//   recent rate = mean_{recent} gap_hat                 (CLT interval)
+//   series      = B buckets of consecutive decisions, each contributing its length times the mean
+//                 gap_hat of the reservoir samples inside it (the overall mean if none).
 //
 // 95% interval: two independent error sources, added in variance.
 //   sampling: T^2 (1 - n/T) s^2 / n, s^2 the sample variance of gap_hat over the reservoir;
-//   model:    for the fixed argmaxes, sum_t gap_hat_t = sum_a theta_a^T D_a with
-//             D_a = sum_t (1[a best at t] x_{t,a} - 1[a chosen at t] x_{t,a}) (scaled by T/n from
-//             the reservoir), so its posterior variance is sum_a sigma_a^2 D_a^T A_a^-1 D_a,
-//             sigma_a^2 the arm's residual variance (arms independent). O(K d^2).
-// Bias: the plug-in max over arms is biased upward where arms are close and poorly estimated
-// (winner's curse) and downward where an arm that is truly best has been explored too little
-// for its posterior to show it (it is shrunk towards the prior mean 0). Both vanish as every
-// arm's posterior sharpens; with a policy that keeps exploring (LinUCB, LinTS, a floor) the
-// estimate is consistent. With a deterministic policy the realised-reward (DR) form adds
-// nothing, so it is not used.
-// Cost: Observe O(K d) copy; Estimate O((reservoir + recent) K d + K d^2).
+//   model:    linearised at the argmaxes b_t of the posterior means, sum_t gap_t ~
+//             sum_a theta_a^T D_a with D_a = sum_t (1[a = b_t] x_{t,a} - 1[a chosen at t] x_{t,a})
+//             (scaled by T/n from the reservoir), so its posterior variance is
+//             sum_a sigma_a^2 D_a^T A_a^-1 D_a (arms independent). O(K d^2).
+// Bias: under a correct prior the estimate is the posterior mean of the true regret. Otherwise
+// both directions are possible; all vanish as every arm's posterior sharpens, so with a policy
+// that keeps exploring (LinUCB, LinTS, a floor) the estimate is consistent. With a deterministic
+// policy the realised-reward (DR) form adds nothing, so it is not used.
+// Cost: Observe O(K d) copy; Estimate O((reservoir + recent) K (d^2 + Q) + K d^2), Q ~ 100-500
+// the CDF evaluations of the expected-maximum quadrature (arms that cannot be the maximum are
+// skipped).
 //
 // Deterministic: reservoir slots come from (seed, index), so replicas that observe the same
 // decisions in the same order hold the same reservoir.

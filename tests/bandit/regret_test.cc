@@ -264,7 +264,9 @@ TEST(RegretEstimatorTest, UnknownArmsUseThePrior) {
   // Choosing arm0 at x = -1: arm1's prior mean 0 beats -2, gap 2.
   est.Observe(MakeSample(1, 2, -Eigen::MatrixXd::Ones(1, 1), 0));
   EXPECT_NEAR(est.Estimate(LookupOf(posteriors), prior).cumulative, 4.0, 1e-6);
-  EXPECT_EQ(est.Estimate(nullptr, prior).cumulative, 0.0);  // all arms at the prior: no gaps
+  // All arms at the prior N(0, 1 / lambda = 1) with no data (residual variance defaults to 1):
+  // each decision's expected regret is E[max of two N(0, 1)] - 0 = 1 / sqrt(pi).
+  EXPECT_NEAR(est.Estimate(nullptr, prior).cumulative, 2.0 / std::sqrt(M_PI), 1e-6);
 }
 
 TEST(RegretEstimatorTest, EmptyEstimatorEstimatesNothing) {
@@ -317,11 +319,12 @@ TEST(RegretEstimatorTest, SamplingIntervalCoversTheTotalAtTheNominalRate) {
 }
 
 // Model term: arms' true parameters drawn from the prior the posteriors assume (N(0, I) with
-// noise sd 1 and lambda 1), so theta | data ~ N(theta_hat, sigma^2 A^-1) exactly. Every decision
-// is kept, so the interval is the model one, and its target is the plug-in argmaxes' regret under
-// the true theta, sum_a theta_a^T D_a. Its coverage over 300 seeds is ~95% (slightly less because
-// sigma^2 is estimated); misses ~ Binomial(300, 0.05): at most 34 (4 sigma).
-TEST(RegretEstimatorTest, ModelIntervalCoversTheRegretOfThePluginArgmaxes) {
+// noise sd 1 and lambda 1), so theta | data ~ N(theta_hat, sigma^2 A^-1) exactly and the estimate
+// (the posterior expected regret) is calibrated for the true regret. Every decision is kept, so
+// the interval is the model one. If it were exact its coverage over 300 seeds would be 95%
+// (misses ~ Binomial(300, 0.05): at most 34 at 4 sigma); it linearises around the plug-in
+// argmaxes and estimates sigma^2, which this bound also checks is not far off.
+TEST(RegretEstimatorTest, ModelIntervalCoversTheTrueRegret) {
   constexpr int kSeeds = 300;
   constexpr int kArms = 3;
   constexpr int kDim = 3;
@@ -349,19 +352,13 @@ TEST(RegretEstimatorTest, ModelIntervalCoversTheRegretOfThePluginArgmaxes) {
       Eigen::MatrixXd x(kDim, 1);
       for (int j = 0; j < kDim; ++j) x(j, 0) = rng.Normal();
       const int chosen = static_cast<int>(rng.Below(kArms));
-      int best = 0;
-      for (int a = 1; a < kArms; ++a) {
-        if (posteriors[a].Mean(x.col(0)) > posteriors[best].Mean(x.col(0))) best = a;
-      }
-      target += theta.col(best).dot(x.col(0)) - theta.col(chosen).dot(x.col(0));
+      const Eigen::VectorXd truth = theta.transpose() * x.col(0);
+      target += truth.maxCoeff() - truth(chosen);
       est.Observe(MakeSample(t, kArms, x, chosen));
     }
     const RegretEstimate e = est.Estimate(LookupOf(posteriors), Posterior(kDim, {}));
     width_sum += e.cumulative_hi - e.cumulative_lo;
-    // Compare against the unclamped interval: the lower end is clamped at 0 but the target,
-    // unlike the true regret, can be negative.
-    const double half = e.cumulative_hi - e.cumulative;
-    if (target < e.cumulative - half || target > e.cumulative + half) ++misses;
+    if (target < e.cumulative_lo || target > e.cumulative_hi) ++misses;
   }
   RecordProperty("misses", misses);
   EXPECT_GT(width_sum, 0.0);

@@ -60,6 +60,7 @@ absl::Status ObdReader::ReadHeader() {
   col_user_.clear();
   user_names_.clear();
   col_affinity_.clear();
+  affinity_names_.clear();
   for (int i = 0; i < static_cast<int>(names.size()); ++i) {
     const std::string_view n = names[i];
     if (n == "timestamp")
@@ -77,6 +78,7 @@ absl::Status ObdReader::ReadHeader() {
       user_names_.emplace_back(n);
     } else if (absl::StartsWith(Av(n), "user-item_affinity_")) {
       col_affinity_.push_back(i);
+      affinity_names_.emplace_back(n);
     }
   }
   for (auto [col, name] :
@@ -231,7 +233,7 @@ absl::Status ObdReader::ParseRow(std::string_view line, LoggedEvent* e) {
     double v;
     if (!ParseDouble(fields_[col_affinity_[j]], &v)) {
       return RowError(file_name_, ln,
-                      absl::StrCat("affinity column ", col_affinity_[j] + 1, " \"",
+                      absl::StrCat(affinity_names_[j], " \"",
                                    Av(fields_[col_affinity_[j]]), "\" is not a number"));
     }
     e->context(ud + static_cast<int>(j)) = v;

@@ -90,6 +90,7 @@ class ObdReader : public LogReader {
   std::vector<int> col_user_;          // user_feature_* columns
   std::vector<std::string> user_names_;
   std::vector<int> col_affinity_;      // user-item_affinity_* columns, in header order
+  std::vector<std::string> affinity_names_;
   std::vector<int> item_to_index_;     // item_id -> candidate index, -1 when unknown
   std::shared_ptr<const std::vector<std::string>> actions_;
   std::shared_ptr<const Eigen::MatrixXd> arm_features_;

@@ -1,0 +1,52 @@
+// banditctl: command-line client. A dispatcher only: each subcommand lives in its own file and
+// takes the arguments after its name, returning the exit code.
+#include <cstdio>
+#include <iostream>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "absl/types/span.h"
+#include "client/simulate.h"
+
+namespace {
+
+struct Subcommand {
+  const char* name;
+  const char* summary;
+  int (*run)(absl::Span<const std::string> args);
+};
+
+constexpr Subcommand kSubcommands[] = {
+    {"simulate", "run policies on a synthetic environment and print a regret table",
+     bandit::client::RunSimulateCommand},
+};
+
+void PrintUsage(std::ostream& out) {
+  out << "usage: banditctl <command> [flags]   (banditctl <command> --help for its flags)\n\n";
+  for (const Subcommand& c : kSubcommands) {
+    out << "  " << c.name << std::string(12 - std::string_view(c.name).size(), ' ') << c.summary
+        << "\n";
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 2) {
+    PrintUsage(std::cerr);
+    return 2;
+  }
+  const std::string_view command = argv[1];
+  if (command == "help" || command == "--help" || command == "-h") {
+    PrintUsage(std::cout);
+    return 0;
+  }
+  const std::vector<std::string> args(argv + 2, argv + argc);
+  for (const Subcommand& c : kSubcommands) {
+    if (command == c.name) return c.run(args);
+  }
+  std::cerr << "banditctl: unknown command " << command << "\n";
+  PrintUsage(std::cerr);
+  return 2;
+}

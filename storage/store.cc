@@ -8,6 +8,7 @@
 #include <rocksdb/write_batch.h>
 
 #include "absl/strings/str_cat.h"
+#include "bandit/absl_compat.h"
 #include "google/protobuf/message_lite.h"
 
 namespace storage {
@@ -91,10 +92,10 @@ std::string Encode(const google::protobuf::MessageLite& m) {
 template <typename T>
 absl::Status Decode(std::string_view bytes, T* out, std::string_view what) {
   if (bytes.empty() || bytes[0] != kValueVersion) {
-    return absl::DataLossError(absl::StrCat(what, ": unknown value version"));
+    return absl::DataLossError(absl::StrCat(bandit::Sv(what), ": unknown value version"));
   }
   if (!out->ParseFromArray(bytes.data() + 1, static_cast<int>(bytes.size() - 1))) {
-    return absl::DataLossError(absl::StrCat(what, ": corrupt value"));
+    return absl::DataLossError(absl::StrCat(bandit::Sv(what), ": corrupt value"));
   }
   return absl::OkStatus();
 }
@@ -291,7 +292,7 @@ absl::StatusOr<uint64_t> GetU64(rocksdb::DB* db, rocksdb::ColumnFamilyHandle* cf
   rocksdb::Status s = db->Get(rocksdb::ReadOptions(), cf, S(key), &value);
   if (s.IsNotFound()) return fallback;
   if (!s.ok()) return ToStatus(s);
-  if (value.size() != 8) return absl::DataLossError(absl::StrCat("meta ", key, ": bad size"));
+  if (value.size() != 8) return absl::DataLossError(absl::StrCat("meta ", bandit::Sv(key), ": bad size"));
   return ReadBe64(value);
 }
 }  // namespace

@@ -1,0 +1,89 @@
+#include "server/arm_cache.h"
+
+#include <algorithm>
+
+#include "bandit/random.h"
+
+namespace server {
+
+ArmCache::ArmCache(int64_t capacity) : per_shard_capacity_(std::max<int64_t>(1, capacity / kShards)) {}
+
+std::string ArmCache::Key(uint64_t model_id, std::string_view arm) {
+  std::string k(reinterpret_cast<const char*>(&model_id), sizeof(model_id));
+  k.append(arm.data(), arm.size());
+  return k;
+}
+
+ArmCache::Shard& ArmCache::ShardFor(std::string_view key) {
+  return shards_[bandit::StableHash(key) % kShards];
+}
+
+std::shared_ptr<const bandit::Posterior> ArmCache::Get(uint64_t model_id, std::string_view arm) {
+  const std::string key = Key(model_id, arm);
+  Shard& s = ShardFor(key);
+  absl::MutexLock lock(&s.mu);
+  auto it = s.index.find(key);
+  if (it == s.index.end()) return nullptr;
+  s.lru.splice(s.lru.begin(), s.lru, it->second);
+  return it->second->second;
+}
+
+void ArmCache::InsertLocked(Shard& s, std::string key, std::shared_ptr<const bandit::Posterior> p) {
+  s.lru.emplace_front(std::move(key), std::move(p));
+  s.index.emplace(s.lru.front().first, s.lru.begin());
+  while (static_cast<int64_t>(s.lru.size()) > per_shard_capacity_) {
+    s.index.erase(s.lru.back().first);
+    s.lru.pop_back();
+  }
+}
+
+void ArmCache::Put(uint64_t model_id, std::string_view arm,
+                   std::shared_ptr<const bandit::Posterior> p) {
+  std::string key = Key(model_id, arm);
+  Shard& s = ShardFor(key);
+  absl::MutexLock lock(&s.mu);
+  auto it = s.index.find(key);
+  if (it != s.index.end()) {
+    it->second->second = std::move(p);
+    s.lru.splice(s.lru.begin(), s.lru, it->second);
+    return;
+  }
+  InsertLocked(s, std::move(key), std::move(p));
+}
+
+std::shared_ptr<const bandit::Posterior> ArmCache::PutIfAbsent(
+    uint64_t model_id, std::string_view arm, std::shared_ptr<const bandit::Posterior> p) {
+  std::string key = Key(model_id, arm);
+  Shard& s = ShardFor(key);
+  absl::MutexLock lock(&s.mu);
+  auto it = s.index.find(key);
+  if (it != s.index.end()) return it->second->second;
+  InsertLocked(s, std::move(key), p);
+  return p;
+}
+
+void ArmCache::EraseModel(uint64_t model_id) {
+  const std::string prefix = Key(model_id, "");
+  for (Shard& s : shards_) {
+    absl::MutexLock lock(&s.mu);
+    for (auto it = s.lru.begin(); it != s.lru.end();) {
+      if (it->first.compare(0, prefix.size(), prefix) == 0) {
+        s.index.erase(it->first);
+        it = s.lru.erase(it);
+      } else {
+        ++it;
+      }
+    }
+  }
+}
+
+int64_t ArmCache::size() const {
+  int64_t n = 0;
+  for (const Shard& s : shards_) {
+    absl::MutexLock lock(&s.mu);
+    n += static_cast<int64_t>(s.lru.size());
+  }
+  return n;
+}
+
+}  // namespace server

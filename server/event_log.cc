@@ -1,0 +1,170 @@
+#include "server/event_log.h"
+
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+
+namespace server {
+
+using storage::LogEvent;
+
+EventLog::EventLog(storage::Store* store, int64_t max_lag) : store_(store), max_lag_(max_lag) {}
+
+absl::Status EventLog::Recover() {
+  absl::StatusOr<uint64_t> cursor = store_->GetLearnerCursor();
+  if (!cursor.ok()) return cursor.status();
+  absl::StatusOr<uint64_t> end = store_->EndOfEvents();
+  if (!end.ok()) return end.status();
+  absl::MutexLock lock(&mu_);
+  applied_seq_ = *cursor;
+  next_seq_ = std::max(*cursor, *end);
+  // Unapplied tail: rewards and expiries logged before the crash are still in flight.
+  absl::StatusOr<int> n = store_->ScanEvents(
+      *cursor, std::numeric_limits<int>::max(), [&](uint64_t, const LogEvent& e) {
+        if (e.type() == ::bandit::storage::v1::REWARD) rewarded_.insert(e.event_id());
+        if (e.type() == ::bandit::storage::v1::EXPIRE) expired_.insert(e.event_id());
+        return true;
+      });
+  return n.status();
+}
+
+absl::Status EventLog::CheckLagLocked() const {
+  if (static_cast<int64_t>(next_seq_ - applied_seq_) >= max_lag_) {
+    return absl::ResourceExhaustedError(absl::StrCat(
+        "the learner is ", next_seq_ - applied_seq_, " events behind (limit ", max_lag_,
+        "); retry with backoff"));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, bool client_id) {
+  LogEvent event;
+  event.set_type(::bandit::storage::v1::DECISION);
+  event.set_event_id(pending.event_id());
+  event.set_model_id(pending.model_id());
+  event.set_time_us(pending.decision_time_us());
+  absl::MutexLock lock(&mu_);
+  if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+  if (client_id) {
+    absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(pending.event_id());
+    if (!p.ok()) return p.status();
+    absl::StatusOr<std::optional<storage::OutcomeRecord>> o = store_->GetOutcome(pending.event_id());
+    if (!o.ok()) return o.status();
+    if (p->has_value() || o->has_value()) {
+      return absl::AlreadyExistsError(
+          absl::StrCat("event_id \"", pending.event_id(), "\" was already used"));
+    }
+  }
+  storage::Batch batch = store_->NewBatch();
+  batch.PutEvent(next_seq_, event);
+  batch.PutPending(pending);
+  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
+  ++next_seq_;
+  return absl::OkStatus();
+}
+
+absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, double reward,
+                                                     int64_t now_us, const ModelRegistry& models) {
+  absl::MutexLock lock(&mu_);
+  const std::string id(event_id);
+  if (rewarded_.contains(id)) {
+    // The model is known from the pending row; count the duplicate there.
+    if (auto p = store_->GetPending(id); p.ok() && p->has_value()) {
+      if (auto m = models.ById((*p)->model_id())) m->runtime->duplicate.fetch_add(1);
+    }
+    return RewardVerdict::kDuplicate;
+  }
+  absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
+  if (!pending.ok()) return pending.status();
+  if (!pending->has_value()) {
+    absl::StatusOr<std::optional<storage::OutcomeRecord>> outcome = store_->GetOutcome(id);
+    if (!outcome.ok()) return outcome.status();
+    if (!outcome->has_value()) {
+      // Unknown ids cannot be attributed to a model; the server counts them globally.
+      return absl::NotFoundError(absl::StrCat("event_id \"", id, "\" is unknown"));
+    }
+    std::shared_ptr<const ModelState> model = models.ById((*outcome)->model_id());
+    if ((*outcome)->outcome() == bandit::v1::REWARDED) {
+      if (model) model->runtime->duplicate.fetch_add(1);
+      return RewardVerdict::kDuplicate;
+    }
+    if (model) model->runtime->late.fetch_add(1);
+    return absl::FailedPreconditionError(absl::StrCat(
+        "event_id \"", id, "\": the reward window expired; the default reward was applied"));
+  }
+  const storage::PendingDecision& p = **pending;
+  std::shared_ptr<const ModelState> model = models.ById(p.model_id());
+  if (model == nullptr) {
+    return absl::NotFoundError(absl::StrCat("event_id \"", id, "\": its model was deleted"));
+  }
+  const auto& spec = model->spec();
+  if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
+    return absl::InvalidArgumentError(absl::StrCat("reward ", reward, " is outside the model's range [",
+                                                   spec.reward_min(), ", ", spec.reward_max(), "]"));
+  }
+  if (now_us > p.deadline_us() || expired_.contains(id)) {
+    model->runtime->late.fetch_add(1);
+    return absl::FailedPreconditionError(absl::StrCat(
+        "event_id \"", id, "\": the reward window expired ", (now_us - p.deadline_us()) / 1000,
+        " ms ago; the default reward applies"));
+  }
+  if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+  LogEvent event;
+  event.set_type(::bandit::storage::v1::REWARD);
+  event.set_event_id(id);
+  event.set_model_id(p.model_id());
+  event.set_reward(reward);
+  event.set_time_us(now_us);
+  storage::Batch batch = store_->NewBatch();
+  batch.PutEvent(next_seq_, event);
+  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
+  ++next_seq_;
+  rewarded_.insert(id);
+  return RewardVerdict::kAccepted;
+}
+
+absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t model_id,
+                                            int64_t now_us) {
+  absl::MutexLock lock(&mu_);
+  const std::string id(event_id);
+  if (rewarded_.contains(id) || expired_.contains(id)) return false;
+  LogEvent event;
+  event.set_type(::bandit::storage::v1::EXPIRE);
+  event.set_event_id(id);
+  event.set_model_id(model_id);
+  event.set_time_us(now_us);
+  storage::Batch batch = store_->NewBatch();
+  batch.PutEvent(next_seq_, event);
+  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
+  ++next_seq_;
+  expired_.insert(id);
+  return true;
+}
+
+void EventLog::MarkApplied(uint64_t end_seq, const std::vector<std::string>& finalized_ids) {
+  absl::MutexLock lock(&mu_);
+  applied_seq_ = std::max(applied_seq_, end_seq);
+  for (const std::string& id : finalized_ids) {
+    rewarded_.erase(id);
+    expired_.erase(id);
+  }
+}
+
+uint64_t EventLog::end_seq() const {
+  absl::MutexLock lock(&mu_);
+  return next_seq_;
+}
+
+uint64_t EventLog::applied_seq() const {
+  absl::MutexLock lock(&mu_);
+  return applied_seq_;
+}
+
+uint64_t EventLog::WaitForEventsAfter(uint64_t seq, absl::Duration timeout) const {
+  absl::MutexLock lock(&mu_);
+  auto ready = [this, seq]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return next_seq_ > seq; };
+  mu_.AwaitWithTimeout(absl::Condition(&ready), timeout);
+  return next_seq_;
+}
+
+}  // namespace server

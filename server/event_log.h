@@ -1,0 +1,82 @@
+// The ordered log of decision, reward and expiry events (RocksDB column family "events") and the
+// rules that decide, at append time, what a reward is: accepted, duplicate, unknown or late.
+//
+// The learner is a pure consumer of this log (learner.h): it applies events in sequence order
+// and moves its cursor in the same WriteBatch as their effects, so every event is applied
+// exactly once across crashes. A later distributed log (several replicas consuming the same
+// events) replaces this class, not the learner.
+//
+// Ordering argument: a reward and the expiry of the same decision are both decided under
+// `mu_` against one clock, so a reward accepted before the deadline is logged before any
+// EXPIRE of that decision, and an EXPIRE is never logged for a decision with a logged reward.
+//
+// Threading: thread-safe. Appends serialise on one mutex (the RocksDB write is inside it, so
+// sequence order equals commit order).
+#ifndef SERVER_EVENT_LOG_H_
+#define SERVER_EVENT_LOG_H_
+
+#include <cstdint>
+#include <string>
+#include <string_view>
+#include <unordered_set>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "server/model_registry.h"
+#include "storage/store.h"
+
+namespace server {
+
+enum class RewardVerdict { kAccepted, kDuplicate };
+
+class EventLog {
+ public:
+  // max_lag: events logged but not yet applied beyond which appends are RESOURCE_EXHAUSTED.
+  EventLog(storage::Store* store, int64_t max_lag);
+
+  // Rebuilds the sequence counter and in-flight sets from the store. Call once before use.
+  absl::Status Recover();
+
+  // Logs a decision and stores it as pending, atomically. `client_id`: the event id came from
+  // the client, so a reuse is ALREADY_EXISTS.
+  absl::Status AppendDecision(const storage::PendingDecision& pending, bool client_id);
+
+  // Decides and logs a reward. OK(kAccepted) once logged durably; OK(kDuplicate) when a reward
+  // was already accepted; NOT_FOUND for an unknown event; FAILED_PRECONDITION when the window
+  // expired; INVALID_ARGUMENT when out of the model's range; RESOURCE_EXHAUSTED when the learner
+  // lags. Bumps the model's rejection counters.
+  absl::StatusOr<RewardVerdict> AppendReward(std::string_view event_id, double reward,
+                                             int64_t now_us, const ModelRegistry& models);
+
+  // Logs the expiry of a pending decision whose deadline passed, unless it has a reward or an
+  // expiry logged already. Returns whether it logged one.
+  absl::StatusOr<bool> AppendExpire(std::string_view event_id, uint64_t model_id, int64_t now_us);
+
+  // Called by the learner after committing events up to (excluding) `end_seq`, with the event
+  // ids it finalised, so they leave the in-flight sets.
+  void MarkApplied(uint64_t end_seq, const std::vector<std::string>& finalized_ids);
+
+  uint64_t end_seq() const;      // next sequence number to be assigned
+  uint64_t applied_seq() const;  // learner cursor
+  // Blocks until end_seq() > seq or the timeout passes; returns end_seq().
+  uint64_t WaitForEventsAfter(uint64_t seq, absl::Duration timeout) const;
+
+ private:
+  absl::Status CheckLagLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+
+  storage::Store* const store_;
+  const int64_t max_lag_;
+  mutable absl::Mutex mu_;
+  uint64_t next_seq_ ABSL_GUARDED_BY(mu_) = 0;
+  uint64_t applied_seq_ ABSL_GUARDED_BY(mu_) = 0;
+  // Event ids whose reward (resp. expiry) is logged but not applied yet.
+  std::unordered_set<std::string> rewarded_ ABSL_GUARDED_BY(mu_);
+  std::unordered_set<std::string> expired_ ABSL_GUARDED_BY(mu_);
+};
+
+}  // namespace server
+
+#endif  // SERVER_EVENT_LOG_H_

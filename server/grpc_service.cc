@@ -1,0 +1,230 @@
+#include "server/grpc_service.h"
+
+#include <deque>
+
+namespace server {
+namespace {
+
+// Decision records an export reads from the store at a time.
+constexpr size_t kExportChunk = 1024;
+
+template <typename Fn>
+grpc::ServerUnaryReactor* Unary(grpc::CallbackServerContext* ctx, grpc::Status auth, Fn fn) {
+  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+  reactor->Finish(auth.ok() ? ToGrpcStatus(fn()) : auth);
+  return reactor;
+}
+
+template <typename T, typename Resp>
+absl::Status Assign(absl::StatusOr<T> result, Resp* resp) {
+  if (!result.ok()) return result.status();
+  *resp = *std::move(result);
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+grpc::Status ToGrpcStatus(const absl::Status& s) {
+  if (s.ok()) return grpc::Status::OK;
+  // absl and gRPC share the canonical code numbers.
+  return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
+}
+
+GrpcService::GrpcService(BanditCore* core, std::vector<std::string> tokens)
+    : core_(core), tokens_(std::move(tokens)) {}
+
+grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx) const {
+  if (tokens_.empty()) return grpc::Status::OK;
+  const auto& md = ctx->client_metadata();
+  auto it = md.find("authorization");
+  if (it == md.end()) {
+    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "missing authorization metadata");
+  }
+  const std::string_view value(it->second.data(), it->second.size());
+  constexpr std::string_view kBearer = "Bearer ";
+  if (value.substr(0, kBearer.size()) == kBearer) {
+    const std::string_view token = value.substr(kBearer.size());
+    for (const std::string& t : tokens_) {
+      if (t == token) return grpc::Status::OK;
+    }
+  }
+  return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "authorization token not accepted");
+}
+
+grpc::ServerUnaryReactor* GrpcService::CreateModel(grpc::CallbackServerContext* ctx,
+                                                   const bandit::v1::CreateModelRequest* req,
+                                                   bandit::v1::Model* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->CreateModel(*req), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::GetModel(grpc::CallbackServerContext* ctx,
+                                                const bandit::v1::GetModelRequest* req,
+                                                bandit::v1::Model* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->GetModel(*req), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::ListModels(grpc::CallbackServerContext* ctx,
+                                                  const bandit::v1::ListModelsRequest*,
+                                                  bandit::v1::ListModelsResponse* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->ListModels(), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::UpdateModel(grpc::CallbackServerContext* ctx,
+                                                   const bandit::v1::UpdateModelRequest* req,
+                                                   bandit::v1::Model* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->UpdateModel(*req), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::DeleteModel(grpc::CallbackServerContext* ctx,
+                                                   const bandit::v1::DeleteModelRequest* req,
+                                                   bandit::v1::DeleteModelResponse*) {
+  return Unary(ctx, Authorize(ctx), [&] { return core_->DeleteModel(*req); });
+}
+grpc::ServerUnaryReactor* GrpcService::Choose(grpc::CallbackServerContext* ctx,
+                                              const bandit::v1::ChooseRequest* req,
+                                              bandit::v1::ChooseResponse* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return core_->Choose(*req, resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
+                                              const bandit::v1::RewardRequest* req,
+                                              bandit::v1::RewardResponse* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->Reward(*req), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::GetRegret(grpc::CallbackServerContext* ctx,
+                                                 const bandit::v1::GetRegretRequest* req,
+                                                 bandit::v1::GetRegretResponse* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->GetRegret(*req), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::GetArm(grpc::CallbackServerContext* ctx,
+                                              const bandit::v1::GetArmRequest* req,
+                                              bandit::v1::GetArmResponse* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->GetArm(*req), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::ImportModel(grpc::CallbackServerContext* ctx,
+                                                   const bandit::v1::ImportModelRequest* req,
+                                                   bandit::v1::ImportModelResponse* resp) {
+  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->ImportModel(*req), resp); });
+}
+
+// Client-streaming rewards: each message goes through the same path as Reward; the summary
+// counts the outcomes.
+grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
+    grpc::CallbackServerContext* ctx, bandit::v1::RewardStreamSummary* summary) {
+  class Reactor : public grpc::ServerReadReactor<bandit::v1::RewardRequest> {
+   public:
+    Reactor(BanditCore* core, bandit::v1::RewardStreamSummary* summary, grpc::Status auth)
+        : core_(core), summary_(summary) {
+      if (!auth.ok()) {
+        Finish(auth);
+        return;
+      }
+      StartRead(&request_);
+    }
+    void OnReadDone(bool ok) override {
+      if (!ok) {
+        Finish(grpc::Status::OK);
+        return;
+      }
+      absl::StatusOr<bandit::v1::RewardResponse> r = core_->Reward(request_);
+      if (r.ok()) {
+        if (r->duplicate()) {
+          summary_->set_duplicate(summary_->duplicate() + 1);
+        } else {
+          summary_->set_accepted(summary_->accepted() + 1);
+        }
+      } else {
+        switch (r.status().code()) {
+          case absl::StatusCode::kNotFound: summary_->set_unknown(summary_->unknown() + 1); break;
+          case absl::StatusCode::kFailedPrecondition: summary_->set_late(summary_->late() + 1); break;
+          case absl::StatusCode::kResourceExhausted:
+            Finish(ToGrpcStatus(r.status()));
+            return;
+          default: summary_->set_invalid(summary_->invalid() + 1); break;
+        }
+        if (summary_->errors_size() < 10) summary_->add_errors(r.status().ToString());
+      }
+      StartRead(&request_);
+    }
+    void OnDone() override { delete this; }
+
+   private:
+    BanditCore* core_;
+    bandit::v1::RewardStreamSummary* summary_;
+    bandit::v1::RewardRequest request_;
+  };
+  return new Reactor(core_, summary, Authorize(ctx));
+}
+
+// Server-streaming export: records are read in chunks so memory stays bounded, and written one
+// at a time as the client takes them.
+grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisions(
+    grpc::CallbackServerContext* ctx, const bandit::v1::ExportDecisionsRequest* req) {
+  class Reactor : public grpc::ServerWriteReactor<bandit::v1::DecisionRecord> {
+   public:
+    Reactor(BanditCore* core, const bandit::v1::ExportDecisionsRequest& req, grpc::Status auth)
+        : core_(core), req_(req) {
+      if (!auth.ok()) {
+        Finish(auth);
+        return;
+      }
+      Next();
+    }
+    void OnWriteDone(bool ok) override {
+      if (!ok) {
+        Finish(grpc::Status(grpc::StatusCode::CANCELLED, "client went away"));
+        return;
+      }
+      Next();
+    }
+    void OnDone() override { delete this; }
+
+   private:
+    void Next() {
+      if (buffer_.empty() && !exhausted_) {
+        absl::Status s = Fill();
+        if (!s.ok()) {
+          Finish(ToGrpcStatus(s));
+          return;
+        }
+      }
+      if (buffer_.empty()) {
+        Finish(grpc::Status::OK);
+        return;
+      }
+      current_ = std::move(buffer_.front());
+      buffer_.pop_front();
+      StartWrite(&current_);
+    }
+    // Reads the next chunk, resuming after the last record sent (same time, larger event id).
+    absl::Status Fill() {
+      bandit::v1::ExportDecisionsRequest r = req_;
+      if (have_last_) *r.mutable_start_time() = last_time_;
+      size_t taken = 0;
+      absl::Status s = core_->ExportDecisions(r, [&](const bandit::v1::DecisionRecord& rec) {
+        if (have_last_) {
+          const auto& t = rec.finalize_time();
+          const bool same_time = t.seconds() == last_time_.seconds() && t.nanos() == last_time_.nanos();
+          if (same_time && rec.event_id() <= last_id_) return true;
+        }
+        buffer_.push_back(rec);
+        return ++taken < kExportChunk;
+      });
+      if (!s.ok()) return s;
+      if (taken < kExportChunk) exhausted_ = true;
+      if (!buffer_.empty()) {
+        have_last_ = true;
+        last_time_ = buffer_.back().finalize_time();
+        last_id_ = buffer_.back().event_id();
+      }
+      return absl::OkStatus();
+    }
+
+    BanditCore* core_;
+    bandit::v1::ExportDecisionsRequest req_;
+    std::deque<bandit::v1::DecisionRecord> buffer_;
+    bandit::v1::DecisionRecord current_;
+    bool exhausted_ = false;
+    bool have_last_ = false;
+    google::protobuf::Timestamp last_time_;
+    std::string last_id_;
+  };
+  return new Reactor(core_, *req, Authorize(ctx));
+}
+
+}  // namespace server

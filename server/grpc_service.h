@@ -1,0 +1,68 @@
+// gRPC adapter: each handler checks the caller's token, calls BanditCore, and converts the
+// absl::Status to a grpc::Status once. No behaviour lives here.
+//
+// Threading: handlers run on gRPC's callback threads; BanditCore is thread-safe.
+#ifndef SERVER_GRPC_SERVICE_H_
+#define SERVER_GRPC_SERVICE_H_
+
+#include <string>
+#include <vector>
+
+#include "bandit/v1/bandit.grpc.pb.h"
+#include "server/bandit_core.h"
+
+namespace server {
+
+grpc::Status ToGrpcStatus(const absl::Status& s);
+
+class GrpcService final : public bandit::v1::BanditService::CallbackService {
+ public:
+  // tokens: accepted bearer tokens; empty disables authentication.
+  GrpcService(BanditCore* core, std::vector<std::string> tokens);
+
+  grpc::ServerUnaryReactor* CreateModel(grpc::CallbackServerContext* ctx,
+                                        const bandit::v1::CreateModelRequest* req,
+                                        bandit::v1::Model* resp) override;
+  grpc::ServerUnaryReactor* GetModel(grpc::CallbackServerContext* ctx,
+                                     const bandit::v1::GetModelRequest* req,
+                                     bandit::v1::Model* resp) override;
+  grpc::ServerUnaryReactor* ListModels(grpc::CallbackServerContext* ctx,
+                                       const bandit::v1::ListModelsRequest* req,
+                                       bandit::v1::ListModelsResponse* resp) override;
+  grpc::ServerUnaryReactor* UpdateModel(grpc::CallbackServerContext* ctx,
+                                        const bandit::v1::UpdateModelRequest* req,
+                                        bandit::v1::Model* resp) override;
+  grpc::ServerUnaryReactor* DeleteModel(grpc::CallbackServerContext* ctx,
+                                        const bandit::v1::DeleteModelRequest* req,
+                                        bandit::v1::DeleteModelResponse* resp) override;
+  grpc::ServerUnaryReactor* Choose(grpc::CallbackServerContext* ctx,
+                                   const bandit::v1::ChooseRequest* req,
+                                   bandit::v1::ChooseResponse* resp) override;
+  grpc::ServerUnaryReactor* Reward(grpc::CallbackServerContext* ctx,
+                                   const bandit::v1::RewardRequest* req,
+                                   bandit::v1::RewardResponse* resp) override;
+  grpc::ServerReadReactor<bandit::v1::RewardRequest>* RewardStream(
+      grpc::CallbackServerContext* ctx, bandit::v1::RewardStreamSummary* summary) override;
+  grpc::ServerUnaryReactor* GetRegret(grpc::CallbackServerContext* ctx,
+                                      const bandit::v1::GetRegretRequest* req,
+                                      bandit::v1::GetRegretResponse* resp) override;
+  grpc::ServerUnaryReactor* GetArm(grpc::CallbackServerContext* ctx,
+                                   const bandit::v1::GetArmRequest* req,
+                                   bandit::v1::GetArmResponse* resp) override;
+  grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* ExportDecisions(
+      grpc::CallbackServerContext* ctx, const bandit::v1::ExportDecisionsRequest* req) override;
+  grpc::ServerUnaryReactor* ImportModel(grpc::CallbackServerContext* ctx,
+                                        const bandit::v1::ImportModelRequest* req,
+                                        bandit::v1::ImportModelResponse* resp) override;
+
+ private:
+  // UNAUTHENTICATED unless the call carries an accepted bearer token (or none are configured).
+  grpc::Status Authorize(grpc::CallbackServerContext* ctx) const;
+
+  BanditCore* const core_;
+  const std::vector<std::string> tokens_;
+};
+
+}  // namespace server
+
+#endif  // SERVER_GRPC_SERVICE_H_

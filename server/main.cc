@@ -1,0 +1,138 @@
+// bandit-server: flags -> ServerConfig -> BanditCore + gRPC server. Flags are parsed only here.
+#include <signal.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <grpcpp/grpcpp.h>
+#include <grpcpp/health_check_service_interface.h>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "google/protobuf/text_format.h"
+#include "server/bandit_core.h"
+#include "server/grpc_service.h"
+#include "server/metrics.h"
+
+ABSL_FLAG(std::string, config, "", "ServerConfig in protobuf text format (see deploy/server.textproto)");
+ABSL_FLAG(std::string, data_dir, "", "RocksDB directory (default ./data)");
+ABSL_FLAG(int, port, -1, "port to listen on (0: any free port; overrides listen_address's port)");
+ABSL_FLAG(std::string, listen_address, "", "host:port (default 0.0.0.0:50051)");
+ABSL_FLAG(std::string, port_file, "", "write the bound host:port here once serving");
+ABSL_FLAG(int, expiry_interval_ms, 0, "expiry scan period (default 100)");
+ABSL_FLAG(int64_t, max_learner_lag, 0, "learner lag before RESOURCE_EXHAUSTED (default 200000)");
+ABSL_FLAG(int, metrics_port, -1, "Prometheus /metrics port (0 disables)");
+ABSL_FLAG(std::string, api_tokens, "", "comma-separated bearer tokens; empty disables auth");
+ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
+
+namespace {
+
+absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
+  bandit::server::v1::ServerConfig config;
+  if (const std::string path = absl::GetFlag(FLAGS_config); !path.empty()) {
+    std::ifstream in(path);
+    if (!in) return absl::NotFoundError(absl::StrCat("config file ", path, " cannot be read"));
+    std::stringstream text;
+    text << in.rdbuf();
+    if (!google::protobuf::TextFormat::ParseFromString(text.str(), &config)) {
+      return absl::InvalidArgumentError(absl::StrCat("config file ", path, " is not a valid ServerConfig"));
+    }
+  }
+  if (auto v = absl::GetFlag(FLAGS_data_dir); !v.empty()) config.set_data_dir(v);
+  if (auto v = absl::GetFlag(FLAGS_listen_address); !v.empty()) config.set_listen_address(v);
+  if (auto v = absl::GetFlag(FLAGS_expiry_interval_ms); v > 0) config.set_expiry_interval_ms(v);
+  if (auto v = absl::GetFlag(FLAGS_max_learner_lag); v > 0) config.set_max_learner_lag(v);
+  if (auto v = absl::GetFlag(FLAGS_metrics_port); v >= 0) config.set_metrics_port(v);
+  if (absl::GetFlag(FLAGS_sync_writes)) config.set_sync_writes(true);
+  if (auto v = absl::GetFlag(FLAGS_api_tokens); !v.empty()) {
+    config.clear_api_tokens();
+    for (absl::string_view t : absl::StrSplit(v, ',', absl::SkipEmpty())) config.add_api_tokens(std::string(t));
+  }
+  server::ApplyConfigDefaults(&config);
+  if (const int port = absl::GetFlag(FLAGS_port); port >= 0) {
+    std::string host = config.listen_address();
+    host = host.substr(0, host.rfind(':'));
+    if (absl::GetFlag(FLAGS_listen_address).empty() && absl::GetFlag(FLAGS_config).empty()) {
+      host = "127.0.0.1";  // --port alone: loopback, the safe default for a dev run
+    }
+    config.set_listen_address(absl::StrCat(host, ":", port));
+  }
+  if (absl::Status s = server::ValidateConfig(config); !s.ok()) return s;
+  return config;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage("bandit-server --data_dir=DIR --port=PORT [--config=FILE]");
+  absl::ParseCommandLine(argc, argv);
+  absl::StatusOr<bandit::server::v1::ServerConfig> config = LoadConfig();
+  if (!config.ok()) {
+    std::fprintf(stderr, "bandit-server: %s\n", config.status().ToString().c_str());
+    return 2;
+  }
+
+  // Block the stop signals in every thread; main waits for them with sigwait.
+  sigset_t stop_signals;
+  sigemptyset(&stop_signals);
+  sigaddset(&stop_signals, SIGTERM);
+  sigaddset(&stop_signals, SIGINT);
+  pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
+
+  absl::StatusOr<std::unique_ptr<server::BanditCore>> core = server::BanditCore::Create(*config);
+  if (!core.ok()) {
+    std::fprintf(stderr, "bandit-server: %s\n", core.status().ToString().c_str());
+    return 1;
+  }
+  std::vector<std::string> tokens(config->api_tokens().begin(), config->api_tokens().end());
+  server::GrpcService service(core->get(), tokens);
+
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  grpc::ServerBuilder builder;
+  int bound_port = 0;
+  builder.AddListeningPort(config->listen_address(), grpc::InsecureServerCredentials(), &bound_port);
+  builder.RegisterService(&service);
+  builder.SetMaxReceiveMessageSize(64 << 20);
+  std::unique_ptr<grpc::Server> grpc_server = builder.BuildAndStart();
+  if (grpc_server == nullptr || bound_port == 0) {
+    std::fprintf(stderr, "bandit-server: cannot listen on %s\n", config->listen_address().c_str());
+    return 1;
+  }
+  grpc_server->GetHealthCheckService()->SetServingStatus(true);
+  grpc_server->GetHealthCheckService()->SetServingStatus("bandit.v1.BanditService", true);
+
+  std::unique_ptr<server::MetricsServer> metrics;
+  if (config->metrics_port() > 0) {
+    metrics = std::make_unique<server::MetricsServer>(core->get());
+    if (absl::Status s = metrics->Start(config->metrics_port()); !s.ok()) {
+      std::fprintf(stderr, "bandit-server: %s\n", s.ToString().c_str());
+      return 1;
+    }
+  }
+
+  const std::string host = config->listen_address().substr(0, config->listen_address().rfind(':'));
+  const std::string address = absl::StrCat(host == "0.0.0.0" ? "127.0.0.1" : host, ":", bound_port);
+  std::printf("bandit-server: serving on %s (data %s)\n", address.c_str(), config->data_dir().c_str());
+  std::fflush(stdout);
+  if (const std::string path = absl::GetFlag(FLAGS_port_file); !path.empty()) {
+    // Write then rename, so a reader never sees a partial file.
+    const std::string tmp = path + ".tmp";
+    std::ofstream(tmp) << address << "\n";
+    std::filesystem::rename(tmp, path);
+  }
+
+  int sig = 0;
+  sigwait(&stop_signals, &sig);
+  std::printf("bandit-server: signal %d, shutting down\n", sig);
+  grpc_server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  if (metrics) metrics->Stop();
+  (*core)->Shutdown();
+  return 0;
+}

@@ -1,0 +1,82 @@
+// The models the server knows, as immutable snapshots, plus each model's mutable runtime parts
+// (regret estimator, rejection counters) that outlive hyperparameter updates.
+//
+// Threading: ModelRegistry is thread-safe. A ModelState is immutable once published; its
+// `regret` and `runtime` members are shared by every version of the model and carry their own
+// synchronisation.
+#ifndef SERVER_MODEL_REGISTRY_H_
+#define SERVER_MODEL_REGISTRY_H_
+
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <string_view>
+#include <unordered_map>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/synchronization/mutex.h"
+#include "bandit/features.h"
+#include "bandit/policy.h"
+#include "bandit/posterior.h"
+#include "bandit/regret.h"
+#include "storage/store.h"
+
+namespace server {
+
+// Counters the RPC path bumps without a store write; the learner folds them into the persisted
+// ModelCounters with its next batch.
+struct RuntimeCounters {
+  std::atomic<int64_t> duplicate{0};
+  std::atomic<int64_t> unknown{0};
+  std::atomic<int64_t> late{0};
+  // Decisions answered (also before the learner has applied them): decaying epsilon's round.
+  std::atomic<int64_t> decisions{0};
+};
+
+struct RegretTracker {
+  explicit RegretTracker(const bandit::RegretOptions& options) : estimator(options) {}
+  absl::Mutex mu;
+  bandit::RegretEstimator estimator ABSL_GUARDED_BY(mu);
+};
+
+struct ModelState {
+  storage::StoredModel stored;  // spec (defaults applied), version, times, model id
+  bandit::FeatureLayout layout;
+  bandit::PosteriorOptions posterior_options;
+  std::unique_ptr<bandit::Policy> policy;
+  std::shared_ptr<const bandit::Posterior> prior;
+  int64_t reward_window_us = 0;
+  std::shared_ptr<RegretTracker> regret;
+  std::shared_ptr<RuntimeCounters> runtime;
+
+  uint64_t id() const { return stored.model_id(); }
+  const bandit::v1::ModelSpec& spec() const { return stored.model().spec(); }
+  const std::string& name() const { return stored.model().spec().name(); }
+  int64_t version() const { return stored.model().version(); }
+};
+
+// Builds a state for `stored`, reusing `previous`'s regret tracker and counters when given.
+// REQUIRES: the spec is valid (ValidateSpec) with defaults applied.
+std::shared_ptr<const ModelState> MakeModelState(const storage::StoredModel& stored,
+                                                 const bandit::RegretOptions& regret_options,
+                                                 const ModelState* previous);
+
+class ModelRegistry {
+ public:
+  std::shared_ptr<const ModelState> ByName(std::string_view name) const;
+  std::shared_ptr<const ModelState> ById(uint64_t id) const;
+  std::vector<std::shared_ptr<const ModelState>> All() const;
+  void Put(std::shared_ptr<const ModelState> state);
+  void Remove(uint64_t id);
+
+ private:
+  mutable absl::Mutex mu_;
+  std::unordered_map<std::string, std::shared_ptr<const ModelState>> by_name_ ABSL_GUARDED_BY(mu_);
+  std::unordered_map<uint64_t, std::shared_ptr<const ModelState>> by_id_ ABSL_GUARDED_BY(mu_);
+};
+
+}  // namespace server
+
+#endif  // SERVER_MODEL_REGISTRY_H_

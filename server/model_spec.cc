@@ -1,0 +1,163 @@
+#include "server/model_spec.h"
+
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "bandit/absl_compat.h"
+
+namespace server {
+namespace {
+
+using bandit::v1::ModelSpec;
+
+constexpr int kMaxDim = 4096;
+constexpr int kMaxCandidatesLimit = 100000;
+
+double Seconds(const google::protobuf::Duration& d) { return d.seconds() + d.nanos() * 1e-9; }
+
+absl::Status Bad(std::string_view field, std::string_view rule, double got) {
+  return absl::InvalidArgumentError(absl::StrCat("spec.", bandit::Sv(field), " ", bandit::Sv(rule), ", got ", got));
+}
+
+bandit::PolicyKind KindOf(bandit::v1::Policy p) {
+  switch (p) {
+    case bandit::v1::LINEAR_TS: return bandit::PolicyKind::kLinearTs;
+    case bandit::v1::EPSILON_GREEDY: return bandit::PolicyKind::kEpsilonGreedy;
+    case bandit::v1::DECAYING_EPSILON: return bandit::PolicyKind::kDecayingEpsilon;
+    case bandit::v1::UCB1: return bandit::PolicyKind::kUcb1;
+    case bandit::v1::BETA_TS: return bandit::PolicyKind::kBetaTs;
+    case bandit::v1::SOFTMAX: return bandit::PolicyKind::kSoftmax;
+    default: return bandit::PolicyKind::kLinUcb;
+  }
+}
+
+}  // namespace
+
+void ApplySpecDefaults(ModelSpec* spec) {
+  if (spec->policy() == bandit::v1::POLICY_UNSPECIFIED) spec->set_policy(bandit::v1::LINUCB);
+  if (!spec->has_bias()) spec->set_bias(true);
+  if (!spec->has_alpha()) spec->set_alpha(1.0);
+  if (spec->ts_scale() == 0) spec->set_ts_scale(1.0);
+  if (spec->ridge_lambda() == 0) spec->set_ridge_lambda(1.0);
+  if (!spec->has_reward_window()) spec->mutable_reward_window()->set_seconds(3600);
+  if (spec->reward_min() == 0 && spec->reward_max() == 0) spec->set_reward_max(1.0);
+  if (spec->max_candidates() == 0) spec->set_max_candidates(1000);
+  if (!spec->has_epsilon()) spec->set_epsilon(0.1);
+  if (spec->epsilon_decay() == 0) spec->set_epsilon_decay(100.0);
+  if (!spec->has_ucb_c()) spec->set_ucb_c(2.0);
+  if (spec->temperature() == 0) spec->set_temperature(0.1);
+}
+
+absl::Status ValidateModelName(std::string_view name, std::string_view field) {
+  if (name.empty() || name.size() > 64) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(bandit::Sv(field), " must be 1 to 64 characters of [a-z0-9_-], got \"", bandit::Sv(name), "\""));
+  }
+  for (char c : name) {
+    if (!((c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_' || c == '-')) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(bandit::Sv(field), " must match [a-z0-9_-]{1,64}, got \"", bandit::Sv(name), "\""));
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::Status ValidateSpec(const ModelSpec& spec) {
+  if (auto s = ValidateModelName(spec.name(), "spec.name"); !s.ok()) return s;
+  if (!bandit::v1::Policy_IsValid(spec.policy()) ||
+      spec.policy() == bandit::v1::POLICY_UNSPECIFIED) {
+    return Bad("policy", "must be a known policy", spec.policy());
+  }
+  if (spec.context_dim() < 0 || spec.context_dim() > kMaxDim) {
+    return Bad("context_dim", absl::StrCat("must be in [0, ", kMaxDim, "]"), spec.context_dim());
+  }
+  if (spec.arm_feature_dim() < 0 || spec.arm_feature_dim() > kMaxDim) {
+    return Bad("arm_feature_dim", absl::StrCat("must be in [0, ", kMaxDim, "]"),
+               spec.arm_feature_dim());
+  }
+  if (ToFeatureLayout(spec).dim() < 1) {
+    return absl::InvalidArgumentError(
+        "spec.context_dim: the model has no features (context_dim + arm_feature_dim = 0 and "
+        "bias off)");
+  }
+  auto finite = [](double v) { return std::isfinite(v); };
+  if (!finite(spec.alpha()) || spec.alpha() < 0) return Bad("alpha", "must be >= 0", spec.alpha());
+  if (!finite(spec.ts_scale()) || spec.ts_scale() <= 0)
+    return Bad("ts_scale", "must be > 0", spec.ts_scale());
+  if (!finite(spec.ridge_lambda()) || spec.ridge_lambda() <= 0)
+    return Bad("ridge_lambda", "must be > 0", spec.ridge_lambda());
+  if (!finite(spec.exploration_floor()) || spec.exploration_floor() < 0 ||
+      spec.exploration_floor() >= 1)
+    return Bad("exploration_floor", "must be in [0, 1)", spec.exploration_floor());
+  if (Seconds(spec.forgetting_half_life()) < 0)
+    return Bad("forgetting_half_life", "must be >= 0 s", Seconds(spec.forgetting_half_life()));
+  if (Seconds(spec.reward_window()) < 1e-3)
+    return Bad("reward_window", "must be >= 1 ms (in s)", Seconds(spec.reward_window()));
+  if (Seconds(spec.reward_window()) > 366.0 * 86400)
+    return Bad("reward_window", "must be <= 366 days (in s)", Seconds(spec.reward_window()));
+  if (!finite(spec.reward_min()) || !finite(spec.reward_max()) ||
+      spec.reward_min() >= spec.reward_max())
+    return absl::InvalidArgumentError(absl::StrCat("spec.reward_min must be < spec.reward_max, got [",
+                                                   spec.reward_min(), ", ", spec.reward_max(), "]"));
+  if (!finite(spec.default_reward()) || spec.default_reward() < spec.reward_min() ||
+      spec.default_reward() > spec.reward_max())
+    return Bad("default_reward", "must be inside [reward_min, reward_max]", spec.default_reward());
+  if (spec.max_candidates() < 1 || spec.max_candidates() > kMaxCandidatesLimit)
+    return Bad("max_candidates", absl::StrCat("must be in [1, ", kMaxCandidatesLimit, "]"),
+               spec.max_candidates());
+  if (absl::Status s = bandit::ValidatePolicyConfig(ToPolicyConfig(spec)); !s.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat("spec: ", s.message()));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status CheckImmutableFields(const ModelSpec& current, const ModelSpec& requested) {
+  auto immutable = [](std::string_view field) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("spec.", bandit::Sv(field), " cannot change after the model is created"));
+  };
+  if (current.name() != requested.name()) return immutable("name");
+  if (current.context_dim() != requested.context_dim()) return immutable("context_dim");
+  if (current.arm_feature_dim() != requested.arm_feature_dim()) return immutable("arm_feature_dim");
+  if (current.bias() != requested.bias()) return immutable("bias");
+  if (current.ridge_lambda() != requested.ridge_lambda()) return immutable("ridge_lambda");
+  if (Seconds(current.forgetting_half_life()) != Seconds(requested.forgetting_half_life()))
+    return immutable("forgetting_half_life");
+  return absl::OkStatus();
+}
+
+bandit::PolicyConfig ToPolicyConfig(const ModelSpec& spec) {
+  bandit::PolicyConfig c;
+  c.kind = KindOf(spec.policy());
+  c.alpha = spec.alpha();
+  c.ts_scale = spec.ts_scale();
+  c.epsilon = spec.epsilon();
+  c.decay = spec.epsilon_decay();
+  c.ucb_c = spec.ucb_c();
+  c.temperature = spec.temperature();
+  c.exploration_floor = spec.exploration_floor();
+  c.optimistic_value = spec.optimistic_value();
+  c.optimistic_count = spec.optimistic_count();
+  return c;
+}
+
+bandit::PosteriorOptions ToPosteriorOptions(const ModelSpec& spec) {
+  bandit::PosteriorOptions o;
+  o.lambda = spec.ridge_lambda();
+  o.half_life = Seconds(spec.forgetting_half_life());
+  return o;
+}
+
+bandit::FeatureLayout ToFeatureLayout(const ModelSpec& spec) {
+  bandit::FeatureLayout l;
+  l.bias = !spec.has_bias() || spec.bias();
+  l.context_dim = spec.context_dim();
+  l.arm_feature_dim = spec.arm_feature_dim();
+  return l;
+}
+
+int64_t RewardWindowMicros(const ModelSpec& spec) {
+  return spec.reward_window().seconds() * 1000000 + spec.reward_window().nanos() / 1000;
+}
+
+}  // namespace server

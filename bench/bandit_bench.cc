@@ -17,7 +17,7 @@
 //     flops (the periodic O(d^3) refactorisation is not counted); state read = 8 * 2 d^2 bytes
 //     (S and A^-1 once each).
 //
-// Run: bench/run_bench.sh [build dir]  (about two minutes).
+// Run: bench/run_bench.sh [build dir]  (about a minute).
 #include <algorithm>
 #include <atomic>
 #include <cerrno>

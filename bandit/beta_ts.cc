@@ -106,7 +106,8 @@ double ProbabilityOfMaxBeta(std::span<const double> a, std::span<const double> b
     }
     return std::exp(log_f);
   };
-  const double p = IntegrateAdaptive(integrand, lo, hi, 8, 1e-9);
+  // The Beta integrand is smooth on the scale of [lo, hi]: 4 panels, refined where needed.
+  const double p = IntegrateAdaptive(integrand, lo, hi, 4, 1e-8);
   return std::clamp(p, 0.0, 1.0);
 }
 

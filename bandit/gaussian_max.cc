@@ -17,7 +17,7 @@ constexpr double kHalfWidth = 8.5;
 // Phi(-8.3) = 5e-17: below m_j - 8.3 sd_j arm j's CDF, and hence the whole product, is
 // negligible; above m_j + 8.3 sd_j its CDF is 1 to double precision.
 constexpr double kNegligibleZ = 8.3;
-constexpr double kTolerance = 1e-10;
+constexpr double kTolerance = 1e-9;
 
 // log Phi(z), accurate in both tails: erfc keeps relative accuracy for negative z (down to
 // z ~ -38, past which the asymptotic series takes over) and log1p keeps it as Phi -> 1.
@@ -100,7 +100,7 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
   // adaptive refinement is relied on alone.
   constexpr int kBasePanels = 8;
   constexpr int kMaxNarrowArms = 32;
-  constexpr double kNarrowSlope = 4.0;
+  constexpr double kNarrowSlope = 16.0;
   thread_local std::vector<double> breaks;
   breaks.clear();
   for (int i = 0; i <= kBasePanels; ++i) {

@@ -30,6 +30,12 @@ void ForEachLinearScore(const Candidates& candidates, Sink&& sink) {
   const int n = candidates.size();
   for (int k = 0; k < n; ++k) {
     const Posterior& p = *candidates.posteriors[k];
+    if (k + 1 < n) {
+      // Start the next arm's covariance on its way from memory; the hardware prefetcher only
+      // picks a stream up after a few misses, and each matrix is a separate allocation.
+      const double* next = candidates.posteriors[k + 1]->covariance().data();
+      for (int line = 0; line < 4; ++line) __builtin_prefetch(next + 8 * line);
+    }
     const auto x = candidates.x(k);
     cov_x.noalias() = p.covariance() * x;
     const double variance = x.dot(cov_x);

@@ -37,27 +37,44 @@ inline constexpr double kGaussWeights[4] = {
 struct PanelEstimate {
   double kronrod;
   double gauss;
+  // QUADPACK's error estimate: resasc * min(1, (200 |K - G| / resasc)^1.5), resasc the
+  // K15 estimate of the integral of |f - mean f|. |K - G| alone is the error of the 7-point
+  // rule, orders of magnitude above that of the 15-point one for smooth integrands.
+  double error;
 };
 
 template <typename F>
 PanelEstimate GaussKronrod15(F& f, double a, double b) {
   const double c = 0.5 * (a + b);
   const double h = 0.5 * (b - a);
-  const double fc = f(c);
-  double k = fc * kKronrodWeights[7];
-  double g = fc * kGaussWeights[3];
+  double values[15];
+  values[7] = f(c);
+  double k = values[7] * kKronrodWeights[7];
+  double g = values[7] * kGaussWeights[3];
   for (int j = 0; j < 7; ++j) {
     const double dx = h * kKronrodNodes[j];
-    const double s = f(c - dx) + f(c + dx);
+    values[j] = f(c - dx);
+    values[14 - j] = f(c + dx);
+    const double s = values[j] + values[14 - j];
     k += kKronrodWeights[j] * s;
     if (j % 2 == 1) g += kGaussWeights[j / 2] * s;
   }
-  return {k * h, g * h};
+  const double mean = 0.5 * k;
+  double resasc = kKronrodWeights[7] * std::abs(values[7] - mean);
+  for (int j = 0; j < 7; ++j) {
+    resasc += kKronrodWeights[j] * (std::abs(values[j] - mean) + std::abs(values[14 - j] - mean));
+  }
+  resasc *= h;
+  double error = std::abs((k - g) * h);
+  if (resasc > 0.0 && error > 0.0) {
+    error = resasc * std::min(1.0, std::pow(200.0 * error / resasc, 1.5));
+  }
+  return {k * h, g * h, error};
 }
 
 // Integral of f over [breaks.front(), breaks.back()]: each panel between consecutive
 // breakpoints (sorted ascending) is split into `subpanels` (1..64) equal parts and
-// refined adaptively until |K15 - G7| <= abs_tol * max(width / total, 1 / 256) (the floor keeps
+// refined adaptively until the error estimate is <= abs_tol * max(width / total, 1 / 256) (the floor keeps
 // tiny panels from chasing rounding noise; the total error stays O(abs_tol)). A part is accepted
 // as is when the stack is full, it is 2^-40 of its panel, or the budget of `max_parts`
 // evaluations is spent, so the cost is at most 15 * max_parts evaluations of f.
@@ -90,7 +107,7 @@ double IntegrateAdaptive(F&& f, std::span<const double> breaks, int subpanels, d
       const PanelEstimate e = GaussKronrod15(f, iv.lo, iv.hi);
       ++evaluated;
       const double tol = std::max(abs_tol * (iv.hi - iv.lo) / total, min_tol);
-      if (std::abs(e.kronrod - e.gauss) <= tol || iv.depth >= 40 || top + 2 > kStack ||
+      if (e.error <= tol || iv.depth >= 40 || top + 2 > kStack ||
           evaluated >= max_parts) {
         sum += e.kronrod;
         continue;

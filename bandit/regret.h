@@ -8,8 +8,9 @@
 //   gap_hat_t = E_post[max_a theta_a^T x_{t,a}] - theta_hat_{a_t}^T x_{t,a_t},
 // the first term the expected maximum of independent N(theta_hat_a^T x, sigma_a^2 x^T A_a^-1 x),
 // by 1-D quadrature. (The plug-in max_a theta_hat_a^T x is biased low where an arm that is truly
-// best was explored too little for its mean to show it; in the K = 10, d = 16 simulation it
-// under-estimated LinUCB's regret by up to 36%, the expected maximum by at most 25%.)
+// best was explored too little for its mean to show it: in K = 10, d = 16 linear-Gaussian runs
+// at 20k rounds it under-estimated LinUCB's regret by up to 36% at noise sd 1 and 27% at 0.5;
+// the expected maximum stayed within 16% and 25% of the truth on the same runs.)
 // sigma_a^2 is the arm's residual variance corrected for the degrees of freedom its ridge fit
 // uses, p_a = tr(S_a A_a^-1): (rss_a + p_a s_pool^2) / n_a, s_pool^2 = sum rss / sum (n - p)
 // (arms with < 2 observations, and unknown arms, get s_pool^2; 1 when no arm has data).

@@ -135,8 +135,8 @@ void BetaTsPolicy::ScoreAndPick(const Candidates& candidates, Rng& rng, Decision
   out->chosen = internal::ArgmaxUniformTies(out->ranking, rng);
 }
 
-double BetaTsPolicy::BaseProbability(const Candidates& candidates,
-                                     std::span<const ArmScore> scored, int k) const {
+double BetaTsPolicy::BaseProbability(const Candidates& candidates, std::span<const ArmScore> scored,
+                                     int k) const {
   thread_local std::vector<double> as;
   thread_local std::vector<double> bs;
   as.resize(scored.size());

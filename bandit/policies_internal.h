@@ -95,7 +95,8 @@ class Ucb1Policy final : public Policy {
 
 // Beta-Bernoulli Thompson sampling (context-free) on Beta(1 + s + n0 v0, 1 + n - s + n0 (1 - v0)),
 // n = weight_sum, s = clamp(reward_sum, 0, n); optimistic initialisation adds n0 pseudo-
-// observations of value v0 (clamped to [0, 1]), the Beta-Bernoulli form of AdjustedMean. ArmScore.mean / sd are the Beta mean and sd; score is the sample.
+// observations of value v0 (clamped to [0, 1]), the Beta-Bernoulli form of AdjustedMean.
+// ArmScore.mean / sd are the Beta mean and sd; score is the sample.
 class BetaTsPolicy final : public Policy {
  public:
   explicit BetaTsPolicy(const PolicyConfig& config) : Policy(config) {}

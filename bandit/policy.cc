@@ -13,8 +13,8 @@ namespace bandit {
 namespace {
 
 constexpr PolicyKind kAllKinds[] = {
-    PolicyKind::kLinUcb,     PolicyKind::kLinearTs, PolicyKind::kEpsilonGreedy,
-    PolicyKind::kDecayingEpsilon, PolicyKind::kUcb1, PolicyKind::kBetaTs,
+    PolicyKind::kLinUcb,          PolicyKind::kLinearTs, PolicyKind::kEpsilonGreedy,
+    PolicyKind::kDecayingEpsilon, PolicyKind::kUcb1,     PolicyKind::kBetaTs,
     PolicyKind::kSoftmax,
 };
 
@@ -97,8 +97,7 @@ absl::Status ValidatePolicyConfig(const PolicyConfig& c) {
             c.temperature),
       Check(c.exploration_floor >= 0.0 && c.exploration_floor <= 1.0, "exploration_floor",
             "in [0, 1]", c.exploration_floor),
-      Check(std::isfinite(c.optimistic_value), "optimistic_value", "finite",
-            c.optimistic_value),
+      Check(std::isfinite(c.optimistic_value), "optimistic_value", "finite", c.optimistic_value),
       Check(c.optimistic_count >= 0.0 && std::isfinite(c.optimistic_count), "optimistic_count",
             ">= 0", c.optimistic_count),
   };

@@ -74,9 +74,9 @@ PanelEstimate GaussKronrod15(F& f, double a, double b) {
 
 // Integral of f over [breaks.front(), breaks.back()]: each panel between consecutive
 // breakpoints (sorted ascending) is split into `subpanels` (1..64) equal parts and
-// refined adaptively until the error estimate is <= abs_tol * max(width / total, 1 / 256) (the floor keeps
-// tiny panels from chasing rounding noise; the total error stays O(abs_tol)). A part is accepted
-// as is when the stack is full, it is 2^-40 of its panel, or the budget of `max_parts`
+// refined adaptively until the error estimate is <= abs_tol * max(width / total, 1 / 256) (the
+// floor keeps tiny panels from chasing rounding noise; the total error stays O(abs_tol)). A part is
+// accepted as is when the stack is full, it is 2^-40 of its panel, or the budget of `max_parts`
 // evaluations is spent, so the cost is at most 15 * max_parts evaluations of f.
 template <typename F>
 double IntegrateAdaptive(F&& f, std::span<const double> breaks, int subpanels, double abs_tol,
@@ -107,8 +107,7 @@ double IntegrateAdaptive(F&& f, std::span<const double> breaks, int subpanels, d
       const PanelEstimate e = GaussKronrod15(f, iv.lo, iv.hi);
       ++evaluated;
       const double tol = std::max(abs_tol * (iv.hi - iv.lo) / total, min_tol);
-      if (e.error <= tol || iv.depth >= 40 || top + 2 > kStack ||
-          evaluated >= max_parts) {
+      if (e.error <= tol || iv.depth >= 40 || top + 2 > kStack || evaluated >= max_parts) {
         sum += e.kronrod;
         continue;
       }

@@ -20,8 +20,9 @@ void Ucb1Policy::ScoreAndPick(const Candidates& candidates, Rng& rng, Decision* 
     const double count = p.weight_sum();
     const double mean = count > 0.0 ? p.reward_sum() / count : 0.0;
     // Unplayed arms come first (ties among them uniform).
-    const double score = count > 0.0 ? AdjustedMean(p, mean) + config_.ucb_c * std::sqrt(log_total / count)
-                                     : std::numeric_limits<double>::infinity();
+    const double score = count > 0.0
+                             ? AdjustedMean(p, mean) + config_.ucb_c * std::sqrt(log_total / count)
+                             : std::numeric_limits<double>::infinity();
     out->ranking[k] = ArmScore{k, mean, 0.0, score};
   }
   out->chosen = internal::ArgmaxUniformTies(out->ranking, rng);

@@ -1,10 +1,10 @@
 #include "bandit/gaussian_max.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <numeric>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "bandit/quadrature.h"
 #include "bandit/random.h"
@@ -48,10 +48,9 @@ TEST(ProbabilityOfMaxTest, TwoArmsMatchClosedForm) {
     double m1, s1, m2, s2;
   };
   const Case cases[] = {
-      {0.0, 1.0, 0.0, 1.0},   {1.0, 1.0, 0.0, 1.0},     {0.0, 1.0, 3.0, 0.5},
-      {0.2, 0.1, 0.0, 3.0},   {5.0, 1e-6, 5.0, 1.0},    {5.0, 1.0, 5.3, 1e-6},
-      {-2.0, 4.0, 1.0, 0.01}, {0.0, 1.0, 9.0, 1.0},     {0.0, 1.0, -9.0, 1.0},
-      {1e3, 1e2, 1.1e3, 1e-3}, {0.0, 1e-3, 1e-3, 1e-3},
+      {0.0, 1.0, 0.0, 1.0},  {1.0, 1.0, 0.0, 1.0},    {0.0, 1.0, 3.0, 0.5},    {0.2, 0.1, 0.0, 3.0},
+      {5.0, 1e-6, 5.0, 1.0}, {5.0, 1.0, 5.3, 1e-6},   {-2.0, 4.0, 1.0, 0.01},  {0.0, 1.0, 9.0, 1.0},
+      {0.0, 1.0, -9.0, 1.0}, {1e3, 1e2, 1.1e3, 1e-3}, {0.0, 1e-3, 1e-3, 1e-3},
   };
   for (const Case& c : cases) {
     const std::vector<double> m = {c.m1, c.m2}, s = {c.s1, c.s2};

@@ -1,5 +1,8 @@
 #include "bandit/policy.h"
 
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -7,9 +10,6 @@
 #include <new>
 #include <string>
 #include <vector>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "bandit/policies_internal.h"
 #include "bandit/posterior.h"
@@ -92,8 +92,9 @@ bool IsIntegrated(PolicyKind kind) {
 }
 
 constexpr PolicyKind kAllKinds[] = {
-    PolicyKind::kLinUcb, PolicyKind::kLinearTs, PolicyKind::kEpsilonGreedy,
-    PolicyKind::kDecayingEpsilon, PolicyKind::kUcb1, PolicyKind::kBetaTs, PolicyKind::kSoftmax,
+    PolicyKind::kLinUcb,          PolicyKind::kLinearTs, PolicyKind::kEpsilonGreedy,
+    PolicyKind::kDecayingEpsilon, PolicyKind::kUcb1,     PolicyKind::kBetaTs,
+    PolicyKind::kSoftmax,
 };
 
 // ---------------------------------------------------------------------------------------------
@@ -259,7 +260,8 @@ TEST_P(PropensityTest, MatchesChoiceFrequenciesAndSumsToOne) {
   for (int k = 0; k < kArms; ++k) {
     // counts[k] ~ Binomial(n, p_k): 4 standard errors, plus the integration error of p_k.
     const double p = probs[k];
-    const double tol = 4.0 * std::sqrt(p * (1.0 - p) / kDraws) + (IsIntegrated(pc.kind) ? 1e-4 : 1e-12);
+    const double tol =
+        4.0 * std::sqrt(p * (1.0 - p) / kDraws) + (IsIntegrated(pc.kind) ? 1e-4 : 1e-12);
     EXPECT_NEAR(static_cast<double>(counts[k]) / kDraws, p, tol) << "arm " << k;
   }
 }
@@ -287,9 +289,8 @@ TEST(TieBreakingTest, IdenticalArmsAreChosenUniformly) {
   std::vector<const Posterior*> same(kArms, &f.posteriors[2]);
   const Eigen::MatrixXd shared = f.features.col(0);
   const Candidates candidates{shared, same, 0};
-  for (PolicyKind kind :
-       {PolicyKind::kLinUcb, PolicyKind::kEpsilonGreedy, PolicyKind::kUcb1, PolicyKind::kSoftmax,
-        PolicyKind::kLinearTs}) {
+  for (PolicyKind kind : {PolicyKind::kLinUcb, PolicyKind::kEpsilonGreedy, PolicyKind::kUcb1,
+                          PolicyKind::kSoftmax, PolicyKind::kLinearTs}) {
     auto policy = MakePolicy(Config(kind));
     std::vector<double> probs;
     policy->Probabilities(candidates, &probs);
@@ -454,7 +455,8 @@ TEST(SoftmaxTest, ProbabilitiesAreBoltzmannWeights) {
 
 TEST(BetaTsTest, IncompleteBetaMatchesClosedForms) {
   for (double x : {1e-6, 0.01, 0.3, 0.5, 0.77, 0.999}) {
-    EXPECT_NEAR(internal::RegularizedIncompleteBeta(1.0, 4.0, x), 1.0 - std::pow(1.0 - x, 4), 1e-13);
+    EXPECT_NEAR(internal::RegularizedIncompleteBeta(1.0, 4.0, x), 1.0 - std::pow(1.0 - x, 4),
+                1e-13);
     EXPECT_NEAR(internal::RegularizedIncompleteBeta(3.0, 1.0, x), x * x * x, 1e-13);
     EXPECT_NEAR(internal::RegularizedIncompleteBeta(2.0, 2.0, x), 3 * x * x - 2 * x * x * x, 1e-13);
   }

@@ -8,6 +8,9 @@
 
 #include "absl/types/span.h"
 #include "client/simulate.h"
+#ifdef BANDITCTL_WITH_RPC
+#include "client/commands.h"
+#endif
 
 namespace {
 
@@ -22,11 +25,28 @@ constexpr Subcommand kSubcommands[] = {
      bandit::client::RunSimulateCommand},
 };
 
+// The gRPC subcommands (models, choose, reward, regret, arm, export) when built with them.
+absl::Span<const bandit::client::RpcCommand> RpcSubcommands() {
+#ifdef BANDITCTL_WITH_RPC
+  return bandit::client::RpcCommands();
+#else
+  return {};
+#endif
+}
+
 void PrintUsage(std::ostream& out) {
   out << "usage: banditctl <command> [flags]   (banditctl <command> --help for its flags)\n\n";
   for (const Subcommand& c : kSubcommands) {
     out << "  " << c.name << std::string(12 - std::string_view(c.name).size(), ' ') << c.summary
         << "\n";
+  }
+  for (const auto& c : RpcSubcommands()) {
+    out << "  " << c.name << std::string(12 - std::string_view(c.name).size(), ' ') << c.summary
+        << "\n";
+  }
+  if (!RpcSubcommands().empty()) {
+    out << "\nserver commands take --server=host:port (default localhost:50051), --timeout=2s,\n"
+           "--token (default $BANDIT_TOKEN); errors print 'banditctl: <CODE>: <message>', exit 1\n";
   }
 }
 
@@ -44,6 +64,9 @@ int main(int argc, char** argv) {
   }
   const std::vector<std::string> args(argv + 2, argv + argc);
   for (const Subcommand& c : kSubcommands) {
+    if (command == c.name) return c.run(args);
+  }
+  for (const auto& c : RpcSubcommands()) {
     if (command == c.name) return c.run(args);
   }
   std::cerr << "banditctl: unknown command " << command << "\n";

@@ -145,7 +145,9 @@ TEST_P(CoverageTest, IntervalsCoverTheTruth) {
   }
   // And replay under the non-uniform log is visibly biased (it covers 2/200 here), which is why
   // the header calls it valid for uniform logs only.
-  if (!c.replay_valid) EXPECT_LT(covered[static_cast<int>(OffPolicyEstimator::kReplay)], 100);
+  if (!c.replay_valid) {
+    EXPECT_LT(covered[static_cast<int>(OffPolicyEstimator::kReplay)], 100);
+  }
 }
 
 // With n = 200000 the standard errors are ~1e-3 (sd of a term <= 7 / sqrt(n) = 0.016 at worst,

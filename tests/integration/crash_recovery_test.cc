@@ -214,7 +214,7 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   const auto first_window_end = std::chrono::steady_clock::now() + std::chrono::seconds(kWindowSeconds);
   for (const Event& e : events) ASSERT_THAT(Choose(server, e), IsOk()) << e.id;
 
-  // Rewards in a shuffled order from two threads; kill the server once 40% are acknowledged.
+  // Rewards in a shuffled order from four threads; kill the server once 40% are acknowledged.
   std::vector<int> order;
   for (int i = 0; i < kDecisions; ++i) {
     if (events[i].rewarded) order.push_back(i);
@@ -232,8 +232,8 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   std::atomic<bool> killed{false};
   std::atomic<int> next{0};
   auto sender = [&] {
+    // Keeps sending until an RPC fails, so the kill lands on requests in flight.
     for (;;) {
-      if (killed.load()) return;
       const int k = next.fetch_add(1);
       if (k >= rewarded) return;
       const Event& e = events[order[k]];
@@ -253,7 +253,8 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
       }
     }
   };
-  std::thread t1(sender), t2(sender);
+  std::vector<std::thread> threads;
+  for (int i = 0; i < 4; ++i) threads.emplace_back(sender);
   {
     std::unique_lock<std::mutex> lock(mu);
     cv.wait(lock, [&] {
@@ -263,8 +264,7 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   }
   killed.store(true);
   ASSERT_THAT(server.Kill(), IsOk());
-  t1.join();
-  t2.join();
+  for (std::thread& t : threads) t.join();
   for (const std::string& err : errors) ADD_FAILURE() << err;
   int unknown = 0, unsent = 0;
   for (int i = 0; i < kDecisions; ++i) {

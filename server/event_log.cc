@@ -67,23 +67,27 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
                                                      int64_t now_us, const ModelRegistry& models) {
   absl::MutexLock lock(&mu_);
   const std::string id(event_id);
-  if (rewarded_.contains(id)) {
-    // The model is known from the pending row; count the duplicate there.
-    if (auto p = store_->GetPending(id); p.ok() && p->has_value()) {
-      if (auto m = models.ById((*p)->model_id())) m->runtime->duplicate.fetch_add(1);
-    }
-    return RewardVerdict::kDuplicate;
-  }
   absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
   if (!pending.ok()) return pending.status();
+  // The range is checked before anything else, so an invalid reward is never "duplicate".
+  auto check_range = [&](const ModelState* model) -> absl::Status {
+    if (model == nullptr) return absl::OkStatus();
+    const auto& spec = model->spec();
+    if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
+      return absl::InvalidArgumentError(absl::StrCat("reward ", reward, " is outside the model's range [",
+                                                     spec.reward_min(), ", ", spec.reward_max(), "]"));
+    }
+    return absl::OkStatus();
+  };
   if (!pending->has_value()) {
     absl::StatusOr<std::optional<storage::OutcomeRecord>> outcome = store_->GetOutcome(id);
     if (!outcome.ok()) return outcome.status();
     if (!outcome->has_value()) {
-      // Unknown ids cannot be attributed to a model; the server counts them globally.
+      // Unknown ids cannot be attributed to a model here; the caller counts them.
       return absl::NotFoundError(absl::StrCat("event_id \"", id, "\" is unknown"));
     }
     std::shared_ptr<const ModelState> model = models.ById((*outcome)->model_id());
+    if (absl::Status s = check_range(model.get()); !s.ok()) return s;
     if ((*outcome)->outcome() == bandit::v1::REWARDED) {
       if (model) model->runtime->duplicate.fetch_add(1);
       return RewardVerdict::kDuplicate;
@@ -97,10 +101,10 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
   if (model == nullptr) {
     return absl::NotFoundError(absl::StrCat("event_id \"", id, "\": its model was deleted"));
   }
-  const auto& spec = model->spec();
-  if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
-    return absl::InvalidArgumentError(absl::StrCat("reward ", reward, " is outside the model's range [",
-                                                   spec.reward_min(), ", ", spec.reward_max(), "]"));
+  if (absl::Status s = check_range(model.get()); !s.ok()) return s;
+  if (rewarded_.contains(id)) {
+    model->runtime->duplicate.fetch_add(1);
+    return RewardVerdict::kDuplicate;
   }
   if (now_us > p.deadline_us() || expired_.contains(id)) {
     model->runtime->late.fetch_add(1);

@@ -1,0 +1,86 @@
+# The server configuration, mounted at /etc/bandit/server.textproto.
+# The data below is deploy/server.textproto verbatim; keep the two identical (README.md shows a check).
+# The pods do not restart when this changes: `kubectl rollout restart statefulset/bandit-server`.
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: bandit-server-config
+  labels:
+    app.kubernetes.io/name: bandit-server
+data:
+  server.textproto: |
+    # proto-file: proto/bandit/server/v1/server_config.proto
+    # proto-message: bandit.server.v1.ServerConfig
+    #
+    # Example production configuration of bandit-server (protobuf TEXT format).
+    # Use: bandit-server --config=/etc/bandit/server.textproto
+    #
+    # Every field is optional: an unset field (0 / empty) takes the default named in its comment,
+    # and a flag given on the command line (--data_dir, --listen_address, --port, --metrics_port,
+    # --expiry_interval_ms, --max_learner_lag, --api_tokens, --sync_writes) overrides the file.
+    # The values below are the defaults except where a comment says why they differ.
+    # The same text is embedded in deploy/k8s/configmap.yaml; keep the two identical.
+
+    # gRPC listen address, host:port. Default "0.0.0.0:50051". All interfaces, because in a container
+    # or behind a load balancer the clients are not on loopback. Plaintext gRPC: terminate TLS in
+    # front of the server (ingress, service mesh) if the network is not trusted.
+    listen_address: "0.0.0.0:50051"
+
+    # RocksDB directory, the server's only state. Default "./data". Exactly one server may use it:
+    # RocksDB locks the directory, so give every replica its own volume.
+    data_dir: "/var/lib/bandit"
+
+    # fsync the RocksDB WAL before acknowledging each write. Default false.
+    #   false: an acknowledged Reward/Choose survives a crash or kill of the process (the WAL write
+    #          is in the OS page cache), but a kernel panic, VM or host failure or power loss loses
+    #          the writes the kernel had not yet written back: with Linux's defaults
+    #          (vm.dirty_expire_centisecs=3000, vm.dirty_writeback_centisecs=500) up to ~30-35 s.
+    #          No fsync on the write path, so far higher write throughput and lower latency.
+    #   true:  an acknowledged write survives power loss too, at the cost of one fsync per write
+    #          (write latency becomes disk-flush latency; throughput drops accordingly).
+    # A lost reward only means a posterior learned from slightly fewer events, so false is the
+    # usual choice; set true if every acknowledged event must be durable.
+    sync_writes: false
+
+    # Arms whose posterior is kept in memory (LRU hot-arm cache); misses are read from RocksDB.
+    # Default 100000. Must be >= 16. Memory per cached arm of a linear model with feature
+    # dimension d is about 16*d*d bytes (two d x d double matrices): d=16 -> 4 KiB, so 100000
+    # arms -> ~400 MiB; d=32 -> ~1.6 GiB. Size this against the container's memory limit.
+    arm_cache_capacity: 100000
+
+    # Events logged but not yet applied by the learner before Choose and Reward answer
+    # RESOURCE_EXHAUSTED (back-pressure instead of unbounded memory and staleness). Default 200000.
+    # Also bounds the work a graceful shutdown must drain before exiting.
+    max_learner_lag: 200000
+
+    # Events the learner applies in one RocksDB WriteBatch. Default 512, range [1, 100000].
+    # Larger batches amortise the write cost; smaller ones publish posterior updates sooner.
+    learner_batch_size: 512
+
+    # Period of the scan that finalises decisions whose reward window has expired, in ms.
+    # Default 100. Must be >= 1.
+    expiry_interval_ms: 100
+
+    # How long finalised decisions stay in the decision log (for export, replay and audit), in
+    # seconds. Default 604800 (7 days). Disk use grows linearly with this times the decision rate.
+    decision_log_retention_s: 604800
+
+    # Port of the plain-HTTP metrics endpoint (GET /metrics: Prometheus text; GET /healthz: "ok").
+    # Default 0 = disabled; 9090 here so the Prometheus annotations and health checks in deploy/
+    # work. It binds all interfaces; it serves no data beyond counters, but firewall it if needed.
+    metrics_port: 9090
+
+    # Decisions kept per model for regret re-scoring: a uniform reservoir sample, and a window of
+    # the most recent ones. Defaults 4096 and 1000, each in [1, 1000000].
+    regret_reservoir: 4096
+    regret_recent_window: 1000
+
+    # Bearer tokens: if any are given, every RPC must send "authorization: Bearer <token>" with one
+    # of them. Default none = no authentication. Do not commit real tokens; pass them with
+    # --api_tokens=a,b from a secret, or keep this file readable by the server only. Repeat the
+    # field for several tokens (e.g. during a rotation):
+    # api_tokens: "replace-with-a-long-random-token"
+    # api_tokens: "the-previous-token-during-rotation"
+
+    # Worker threads of the gRPC callback executor. Default 0 = gRPC's own default.
+    rpc_threads: 0

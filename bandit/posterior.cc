@@ -1,5 +1,6 @@
 #include "bandit/posterior.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 
@@ -13,14 +14,16 @@ namespace bandit {
 namespace {
 
 // Encoding, all integers and doubles little-endian fixed width:
-//   u8  version (= 1)
+//   u8  version (= 2)
 //   u32 dim
 //   f64 lambda, f64 half_life, f64 as_of
+//   f64 ref_time                  (version >= 2; version 1 means ref_time = as_of)
 //   i64 update_count
 //   f64 weight_sum, f64 reward_sum, f64 reward_sq_sum
 //   f64 S[i][j] for 0 <= i <= j < dim (upper triangle, row by row)
 //   f64 b[i] for 0 <= i < dim
-constexpr uint8_t kVersion = 1;
+constexpr uint8_t kVersion = 2;
+constexpr uint8_t kOldestVersion = 1;
 constexpr uint32_t kMaxDim = 1 << 14;
 
 }  // namespace
@@ -56,23 +59,37 @@ void Posterior::Rescale(double factor) {
   reward_sq_sum_ *= factor;
 }
 
+double Posterior::QuantiseTime(double t) const {
+  // Monotone in t (each rounded operation is), so the maximum over events of QuantiseTime(t_i),
+  // which is what ref_time_ ends up as, equals QuantiseTime(max t_i) whatever the order.
+  const double q = options_.half_life / kTimeQuantaPerHalfLife;
+  const double quantised = std::floor(t / q) * q;
+  return std::isfinite(quantised) ? quantised : t;
+}
+
 void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, double w,
                        double time) {
   bool rescaled = false;
   if (options_.half_life > 0.0) {
+    const double quantised = QuantiseTime(time);
     if (update_count_ == 0) {
       as_of_ = time;
-    } else if (time > as_of_) {
-      // Age the existing statistics to the new observation's time.
-      Rescale(std::exp2(-(time - as_of_) / options_.half_life));
-      as_of_ = time;
-      rescaled = true;
+      ref_time_ = quantised;
     } else {
-      // An observation older than the statistics enters discounted by its age.
-      w *= std::exp2(-(as_of_ - time) / options_.half_life);
+      if (quantised > ref_time_) {
+        // A new quantum: age the existing statistics to its start.
+        Rescale(std::exp2(-(quantised - ref_time_) / options_.half_life));
+        ref_time_ = quantised;
+        rescaled = true;
+      }
+      as_of_ = std::max(as_of_, time);
     }
+    // Discount by the observation's age relative to T_ref; an observation in the current quantum
+    // (time > T_ref) grows by less than 2^{1/64}, which saves the O(d^3) rescale.
+    if (time != ref_time_) w *= std::exp2(-(ref_time_ - time) / options_.half_life);
   } else if (time > as_of_ || update_count_ == 0) {
     as_of_ = time;
+    ref_time_ = time;
   }
 
   // S += u u^T with u = sqrt(w) x: u_i u_j == u_j u_i exactly (also under FMA), so S stays
@@ -101,18 +118,26 @@ void Posterior::Merge(const Posterior& other) {
   if (options_.half_life > 0.0 && other.update_count_ > 0) {
     if (update_count_ == 0) {
       as_of_ = other.as_of_;
-    } else if (other.as_of_ > as_of_) {
-      Rescale(std::exp2(-(other.as_of_ - as_of_) / options_.half_life));
-      as_of_ = other.as_of_;
+      ref_time_ = other.ref_time_;
+    } else {
+      if (other.ref_time_ > ref_time_) {
+        Rescale(std::exp2(-(other.ref_time_ - ref_time_) / options_.half_life));
+        ref_time_ = other.ref_time_;
+      }
+      as_of_ = std::max(as_of_, other.as_of_);
     }
-    const double g = std::exp2(-(as_of_ - other.as_of_) / options_.half_life);
+    // Exactly 1 when both are discounted to the same quantum, the common case.
+    const double g = std::exp2(-(ref_time_ - other.ref_time_) / options_.half_life);
     s_ += g * other.s_;
     b_ += g * other.b_;
     weight_sum_ += g * other.weight_sum_;
     reward_sum_ += g * other.reward_sum_;
     reward_sq_sum_ += g * other.reward_sq_sum_;
   } else {
-    as_of_ = std::max(as_of_, other.as_of_);
+    if (other.update_count_ > 0) {
+      as_of_ = update_count_ == 0 ? other.as_of_ : std::max(as_of_, other.as_of_);
+      ref_time_ = as_of_;  // half_life == 0 in this branch
+    }
     s_ += other.s_;
     b_ += other.b_;
     weight_sum_ += other.weight_sum_;
@@ -175,12 +200,13 @@ double Posterior::ResidualVariance(double fallback) const {
 std::string Posterior::Encode() const {
   const int d = dim();
   wire::Writer w;
-  w.Reserve(1 + 4 + 8 * 7 + 8 * (d * (d + 1) / 2 + d));
+  w.Reserve(1 + 4 + 8 * 8 + 8 * (d * (d + 1) / 2 + d));
   w.U8(kVersion);
   w.U32(static_cast<uint32_t>(d));
   w.F64(options_.lambda);
   w.F64(options_.half_life);
   w.F64(as_of_);
+  w.F64(ref_time_);
   w.I64(update_count_);
   w.F64(weight_sum_);
   w.F64(reward_sum_);
@@ -196,7 +222,7 @@ absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
   uint8_t version = 0;
   uint32_t dim = 0;
   if (!r.U8(&version)) return absl::InvalidArgumentError("posterior: empty buffer");
-  if (version != kVersion) {
+  if (version < kOldestVersion || version > kVersion) {
     return absl::InvalidArgumentError(
         absl::StrCat("posterior: unknown encoding version ", version));
   }
@@ -204,10 +230,19 @@ absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
     return absl::InvalidArgumentError("posterior: bad dimension");
   }
   PosteriorOptions options;
-  double as_of = 0, weight_sum = 0, reward_sum = 0, reward_sq_sum = 0;
+  double as_of = 0, ref_time = 0, weight_sum = 0, reward_sum = 0, reward_sq_sum = 0;
   int64_t count = 0;
-  if (!r.F64(&options.lambda) || !r.F64(&options.half_life) || !r.F64(&as_of) ||
-      !r.I64(&count) || !r.F64(&weight_sum) || !r.F64(&reward_sum) || !r.F64(&reward_sq_sum)) {
+  if (!r.F64(&options.lambda) || !r.F64(&options.half_life) || !r.F64(&as_of)) {
+    return absl::InvalidArgumentError("posterior: truncated header");
+  }
+  // Version 1 statistics were discounted to the newest event; Update advances T_ref from there
+  // to the quantum grid at the next quantum reached.
+  if (version >= 2) {
+    if (!r.F64(&ref_time)) return absl::InvalidArgumentError("posterior: truncated header");
+  } else {
+    ref_time = as_of;
+  }
+  if (!r.I64(&count) || !r.F64(&weight_sum) || !r.F64(&reward_sum) || !r.F64(&reward_sq_sum)) {
     return absl::InvalidArgumentError("posterior: truncated header");
   }
   const size_t expected = 8 * (static_cast<size_t>(dim) * (dim + 1) / 2 + dim);
@@ -218,12 +253,17 @@ absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
   if (absl::Status s = Validate(static_cast<int>(dim), options); !s.ok()) {
     return absl::InvalidArgumentError(absl::StrCat("posterior: ", s.message()));
   }
-  if (!std::isfinite(as_of) || !std::isfinite(weight_sum) || !std::isfinite(reward_sum) ||
-      !std::isfinite(reward_sq_sum) || count < 0) {
+  if (!std::isfinite(as_of) || !std::isfinite(ref_time) || !std::isfinite(weight_sum) ||
+      !std::isfinite(reward_sum) || !std::isfinite(reward_sq_sum) || count < 0) {
     return absl::InvalidArgumentError("posterior: non-finite counters");
+  }
+  // Sums of non-negative terms (w g and w g r^2).
+  if (weight_sum < 0.0 || reward_sq_sum < 0.0) {
+    return absl::InvalidArgumentError("posterior: negative weight_sum or reward_sq_sum");
   }
   Posterior p(static_cast<int>(dim), options);
   p.as_of_ = as_of;
+  p.ref_time_ = ref_time;
   p.update_count_ = count;
   p.weight_sum_ = weight_sum;
   p.reward_sum_ = reward_sum;

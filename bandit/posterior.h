@@ -3,12 +3,25 @@
 // Model: reward = theta^T x + noise, prior theta ~ N(0, (v^2 / lambda) I). After weighted
 // observations (x_i, r_i, w_i) at times t_i the sufficient statistics are
 //
-//   S = sum_i w_i g_i x_i x_i^T,   b = sum_i w_i g_i r_i x_i,   g_i = 2^{-(T - t_i) / half_life}
+//   S = sum_i w_i g_i x_i x_i^T,   b = sum_i w_i g_i r_i x_i,   g_i = 2^{-(T_ref - t_i) / h}
 //
-// where T is the latest observation time seen ("as of" time) and g_i = 1 when forgetting is off.
+// where h = half_life, T_ref is the reference time (reference_time()) and g_i = 1 when forgetting
+// is off.
 // The precision is A = lambda I + S (the prior never decays, so A stays invertible), the mean
 // theta_hat = A^-1 b and the predictive standard deviation of theta^T x is sqrt(x^T A^-1 x)
 // (times v, which policies apply).
+//
+// Reference time (forgetting on): T_ref = floor(T / q) * q, where T = as_of_time() is the latest
+// observation time seen and q = half_life / kTimeQuantaPerHalfLife is the time quantum. T_ref only
+// moves when an observation reaches a new quantum; only then are S, b and the counters rescaled
+// and A^-1 refactored (O(d^3)), at most once per quantum of event time. Every other Update is an
+// O(d^2) rank-one step, including an observation in (T_ref, T_ref + q), which enters with weight
+// w 2^{(t - T_ref) / h} > w. T_ref is a function of T alone, so it (and the statistics) still do
+// not depend on the order in which events are applied.
+// Consequence: the reported posterior (theta, covariance, Mean, Variance, counters) is the one as
+// of T_ref, not as of T. Relative to the prior, all observations weigh 2^{(T - T_ref)/h} times
+// their weights as of T, a factor in [1, 2^{1/64}) (under 1.1% more); multiply S, b and the
+// counters by 2^{-(T - T_ref)/h} for the statistics as of T exactly.
 //
 // Accuracy: S and b are the authoritative state (plain sums, so updates commute up to rounding:
 // applying the same events in any order gives the same posterior). A^-1 and theta_hat are derived.
@@ -43,6 +56,10 @@ class Posterior {
  public:
   // Number of Sherman-Morrison steps between refactorisations of A^-1 from S.
   static constexpr int kRefactorInterval = 256;
+  // Time quanta per half-life: the reference time advances in steps of half_life / 64, so an
+  // observation's weight is overstated by at most 2^{1/64} - 1 (about 1.1%) relative to the
+  // prior, while the O(d^3) rescale happens at most 64 times per half-life of event time.
+  static constexpr double kTimeQuantaPerHalfLife = 64.0;
 
   // Prior posterior of dimension `dim` (>= 1). REQUIRES: options valid (see Validate).
   Posterior(int dim, const PosteriorOptions& options);
@@ -51,15 +68,20 @@ class Posterior {
   static absl::Status Validate(int dim, const PosteriorOptions& options);
 
   // Adds one observation: context x (size dim()), reward r, weight w >= 0, at `time`.
-  // With forgetting on, an observation older than as_of_time() is discounted by its age, and a
-  // newer one first discounts the existing statistics, so the result does not depend on the
-  // order in which events are applied. Cost: O(d^2), or O(d^3) when S is rescaled or refactored.
+  // With forgetting on, the observation enters with weight w 2^{-(T_ref - time) / half_life}
+  // (discounted when older than reference_time(), grown by less than 2^{1/64} when newer); a time
+  // in a later quantum first advances T_ref and discounts the existing statistics. The result
+  // does not depend on the order in which events are applied. Cost: O(d^2), or O(d^3) when T_ref
+  // advances or every kRefactorInterval calls.
   // REQUIRES: x.size() == dim(), all values finite, w >= 0.
   void Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, double w = 1.0,
               double time = 0.0);
 
   // Adds another posterior's statistics (same dim and options), e.g. merging replica shards.
-  // REQUIRES: other.dim() == dim().
+  // With forgetting, the result is discounted to the later of the two reference times (for
+  // posteriors built by Update, that of the merged newest event, as if one posterior had seen
+  // all events). Cost: O(d^3).
+  // REQUIRES: other.dim() == dim(), other.options() == options().
   void Merge(const Posterior& other);
 
   int dim() const { return static_cast<int>(b_.size()); }
@@ -90,6 +112,11 @@ class Posterior {
   int64_t update_count() const { return update_count_; }
   // Latest observation time seen (0 before any update).
   double as_of_time() const { return as_of_; }
+  // The time T_ref the statistics are discounted to (see the file comment): with forgetting,
+  // floor(as_of_time() / q) * q with q = half_life / kTimeQuantaPerHalfLife (a posterior decoded
+  // from a version-1 encoding keeps T_ref = its as_of_time() until the next quantum is reached);
+  // without forgetting, as_of_time().
+  double reference_time() const { return ref_time_; }
 
   // Residual variance estimate sum w (r - theta^T x)^2 / sum w, from the sufficient statistics;
   // returns `fallback` until there are at least 2 observations of weight.
@@ -98,13 +125,16 @@ class Posterior {
   // Versioned little-endian encoding (format in posterior.cc). Derived state is not stored;
   // Decode recomputes it, so Decode(Encode(p)) equals p up to refactorisation rounding.
   std::string Encode() const;
-  // Returns InvalidArgument on a truncated or corrupt buffer, an unknown version, or
-  // non-finite values; never crashes on arbitrary bytes.
+  // Reads versions 1 (no reference time: T_ref = as_of) and 2. Returns InvalidArgument on a
+  // truncated or corrupt buffer, an unknown version, non-finite values or negative weight sums;
+  // never crashes on arbitrary bytes.
   static absl::StatusOr<Posterior> Decode(std::string_view bytes);
 
  private:
   void Refactor();
   void Rescale(double factor);
+  // floor(t / q) * q (t itself if that overflows).
+  double QuantiseTime(double t) const;
 
   PosteriorOptions options_;
   Eigen::MatrixXd s_;    // S, symmetric, full storage
@@ -117,6 +147,7 @@ class Posterior {
   double reward_sq_sum_ = 0.0;
   int64_t update_count_ = 0;
   double as_of_ = 0.0;
+  double ref_time_ = 0.0;  // T_ref
   int steps_since_refactor_ = 0;
 };
 

@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <cstring>
 #include <numeric>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -36,7 +37,8 @@ struct Event {
 };
 
 // The reference model: A = lambda I + sum g_i w_i x_i x_i^T, b = sum g_i w_i r_i x_i with
-// g_i = 2^{-(T - t_i) / h} (1 without forgetting), T = max t_i; solved by LDLT.
+// g_i = 2^{-(T - t_i) / h} (1 without forgetting), T = `t_ref` if given, else max t_i; solved by
+// LDLT.
 struct ClosedForm {
   Eigen::MatrixXd a;
   Eigen::VectorXd b;
@@ -47,9 +49,21 @@ struct ClosedForm {
   double Variance(const Eigen::VectorXd& x) const { return x.dot(ldlt.solve(x)); }
 };
 
-ClosedForm Solve(const std::vector<Event>& events, int d, const PosteriorOptions& opt) {
+double MaxTime(const std::vector<Event>& events) {
   double t_max = events.empty() ? 0.0 : events[0].t;
   for (const Event& e : events) t_max = std::max(t_max, e.t);
+  return t_max;
+}
+
+// The documented reference time: floor(T / q) * q with q = h / 64.
+double QuantisedTime(double t, double half_life) {
+  const double q = half_life / Posterior::kTimeQuantaPerHalfLife;
+  return std::floor(t / q) * q;
+}
+
+ClosedForm Solve(const std::vector<Event>& events, int d, const PosteriorOptions& opt,
+                 std::optional<double> t_ref = std::nullopt) {
+  const double t_max = t_ref.value_or(MaxTime(events));
   ClosedForm cf;
   cf.a = opt.lambda * Eigen::MatrixXd::Identity(d, d);
   cf.b = Eigen::VectorXd::Zero(d);
@@ -172,20 +186,30 @@ TEST(PosteriorTest, ShermanMorrisonStepsMatchClosedForm) {
   }
 }
 
-// Forgetting: each rescale multiplies the accumulated sums by one rounded factor (<= 2 eps
-// relative each, plus one exp2 rounding), so after N = 3000 events the discounted sums differ
-// from the direct 2^{-(T - t_i)/h} weights by <= ~N * 3 eps ~ 2e-12 relative; events span 20
-// half-lives, so the smallest discounts are ~1e-6 and the condition number of A stays < ~1e3
-// (d = 8, lambda = 1, effective sample ~ h * rate = 150). 1e-8 leaves margin; using the wrong
-// anchor time T or the wrong sign of an age would be O(1).
+// Forgetting: the posterior is discounted to the quantised reference time T_ref = floor(T/q) q,
+// so it must match the closed form at T_ref (not at T = max t_i). Each event's weight is one exp2
+// at entry times the rescale factors applied since (one rounded factor per quantum advance,
+// <= 3 eps relative each; at most t_span / q = 1000 / (50 / 64) = 1280 advances), so the
+// discounted sums differ from the direct 2^{-(T_ref - t_i)/h} weights by <= ~1280 * 3 eps + the
+// exp2 argument rounding (~20 half-lives * eps) ~ 1e-12 relative; events span 20 half-lives, so
+// the smallest discounts are ~1e-6 and the condition number of A stays < ~1e3 (d = 8, lambda = 1,
+// effective sample ~ h * rate = 150). 1e-8 leaves margin; anchoring at T instead of T_ref would be
+// off by up to 2^{1/64} - 1 ~ 1.1% in the weights, the wrong sign of an age would be O(1).
 TEST(PosteriorTest, ForgettingMatchesDiscountedClosedFormInAnyOrder) {
   constexpr int kDim = 8;
   const PosteriorOptions opt{.lambda = 1.0, .half_life = 50.0};
   std::vector<Event> events = MakeEvents(3000, kDim, 4, /*t_span=*/1000.0);
-  const ClosedForm cf = Solve(events, kDim, opt);
-  const double t_max =
-      std::max_element(events.begin(), events.end(),
-                       [](const Event& a, const Event& b) { return a.t < b.t; })->t;
+  const double t_max = MaxTime(events);
+  const double t_ref = QuantisedTime(t_max, opt.half_life);
+  ASSERT_LE(t_ref, t_max);
+  ASSERT_GT(t_ref, t_max - opt.half_life / 64);
+  // This seed's newest event sits well inside its quantum, so comparing at T_ref is not vacuous:
+  // weights anchored at T instead would differ by >= 2^{0.3/64} - 1 ~ 3e-3.
+  ASSERT_GT(t_max - t_ref, 0.3 * opt.half_life / 64);
+  const ClosedForm cf = Solve(events, kDim, opt, t_ref);
+  // As of the newest event: the same statistics discounted by 2^{-(T - T_ref)/h}.
+  const ClosedForm cf_newest = Solve(events, kDim, opt);
+  const double to_newest = std::exp2(-(t_max - t_ref) / opt.half_life);
 
   // Events arrive in random time order (the generator draws t uniformly).
   Posterior shuffled(kDim, opt);
@@ -200,8 +224,15 @@ TEST(PosteriorTest, ForgettingMatchesDiscountedClosedFormInAnyOrder) {
 
   Rng rng(5);
   for (const Posterior* p : {&shuffled, &increasing, &decreasing}) {
-    EXPECT_DOUBLE_EQ(p->as_of_time(), t_max);
+    EXPECT_EQ(p->as_of_time(), t_max);
+    // T_ref is a function of the newest time alone: exactly equal whatever the order.
+    EXPECT_EQ(p->reference_time(), t_ref);
     EXPECT_LE(RelErr(p->theta(), cf.theta), 1e-8);
+    // Rescaled to T the statistics are those as of the newest event.
+    const Eigen::MatrixXd s_newest =
+        cf_newest.a - opt.lambda * Eigen::MatrixXd::Identity(kDim, kDim);
+    EXPECT_LE((to_newest * p->stats_xx() - s_newest).norm() / s_newest.norm(), 1e-8);
+    EXPECT_LE(RelErr(to_newest * p->weight_sum(), cf_newest.weight_sum), 1e-8);
     EXPECT_LE((p->Precision() - cf.a).norm() / cf.a.norm(), 1e-8);
     EXPECT_LE(RelErr(p->weight_sum(), cf.weight_sum), 1e-8);
     for (int trial = 0; trial < 5; ++trial) {
@@ -227,37 +258,109 @@ TEST(PosteriorTest, ForgettingHalvesStatisticsAfterOneHalfLife) {
   EXPECT_EQ(p.update_count(), 2);
 }
 
-// Merging two halves sums the same terms in a different grouping: relative error ~ n eps.
+// h = 64 makes the quantum q = 1 exactly. Events inside the current quantum enter grown by
+// 2^{(t - T_ref)/h} without moving T_ref; the first event of a later quantum moves T_ref to that
+// quantum's start and discounts everything by the step. Expected values are single exp2
+// products, so 4-ulp (DOUBLE_EQ) comparisons hold; a wrong anchor (T instead of T_ref) would be
+// off by ~1% and an O(d^3) rescale on every newer event would be invisible here but is what the
+// reference time must equal: it is checked exactly.
+TEST(PosteriorTest, ForgettingReferenceTimeAdvancesOnlyAtQuantumBoundaries) {
+  constexpr double kH = 64.0;
+  Posterior p(1, {.lambda = 1.0, .half_life = kH});
+  const Eigen::VectorXd x = Eigen::VectorXd::Ones(1);
+  p.Update(x, 2.0, 1.0, 10.25);
+  EXPECT_EQ(p.reference_time(), 10.0);
+  EXPECT_EQ(p.as_of_time(), 10.25);
+  p.Update(x, 0.0, 1.0, 10.75);
+  p.Update(x, 0.0, 1.0, 10.5);  // older than as_of, newer than T_ref: still grown
+  EXPECT_EQ(p.reference_time(), 10.0);
+  EXPECT_EQ(p.as_of_time(), 10.75);
+  double s = std::exp2(0.25 / kH) + std::exp2(0.75 / kH) + std::exp2(0.5 / kH);
+  EXPECT_DOUBLE_EQ(p.stats_xx()(0, 0), s);
+  EXPECT_DOUBLE_EQ(p.stats_xr()(0), 2.0 * std::exp2(0.25 / kH));
+  EXPECT_DOUBLE_EQ(p.weight_sum(), s);
+  // Sherman-Morrison path (no refactorisation yet): d = 1, A^-1 = 1 / (1 + S) to a few ulps.
+  EXPECT_NEAR(p.covariance()(0, 0), 1.0 / (1.0 + s), 1e-15);
+  EXPECT_NEAR(p.theta()(0), 2.0 * std::exp2(0.25 / kH) / (1.0 + s), 1e-15);
+
+  // Exactly at the next boundary: T_ref advances by one quantum.
+  p.Update(x, 0.0, 0.0, 11.0);
+  EXPECT_EQ(p.reference_time(), 11.0);
+  s *= std::exp2(-1.0 / kH);
+  EXPECT_DOUBLE_EQ(p.stats_xx()(0, 0), s);
+  // Several quanta ahead: T_ref jumps to the start of the event's quantum.
+  p.Update(x, 0.0, 1.0, 13.5);
+  EXPECT_EQ(p.reference_time(), 13.0);
+  EXPECT_EQ(p.as_of_time(), 13.5);
+  s = s * std::exp2(-2.0 / kH) + std::exp2(0.5 / kH);
+  EXPECT_DOUBLE_EQ(p.stats_xx()(0, 0), s);
+  // An old event is discounted by its age relative to T_ref.
+  p.Update(x, 0.0, 1.0, 3.0);
+  s += std::exp2(-10.0 / kH);
+  EXPECT_DOUBLE_EQ(p.stats_xx()(0, 0), s);
+  EXPECT_EQ(p.reference_time(), 13.0);
+  EXPECT_EQ(p.as_of_time(), 13.5);
+  EXPECT_NEAR(p.covariance()(0, 0), 1.0 / (1.0 + s), 1e-15);
+}
+
+// Without forgetting the reference time is just the newest time.
+TEST(PosteriorTest, ReferenceTimeWithoutForgettingIsNewestTime) {
+  Posterior p(1, {});
+  const Eigen::VectorXd x = Eigen::VectorXd::Ones(1);
+  p.Update(x, 1.0, 1.0, -5.0);
+  EXPECT_EQ(p.reference_time(), -5.0);
+  p.Update(x, 1.0, 1.0, 7.3);
+  p.Update(x, 1.0, 1.0, 2.0);
+  EXPECT_EQ(p.as_of_time(), 7.3);
+  EXPECT_EQ(p.reference_time(), 7.3);
+  EXPECT_EQ(p.stats_xx()(0, 0), 3.0);
+}
+
+// Merging two halves sums the same terms in a different grouping: relative error ~ n eps, plus
+// (split by time) one merge factor against the product of the ~500 / (30 / 64) ~ 1070 per-quantum
+// factors it replaces, ~1070 * 3 eps ~ 7e-13.
 TEST(PosteriorTest, MergeOfTwoHalvesEqualsOnePosterior) {
   constexpr int kDim = 6;
   for (const double half_life : {0.0, 30.0}) {
     SCOPED_TRACE(testing::Message() << "half_life = " << half_life);
     const PosteriorOptions opt{.lambda = 2.0, .half_life = half_life};
     const std::vector<Event> events = MakeEvents(2000, kDim, 6, 500.0);
-    Posterior all(kDim, opt), first(kDim, opt), second(kDim, opt);
+    Posterior all(kDim, opt);
     ApplyAll(all, events);
-    for (size_t i = 0; i < events.size(); ++i) {
-      const Event& e = events[i];
-      (i % 3 == 0 ? first : second).Update(e.x, e.r, e.w, e.t);  // unequal, interleaved halves
-    }
-    Posterior merged = first;
-    merged.Merge(second);
-    Posterior merged_other_way = second;
-    merged_other_way.Merge(first);
-    for (const Posterior* m : {&merged, &merged_other_way}) {
-      EXPECT_EQ(m->update_count(), all.update_count());
-      EXPECT_DOUBLE_EQ(m->as_of_time(), all.as_of_time());
-      EXPECT_LE(RelErr(m->theta(), all.theta()), 1e-10);
-      EXPECT_LE((m->covariance() - all.covariance()).norm() / all.covariance().norm(), 1e-10);
-      EXPECT_LE((m->stats_xx() - all.stats_xx()).norm() / all.stats_xx().norm(), 1e-10);
-      EXPECT_LE(RelErr(m->weight_sum(), all.weight_sum()), 1e-10);
-      EXPECT_LE(RelErr(m->reward_sq_sum(), all.reward_sq_sum()), 1e-10);
+    // Unequal, interleaved halves (same newest quantum), then halves split by time (the first
+    // half's reference time is ~ 8 half-lives behind: Merge must rescale it).
+    for (const bool by_time : {false, true}) {
+      SCOPED_TRACE(by_time ? "split by time" : "interleaved");
+      Posterior first(kDim, opt), second(kDim, opt);
+      for (size_t i = 0; i < events.size(); ++i) {
+        const Event& e = events[i];
+        const bool to_first = by_time ? e.t < 250.0 : i % 3 == 0;
+        (to_first ? first : second).Update(e.x, e.r, e.w, e.t);
+      }
+      if (by_time && half_life > 0.0) {
+        ASSERT_LT(first.reference_time(), second.reference_time() - half_life);
+      }
+      Posterior merged = first;
+      merged.Merge(second);
+      Posterior merged_other_way = second;
+      merged_other_way.Merge(first);
+      for (const Posterior* m : {&merged, &merged_other_way}) {
+        EXPECT_EQ(m->update_count(), all.update_count());
+        EXPECT_DOUBLE_EQ(m->as_of_time(), all.as_of_time());
+        EXPECT_EQ(m->reference_time(), all.reference_time());
+        EXPECT_LE(RelErr(m->theta(), all.theta()), 1e-10);
+        EXPECT_LE((m->covariance() - all.covariance()).norm() / all.covariance().norm(), 1e-10);
+        EXPECT_LE((m->stats_xx() - all.stats_xx()).norm() / all.stats_xx().norm(), 1e-10);
+        EXPECT_LE(RelErr(m->weight_sum(), all.weight_sum()), 1e-10);
+        EXPECT_LE(RelErr(m->reward_sq_sum(), all.reward_sq_sum()), 1e-10);
+      }
     }
     // Merging into an empty posterior is a copy of the statistics.
     Posterior empty(kDim, opt);
     empty.Merge(all);
     EXPECT_EQ(empty.stats_xx(), all.stats_xx());
     EXPECT_DOUBLE_EQ(empty.as_of_time(), all.as_of_time());
+    EXPECT_EQ(empty.reference_time(), all.reference_time());
   }
 }
 
@@ -285,6 +388,7 @@ void ExpectSamePosterior(const Posterior& got, const Posterior& want, double tol
   EXPECT_EQ(got.options().half_life, want.options().half_life);
   EXPECT_EQ(got.update_count(), want.update_count());
   EXPECT_EQ(got.as_of_time(), want.as_of_time());
+  EXPECT_EQ(got.reference_time(), want.reference_time());
   EXPECT_EQ(got.weight_sum(), want.weight_sum());
   EXPECT_EQ(got.reward_sum(), want.reward_sum());
   EXPECT_EQ(got.reward_sq_sum(), want.reward_sq_sum());
@@ -304,7 +408,8 @@ TEST(PosteriorWireTest, RoundTrip) {
     for (const int d : {1, 3, 16}) {
       const Posterior p = MakeTrained(d, opt, 1000, 10 + d);
       const std::string bytes = p.Encode();
-      EXPECT_EQ(bytes.size(), 1 + 4 + 8 * 7 + 8 * (d * (d + 1) / 2 + d));
+      EXPECT_EQ(bytes.size(), 1 + 4 + 8 * 8 + 8 * (d * (d + 1) / 2 + d));
+      EXPECT_EQ(bytes[0], 2);  // version
       absl::StatusOr<Posterior> q = Posterior::Decode(bytes);
       ASSERT_THAT(q, IsOk());
       ExpectSamePosterior(*q, p, 1e-12);
@@ -329,7 +434,7 @@ TEST(PosteriorWireTest, DecodeRejectsEveryTruncationAndTrailingBytes) {
 
 TEST(PosteriorWireTest, DecodeRejectsUnknownVersion) {
   std::string bytes = MakeTrained(2, {}, 10, 21).Encode();
-  for (const uint8_t version : {0, 2, 255}) {
+  for (const uint8_t version : {0, 3, 255}) {
     bytes[0] = static_cast<char>(version);
     EXPECT_THAT(Posterior::Decode(bytes),
                 StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("version")));
@@ -341,9 +446,10 @@ constexpr size_t kDimOffset = 1;
 constexpr size_t kLambdaOffset = 5;
 constexpr size_t kHalfLifeOffset = 13;
 constexpr size_t kAsOfOffset = 21;
-constexpr size_t kCountOffset = 29;
-constexpr size_t kWeightSumOffset = 37;
-constexpr size_t kStatsOffset = 61;  // S upper triangle, then b
+constexpr size_t kRefTimeOffset = 29;
+constexpr size_t kCountOffset = 37;
+constexpr size_t kWeightSumOffset = 45;
+constexpr size_t kStatsOffset = 69;  // S upper triangle, then b
 
 std::string WithF64(std::string bytes, size_t offset, double v) {
   std::memcpy(bytes.data() + offset, &v, 8);
@@ -357,8 +463,9 @@ TEST(PosteriorWireTest, DecodeRejectsNonFiniteAndOutOfRangeValues) {
   const double nan = std::nan("");
   const double inf = HUGE_VAL;
   const size_t b_offset = kStatsOffset + 8 * (kDim * (kDim + 1) / 2);
-  std::vector<size_t> f64_offsets = {kLambdaOffset, kHalfLifeOffset, kAsOfOffset,
-                                     kWeightSumOffset, kWeightSumOffset + 8, kWeightSumOffset + 16};
+  std::vector<size_t> f64_offsets = {kLambdaOffset,        kHalfLifeOffset,  kAsOfOffset,
+                                     kRefTimeOffset,       kWeightSumOffset, kWeightSumOffset + 8,
+                                     kWeightSumOffset + 16};
   for (size_t off = kStatsOffset; off < good.size(); off += 8) f64_offsets.push_back(off);
   ASSERT_EQ(f64_offsets.back(), b_offset + 8 * (kDim - 1));
   for (const size_t off : f64_offsets) {
@@ -372,6 +479,13 @@ TEST(PosteriorWireTest, DecodeRejectsNonFiniteAndOutOfRangeValues) {
               StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("lambda")));
   EXPECT_THAT(Posterior::Decode(WithF64(good, kHalfLifeOffset, -1.0)),
               StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("half_life")));
+  // Negative sums of non-negative terms.
+  EXPECT_THAT(Posterior::Decode(WithF64(good, kWeightSumOffset, -1.0)),
+              StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("negative")));
+  EXPECT_THAT(Posterior::Decode(WithF64(good, kWeightSumOffset + 16, -1e-300)),
+              StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("negative")));
+  // ... while a negative reward sum is legitimate.
+  EXPECT_THAT(Posterior::Decode(WithF64(good, kWeightSumOffset + 8, -1.0)), IsOk());
   // A negative update count.
   std::string bad_count = good;
   const int64_t minus_one = -1;
@@ -395,6 +509,67 @@ TEST(PosteriorWireTest, DecodeRejectsNonFiniteAndOutOfRangeValues) {
     EXPECT_THAT(Posterior::Decode(bad_dim), StatusIs(absl::StatusCode::kInvalidArgument, _))
         << "dim " << dim;
   }
+}
+
+// A version-1 encoding (the format before the reference time was stored), written field by field.
+std::string EncodeVersion1(const PosteriorOptions& opt, double as_of, int64_t count,
+                           double weight_sum, double reward_sum, double reward_sq_sum,
+                           const Eigen::MatrixXd& s, const Eigen::VectorXd& b) {
+  std::string out(1, '\1');
+  auto put = [&out](const void* v, size_t n) { out.append(static_cast<const char*>(v), n); };
+  const uint32_t dim = static_cast<uint32_t>(b.size());
+  put(&dim, 4);
+  for (const double v : {opt.lambda, opt.half_life, as_of}) put(&v, 8);
+  put(&count, 8);
+  for (const double v : {weight_sum, reward_sum, reward_sq_sum}) put(&v, 8);
+  for (int i = 0; i < s.rows(); ++i)
+    for (int j = i; j < s.cols(); ++j) put(&s(i, j), 8);
+  for (int i = 0; i < b.size(); ++i) put(&b(i), 8);
+  return out;
+}
+
+// Version 1 statistics are discounted to as_of; decoding takes T_ref = as_of, and further updates
+// (T_ref moving onto the quantum grid at the next quantum) must give what one posterior that saw
+// all events gives. Tolerance as in MergeOfTwoHalvesEqualsOnePosterior: the same discount
+// reached through a different product of rounded factors, ~1e-12 relative.
+TEST(PosteriorWireTest, DecodesVersion1AndContinuesFromAsOf) {
+  constexpr int kDim = 4;
+  const PosteriorOptions opt{.lambda = 0.5, .half_life = 40.0};
+  const std::vector<Event> early = MakeEvents(500, kDim, 26, 100.0);
+  std::vector<Event> late = MakeEvents(500, kDim, 27, 100.0);
+  for (Event& e : late) e.t += 90.0;  // overlaps the end of `early`, then runs past it
+  Posterior p(kDim, opt);
+  ApplyAll(p, early);
+  // What the version-1 code stored: the statistics as of the newest event.
+  const double g = std::exp2(-(p.as_of_time() - p.reference_time()) / opt.half_life);
+  const std::string v1 =
+      EncodeVersion1(opt, p.as_of_time(), p.update_count(), g * p.weight_sum(), g * p.reward_sum(),
+                     g * p.reward_sq_sum(), g * p.stats_xx(), g * p.stats_xr());
+  absl::StatusOr<Posterior> q = Posterior::Decode(v1);
+  ASSERT_THAT(q, IsOk());
+  EXPECT_EQ(q->as_of_time(), p.as_of_time());
+  EXPECT_EQ(q->reference_time(), p.as_of_time());
+  EXPECT_EQ(q->update_count(), p.update_count());
+  EXPECT_EQ(q->stats_xx(), g * p.stats_xx());
+  EXPECT_EQ(q->weight_sum(), g * p.weight_sum());
+  // Re-encoded as version 2, which round-trips.
+  const std::string v2 = q->Encode();
+  EXPECT_EQ(v2[0], 2);
+  EXPECT_EQ(v2.size(), v1.size() + 8);
+  absl::StatusOr<Posterior> q2 = Posterior::Decode(v2);
+  ASSERT_THAT(q2, IsOk());
+  ExpectSamePosterior(*q2, *q, 1e-12);
+
+  Posterior all(kDim, opt);
+  ApplyAll(all, early);
+  ApplyAll(all, late);
+  ApplyAll(*q, late);
+  EXPECT_EQ(q->reference_time(), all.reference_time());
+  EXPECT_EQ(q->as_of_time(), all.as_of_time());
+  EXPECT_LE((q->stats_xx() - all.stats_xx()).norm() / all.stats_xx().norm(), 1e-10);
+  EXPECT_LE(RelErr(q->stats_xr(), all.stats_xr()), 1e-10);
+  EXPECT_LE(RelErr(q->theta(), all.theta()), 1e-10);
+  EXPECT_LE(RelErr(q->weight_sum(), all.weight_sum()), 1e-10);
 }
 
 // A decode that succeeds must yield a usable posterior: finite derived state, re-encodable.

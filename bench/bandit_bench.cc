@@ -272,6 +272,38 @@ void BM_Update(benchmark::State& state) {
   SetCounters(state, 8.0 * d * d, 8.0 * 2.0 * d * d, allocations);
 }
 
+// Update with exponential forgetting as in serving: every event is newer than the last, arriving
+// 100 per second against a one-hour half-life. Same nominal counts as BM_Update (the O(d^3)
+// refactorisation when the reference time advances is not counted).
+void BM_UpdateForgetting(benchmark::State& state) {
+  const int d = static_cast<int>(state.range(0));
+  constexpr int kPool = 1024;
+  constexpr double kHalfLife = 3600.0;
+  constexpr double kDt = 0.01;
+  Rng rng(8);
+  Eigen::MatrixXd xs(d, kPool);
+  Eigen::VectorXd rs(kPool);
+  for (int i = 0; i < kPool; ++i) {
+    for (int j = 0; j < d; ++j) xs(j, i) = rng.Normal();
+    rs(i) = rng.Normal();
+  }
+  Posterior p(d, PosteriorOptions{.half_life = kHalfLife});
+  int i = 0;
+  double t = 0.0;
+  for (; i < Posterior::kRefactorInterval + kWarmupCalls; ++i, t += kDt) {
+    p.Update(xs.col(i % kPool), rs(i % kPool), 1.0, t);
+  }
+  const uint64_t before = g_allocations.load(std::memory_order_relaxed);
+  for (auto _ : state) {
+    p.Update(xs.col(i % kPool), rs(i % kPool), 1.0, t);
+    ++i;
+    t += kDt;
+    benchmark::ClobberMemory();
+  }
+  const uint64_t allocations = g_allocations.load(std::memory_order_relaxed) - before;
+  SetCounters(state, 8.0 * d * d, 8.0 * 2.0 * d * d, allocations);
+}
+
 constexpr int kKs[] = {10, 100, 1000};
 constexpr int kDims[] = {8, 32, 128};
 
@@ -291,6 +323,9 @@ void RegisterAll() {
     }
   }
   for (int d : kDims) benchmark::RegisterBenchmark("BM_Update", BM_Update)->Arg(d);
+  for (int d : kDims) {
+    benchmark::RegisterBenchmark("BM_UpdateForgetting", BM_UpdateForgetting)->Arg(d);
+  }
 }
 
 // ---- Summary ----

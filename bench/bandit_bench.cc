@@ -36,6 +36,7 @@
 #include <Eigen/Core>
 #include <benchmark/benchmark.h>
 
+#include "bandit/gaussian_max.h"
 #include "bandit/policy.h"
 #include "bandit/posterior.h"
 #include "bandit/random.h"
@@ -440,3 +441,31 @@ int main(int argc, char** argv) {
   benchmark::Shutdown();
   return 0;
 }
+
+// ---- Linear TS propensity ----
+// ProbabilityOfMax alone over K nearly exchangeable arms (means 0.1 N(0, 1), sds in [0.5, 1.5]):
+// every arm is active in every integral, the most expensive realistic case. Cycles k over the
+// arms so the time is the average over the arms.
+namespace bandit {
+namespace {
+void BM_ProbabilityOfMax(benchmark::State& state) {
+  const int n = static_cast<int>(state.range(0));
+  Rng rng(5);
+  std::vector<double> means(n), sds(n);
+  for (int j = 0; j < n; ++j) {
+    means[j] = 0.1 * rng.Normal();
+    sds[j] = 0.5 + rng.Uniform();
+  }
+  for (int i = 0; i < kWarmupCalls; ++i) benchmark::DoNotOptimize(ProbabilityOfMax(means, sds, i % n));
+  const uint64_t before = g_allocations.load(std::memory_order_relaxed);
+  int k = 0;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(ProbabilityOfMax(means, sds, k));
+    k = k + 1 == n ? 0 : k + 1;
+  }
+  const uint64_t allocations = g_allocations.load(std::memory_order_relaxed) - before;
+  state.counters["allocs_per_call"] = static_cast<double>(allocations) / state.iterations();
+}
+BENCHMARK(BM_ProbabilityOfMax)->Arg(5)->Arg(100)->Arg(1000);
+}  // namespace
+}  // namespace bandit

@@ -9,6 +9,7 @@
 #include "absl/types/span.h"
 #include "client/simulate.h"
 #ifdef BANDITCTL_WITH_RPC
+#include "client/cmd_replay.h"
 #include "client/commands.h"
 #endif
 
@@ -23,6 +24,10 @@ struct Subcommand {
 constexpr Subcommand kSubcommands[] = {
     {"simulate", "run policies on a synthetic environment and print a regret table",
      bandit::client::RunSimulateCommand},
+#ifdef BANDITCTL_WITH_RPC
+    {"replay", "evaluate policies off-policy on a log (OBD, DSJSON, export); --train: warm start",
+     bandit::client::RunReplayCommand},
+#endif
 };
 
 // The gRPC subcommands (models, choose, reward, regret, arm, export) when built with them.

@@ -21,7 +21,7 @@
 // Feedback delay: a deterministic policy like LinUCB repeats its choice until feedback arrives,
 // so its regret depends on the delay measured in decisions, i.e. on how fast the loop runs.
 // To make the run independent of machine speed the decision loop never runs more than
-// kMaxFinalizationLag decisions ahead of the server's finalised count (flow control on a
+// kMaxFinalizationLag decisions ahead of what the posteriors have learned (flow control on a
 // counter, not a timing assumption), and clicks are released within kMaxClickDelay decisions or
 // half a window, whichever comes first, so they arrive before their window closes.
 #include <algorithm>
@@ -189,6 +189,21 @@ v1::GetRegretResponse Regret(ServerHarness& server, const std::string& model) {
   return resp;
 }
 
+// Decisions the posteriors have learned from: the sum of the arms' update counts (GetArm is
+// cheap; GetRegret re-scores the reservoir on every call).
+int64_t LearnedCount(ServerHarness& server, const std::string& model) {
+  int64_t total = 0;
+  for (int a = 0; a < kArms; ++a) {
+    v1::GetArmRequest req;
+    req.set_model(model);
+    req.set_arm_id("arm-" + std::to_string(a));
+    v1::GetArmResponse resp;
+    EXPECT_THAT(ToAbsl(server.stub().GetArm(MakeContext().get(), req, &resp)), IsOk());
+    total += resp.update_count();
+  }
+  return total;
+}
+
 TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   const PolicyCase& pc = GetParam();
   ServerOptions options;
@@ -226,8 +241,11 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   ClickSender sender(&server);
   double true_regret = 0.0, true_regret_half = 0.0;
   int64_t clicks = 0;
-  int64_t finalized = 0;
+  int64_t finalized = 0;  // decisions learned from, as last polled
   const auto start = Clock::now();
+  // Where the loop's time goes, for the printed figures.
+  Clock::duration choose_time{}, regret_time{}, throttle_time{};
+  int64_t regret_polls = 0;
   Eigen::VectorXd x(kDim);
   v1::ChooseRequest req;
   req.set_model(model);
@@ -235,14 +253,19 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   req.set_top_n(1);
   for (int t = 0; t < kDecisions; ++t) {
     if (t % 25 == 0) {
-      // Flow control: stay within kMaxFinalizationLag decisions of the finalised count.
-      const auto deadline = Clock::now() + std::chrono::seconds(30);
+      // Flow control: stay within kMaxFinalizationLag decisions of what the posteriors learned.
+      const auto throttle_start = Clock::now();
+      const auto deadline = throttle_start + std::chrono::seconds(30);
       while (t - finalized > kMaxFinalizationLag) {
-        finalized = Regret(server, model).finalized();
+        const auto poll_start = Clock::now();
+        finalized = LearnedCount(server, model);
+        regret_time += Clock::now() - poll_start;
+        ++regret_polls;
         if (t - finalized <= kMaxFinalizationLag) break;
         ASSERT_LT(Clock::now(), deadline) << "decisions stopped finalising at " << finalized;
         std::this_thread::sleep_for(std::chrono::milliseconds(2));
       }
+      throttle_time += Clock::now() - throttle_start;
     }
     x(0) = 1.0;
     req.mutable_context()->clear_dense();
@@ -252,8 +275,10 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
     }
     req.set_event_id(model + "-" + std::to_string(t));
     v1::ChooseResponse resp;
+    const auto choose_start = Clock::now();
     ASSERT_THAT(ToAbsl(server.stub().Choose(MakeContext().get(), req, &resp)), IsOk()) << "decision " << t;
     const auto decided = Clock::now();
+    choose_time += decided - choose_start;
     auto it = arm_index.find(resp.arm_id());
     ASSERT_NE(it, arm_index.end()) << "Choose returned a non-candidate arm " << resp.arm_id();
     double best = 0.0;
@@ -283,9 +308,19 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
 
-  std::cout << "[clicks " << pc.name << "] " << kDecisions << " decisions in " << loop_seconds
+  const auto regret_start = Clock::now();
+  Regret(server, model);
+  const double regret_latency = std::chrono::duration<double>(Clock::now() - regret_start).count();
+
+  std::cout << "[clicks " << pc.name << "] one GetRegret call: " << regret_latency << " s\n"
+            << "[clicks " << pc.name << "] " << kDecisions << " decisions in " << loop_seconds
             << " s; clicks " << clicks << " (accepted " << sender.accepted() << ", late "
             << sender.late() << ")\n"
+            << "[clicks " << pc.name << "] loop time: Choose "
+            << std::chrono::duration<double>(choose_time).count() << " s, flow control "
+            << std::chrono::duration<double>(throttle_time).count() << " s of which "
+            << regret_polls << " learned-count polls " << std::chrono::duration<double>(regret_time).count()
+            << " s\n"
             << "[clicks " << pc.name << "] true regret: 10k " << true_regret_half << ", 20k "
             << true_regret << ", ratio " << true_regret / true_regret_half << "\n"
             << "[clicks " << pc.name << "] GetRegret estimate " << regret.cumulative_regret()

@@ -1,5 +1,6 @@
 # Offline client tools: the simulation demo. bandit/ only, no gRPC.
-add_library(client_offline STATIC ${CMAKE_CURRENT_SOURCE_DIR}/simulate.cc)
+add_library(client_offline STATIC ${CMAKE_CURRENT_SOURCE_DIR}/simulate.cc
+  ${CMAKE_CURRENT_SOURCE_DIR}/simulate_multiclass.cc ${CMAKE_CURRENT_SOURCE_DIR}/svg_plot.cc)
 target_include_directories(client_offline PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(client_offline PUBLIC bandit absl::status absl::statusor absl::strings
   absl::str_format absl::span)

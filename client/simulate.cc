@@ -1,22 +1,27 @@
 #include "client/simulate.h"
 
+#include <algorithm>
 #include <charconv>
 #include <cstdio>
+#include <fstream>
 #include <iostream>
 #include <string_view>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "bandit/absl_compat.h"
+#include "client/simulate_multiclass.h"
+#include "client/svg_plot.h"
 
 namespace bandit::client {
 namespace {
 
 constexpr char kUsage[] =
     "usage: banditctl simulate [--env=linear|logistic] [--arms=10] [--dim=16] [--rounds=20000]\n"
-    "                          [--seed=7] [--checkpoints=4]\n"
+    "                          [--seed=7] [--checkpoints=4] [--plot=regret.svg]\n"
     "                          [--policies=linucb,linear_ts,epsilon_greedy,decaying_epsilon,"
-    "ucb1,beta_ts,softmax]\n";
+    "ucb1,beta_ts,softmax]\n"
+    "       banditctl simulate --data=FILE.csv ...   (multiclass bake-off; --data --help)\n";
 
 // Linear-Gaussian reward noise of the demo environment; the policies' scale v matches it.
 constexpr double kNoiseSd = 0.5;
@@ -92,6 +97,9 @@ absl::StatusOr<SimulateOptions> ParseSimulateFlags(absl::Span<const std::string>
       if (s.ok() && (o.checkpoints < 1 || o.checkpoints > 20)) {
         s = absl::InvalidArgumentError("--checkpoints must be in [1, 20]");
       }
+    } else if (name == "plot") {
+      o.plot_path = std::string(value);
+      if (o.plot_path.empty()) s = absl::InvalidArgumentError("--plot needs a file name");
     } else if (name == "policies") {
       absl::StatusOr<std::vector<PolicyKind>> p = ParsePolicies(value);
       if (p.ok()) {
@@ -140,6 +148,18 @@ absl::Status RunSimulation(const SimulateOptions& options, std::ostream& out) {
   sopts.rounds = options.rounds;
   sopts.seed = options.seed;
   sopts.checkpoints = options.checkpoints;
+  // A plot needs a finer curve: a multiple of the table's checkpoints, so that every table
+  // column is one of its points (n * c * m / (C * m) = n * c / C), or every round when rounds
+  // are fewer.
+  if (!options.plot_path.empty()) {
+    const int64_t fine = options.checkpoints * std::max(1, 400 / options.checkpoints);
+    sopts.checkpoints = static_cast<int>(std::min<int64_t>(fine, options.rounds));
+  }
+  std::vector<int64_t> table_at;
+  for (int c = 0; c < options.checkpoints; ++c) {
+    table_at.push_back(options.rounds * (c + 1) / options.checkpoints);
+  }
+  std::vector<PlotSeries> curves;
   // Linear: lambda = v^2 makes the posteriors' prior N(0, (v^2 / lambda) I) the environment's
   // N(0, I). Logistic: click-rate weights are small (sd ~ 0.1-0.2 per unit of logit), so a
   // stronger ridge (prior sd v / sqrt(lambda) = 0.5) suits them.
@@ -161,23 +181,56 @@ absl::Status RunSimulation(const SimulateOptions& options, std::ostream& out) {
     const SimulationResult r = Simulate(env, config, sopts);
     if (!header_done) {
       out << absl::StrFormat("%-17s", "policy");
-      for (int64_t at : r.rounds_at) {
+      for (int64_t at : table_at) {
         out << absl::StrFormat(" %10s", absl::StrCat("true@", at));
       }
       out << absl::StrFormat(" %10s %-21s %11s\n", "estimated", "  95% interval", "mean reward");
       header_done = true;
     }
     out << absl::StrFormat("%-17s", Sv(PolicyKindName(kind)));
-    for (double v : r.true_regret) out << absl::StrFormat(" %10.1f", v);
+    for (int64_t at : table_at) {
+      const auto it = std::find(r.rounds_at.begin(), r.rounds_at.end(), at);
+      out << absl::StrFormat(" %10.1f", r.true_regret[it - r.rounds_at.begin()]);
+    }
+    if (!options.plot_path.empty()) {
+      PlotSeries curve;
+      curve.name = std::string(PolicyKindName(kind));
+      curve.x.push_back(0);
+      curve.y.push_back(0);
+      for (size_t i = 0; i < r.rounds_at.size(); ++i) {
+        curve.x.push_back(static_cast<double>(r.rounds_at[i]));
+        curve.y.push_back(r.true_regret[i]);
+      }
+      curves.push_back(std::move(curve));
+    }
     out << absl::StrFormat(" %10.1f   [%7.1f, %8.1f] %11.4f\n", r.estimate.cumulative,
                            r.estimate.cumulative_lo, r.estimate.cumulative_hi,
                            r.total_reward / static_cast<double>(options.rounds));
     out.flush();
   }
+  if (!options.plot_path.empty()) {
+    PlotOptions plot;
+    plot.title = absl::StrFormat("Cumulative true regret, %s, %d arms, d = %d, seed %d",
+                                 options.env == EnvironmentKind::kLinearGaussian
+                                     ? "linear-Gaussian"
+                                     : "logistic-Bernoulli",
+                                 options.arms, options.dim, options.seed);
+    plot.x_label = "round";
+    plot.y_label = "cumulative expected regret";
+    std::ofstream file(options.plot_path, std::ios::trunc);
+    file << LineChartSvg(curves, plot);
+    file.close();
+    if (!file) return absl::InternalError(absl::StrCat("cannot write ", options.plot_path));
+    out << "wrote " << options.plot_path << "\n";
+  }
   return absl::OkStatus();
 }
 
 int RunSimulateCommand(absl::Span<const std::string> args) {
+  // --data switches to the multiclass (bake-off) protocol, which has its own flags.
+  for (const std::string& a : args) {
+    if (a == "--data" || a.rfind("--data=", 0) == 0) return RunMulticlassCommand(args);
+  }
   for (const std::string& a : args) {
     if (a == "--help" || a == "-h") {
       std::cout << kUsage;

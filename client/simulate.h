@@ -25,6 +25,9 @@ struct SimulateOptions {
   int64_t rounds = 20000;                                  // --rounds, >= 1
   uint64_t seed = 7;                                       // --seed: run seed; env seed = seed + 1
   int checkpoints = 4;                                     // --checkpoints, regret columns
+  // --plot: also write an SVG of cumulative true regret vs rounds for every policy here
+  // (client/svg_plot.h); empty (default): no plot.
+  std::string plot_path;
   // --policies: comma-separated PolicyKindName()s, run in this order.
   std::vector<PolicyKind> policies = {PolicyKind::kLinUcb,          PolicyKind::kLinearTs,
                                       PolicyKind::kEpsilonGreedy,   PolicyKind::kDecayingEpsilon,

@@ -261,8 +261,9 @@ absl::StatusOr<std::vector<ReplayTarget>> ExpandTargets(const ReplayFlags& f) {
 }
 
 absl::StatusOr<std::vector<OffPolicyEstimator>> ParseEstimators(const std::string& text) {
-  if (text == "all") return std::vector<OffPolicyEstimator>(kAllOffPolicyEstimators.begin(),
-                                                            kAllOffPolicyEstimators.end());
+  if (text == "all")
+    return std::vector<OffPolicyEstimator>(kAllOffPolicyEstimators.begin(),
+                                           kAllOffPolicyEstimators.end());
   std::set<int> chosen;
   for (const std::string& name : SplitList(text)) {
     bool found = false;
@@ -273,8 +274,8 @@ absl::StatusOr<std::vector<OffPolicyEstimator>> ParseEstimators(const std::strin
       }
     }
     if (!found) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "--estimators: unknown estimator \"", name, "\" (replay, ips, clipped_ips, snips, dr)"));
+      return absl::InvalidArgumentError(absl::StrCat("--estimators: unknown estimator \"", name,
+                                                     "\" (replay, ips, clipped_ips, snips, dr)"));
     }
   }
   if (chosen.empty()) return absl::InvalidArgumentError("--estimators: empty list");
@@ -288,9 +289,9 @@ std::function<void(const ReplayProgress&)> ProgressPrinter(const std::string& wh
   const bool tty = isatty(fileno(stderr)) != 0;
   return [what, tty](const ReplayProgress& p) {
     std::fprintf(stderr, "%s%s: pass %d/%d  %lld rows  %.0f rows/s  %.1f s  ETA %.1f s  %3.0f%%%s",
-                 tty ? "\r" : "", what.c_str(), p.pass, p.passes,
-                 static_cast<long long>(p.events), p.rows_per_second, p.elapsed_seconds,
-                 p.eta_seconds, 100.0 * p.fraction, tty ? "" : "\n");
+                 tty ? "\r" : "", what.c_str(), p.pass, p.passes, static_cast<long long>(p.events),
+                 p.rows_per_second, p.elapsed_seconds, p.eta_seconds, 100.0 * p.fraction,
+                 tty ? "" : "\n");
     if (tty && p.fraction >= 1.0) std::fputc('\n', stderr);
     std::fflush(stderr);
   };
@@ -300,16 +301,16 @@ std::string FormatTable(const ReplayResult& r, const std::vector<OffPolicyEstima
   size_t name_w = 6;
   for (const auto& t : r.targets) name_w = std::max(name_w, t.name.size());
   const int w = static_cast<int>(name_w);
-  std::string out = absl::StrFormat("%-*s  %-11s  %9s  %21s  %9s  %9s  %7s  %7s\n", w, "target",
-                                    "estimator", "value", "95% interval", "std_err", "ess", "n",
-                                    "matched");
+  std::string out =
+      absl::StrFormat("%-*s  %-11s  %9s  %21s  %9s  %9s  %7s  %7s\n", w, "target", "estimator",
+                      "value", "95% interval", "std_err", "ess", "n", "matched");
   for (const auto& t : r.targets) {
     for (OffPolicyEstimator est : ests) {
       const OffPolicyEstimate& e = t.estimate(est);
       // "matched": events the replay learner learned from (policy targets only).
       const bool baseline = t.name == "logged" || t.name == "uniform";
-      absl::StrAppendFormat(&out, "%-*s  %-11s  %9.6f  [%9.6f, %9.6f]  %9.6f  %9.1f  %7d  %7s\n",
-                            w, t.name, Sv(OffPolicyEstimatorName(est)), e.value, e.lo, e.hi,
+      absl::StrAppendFormat(&out, "%-*s  %-11s  %9.6f  [%9.6f, %9.6f]  %9.6f  %9.1f  %7d  %7s\n", w,
+                            t.name, Sv(OffPolicyEstimatorName(est)), e.value, e.lo, e.hi,
                             e.std_error, e.ess, e.events,
                             baseline ? std::string("-") : absl::StrCat(t.replay_updates));
     }
@@ -323,7 +324,8 @@ std::string FormatTable(const ReplayResult& r, const std::vector<OffPolicyEstima
 }
 
 std::string FormatJson(const ReplayResult& r, const std::vector<OffPolicyEstimator>& ests) {
-  nlohmann::json j = nlohmann::json::parse(FormatReplayJson(r), nullptr, /*allow_exceptions=*/false);
+  nlohmann::json j =
+      nlohmann::json::parse(FormatReplayJson(r), nullptr, /*allow_exceptions=*/false);
   std::set<std::string> keep;
   for (OffPolicyEstimator e : ests) keep.insert(std::string(OffPolicyEstimatorName(e)));
   for (auto& t : j["targets"]) {
@@ -347,8 +349,7 @@ int Train(const ReplayFlags& f, const ReplayOptions& base, const std::vector<Rep
   o.include_baselines = false;
   o.doubly_robust = false;  // only the learners matter here: one pass
   if (f.progress) o.progress = ProgressPrinter("train");
-  auto engine =
-      ReplayEngine::Create(o, (*reader)->context_dim(), (*reader)->arm_feature_dim());
+  auto engine = ReplayEngine::Create(o, (*reader)->context_dim(), (*reader)->arm_feature_dim());
   if (!engine.ok()) return cli::PrintError(engine.status());
   if (auto s = (*engine)->Run(**reader); !s.ok()) return cli::PrintError(s);
   auto arms = (*engine)->LearnedPosteriors(0);

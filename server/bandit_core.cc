@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <optional>
 #include <random>
 #include <unordered_map>
 #include <unordered_set>
@@ -432,9 +433,36 @@ absl::StatusOr<bandit::v1::GetRegretResponse> BanditCore::GetRegret(
     return it->second.get();
   };
   bandit::RegretEstimate e;
+  const int64_t now = clock_();
+  bool fresh = false;
+  int64_t observed = 0;
   {
     absl::MutexLock lock(&model.regret->mu);
-    e = model.regret->estimator.Estimate(lookup, *model.prior);
+    observed = model.regret->estimator.decisions();
+  }
+  {
+    // Reuse: exact when nothing new was observed; under traffic, younger than 1 s and within
+    // 1% of the decisions (the estimate moves less than its interval in that time).
+    absl::MutexLock lock(&model.regret->cache_mu);
+    const int64_t behind = observed - model.regret->cached.decisions;
+    if (model.regret->cached_at_us >= 0 &&
+        (behind == 0 || (now - model.regret->cached_at_us < 1000000 && behind <= observed / 100))) {
+      e = model.regret->cached;
+      fresh = true;
+    }
+  }
+  if (!fresh) {
+    // Copy the kept samples under the lock and re-score outside it, so the learner (which
+    // feeds the estimator) never waits for a GetRegret.
+    std::optional<bandit::RegretEstimator> copy;
+    {
+      absl::MutexLock lock(&model.regret->mu);
+      copy.emplace(model.regret->estimator);
+    }
+    e = copy->Estimate(lookup, *model.prior);
+    absl::MutexLock lock(&model.regret->cache_mu);
+    model.regret->cached = e;
+    model.regret->cached_at_us = now;
   }
   bandit::v1::GetRegretResponse r;
   r.set_model(model.name());

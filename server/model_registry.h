@@ -39,6 +39,11 @@ struct RegretTracker {
   explicit RegretTracker(const bandit::RegretOptions& options) : estimator(options) {}
   absl::Mutex mu;
   bandit::RegretEstimator estimator ABSL_GUARDED_BY(mu);
+  // The last estimate and when it was made: re-scoring costs up to ~1 s at large reservoirs,
+  // so GetRegret reuses an estimate younger than a second.
+  absl::Mutex cache_mu;
+  bandit::RegretEstimate cached ABSL_GUARDED_BY(cache_mu);
+  int64_t cached_at_us ABSL_GUARDED_BY(cache_mu) = -1;
 };
 
 struct ModelState {

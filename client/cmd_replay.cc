@@ -84,7 +84,8 @@ sample size and event count):
 Training (--train FILE --out SNAPSHOT): learns posteriors along FILE (same --format) with the
 first target of the grid, on every logged (action, reward), and writes a bandit.v1.ModelSnapshot
 (binary proto, format_version 1; spec with the policy, its hyperparameters, context_dim,
-arm_feature_dim, bias and ridge_lambda matching the posteriors) for `banditctl models import`.
+arm_feature_dim, bias and ridge_lambda matching the posteriors) for
+`banditctl models import --file=SNAPSHOT --create`.
 Progress (rows/s, ETA) goes to stderr; --noprogress turns it off.
 )";
 
@@ -368,7 +369,7 @@ int Train(const ReplayFlags& f, const ReplayOptions& base, const std::vector<Rep
   const ReplayResult r = (*engine)->Result();
   int64_t updates = 0;
   for (const auto& [id, p] : *arms) updates += p.update_count();
-  std::cerr << absl::StrFormat(
+  std::cout << absl::StrFormat(
       "trained %s on %d events (%d skipped): %d arms, %d updates, dim %d; wrote %s (%s, "
       "context_dim %d, arm_feature_dim %d, bias %s, ridge_lambda %g)\n",
       grid.front().name, r.events, r.read.skipped, arms->size(), updates, (*engine)->dim(), f.out,

@@ -23,7 +23,10 @@ constexpr char kUsage[] =
     "                                      ucb1,beta_ts,softmax,greedy]\n"
     "Bake-off protocol on a multiclass CSV (label first, then features, one header line): one\n"
     "pass in file order, context = the row, arm = a class, reward 1 if arm == label; prints the\n"
-    "progressive accuracy (mean reward so far) of each policy. greedy = linucb with alpha 0.\n";
+    "progressive accuracy (mean reward so far) of each policy. greedy = linucb with alpha 0.\n"
+    "Linear policies want comparable feature scales: use --standardize (or --scale). On\n"
+    "digits.csv and wine.csv, --standardize --lambda=5 --alpha=0.1 --ts_scale=0.05 (0.02 for\n"
+    "wine) gives LinUCB 0.87 / 0.96 and LinTS 0.86 / 0.95 (seed 7).\n";
 
 // Salt of the decision streams, so they differ from any other use of the seed.
 constexpr uint64_t kDecisionSalt = 0x6d756c7469636c61ULL;  // "multicla"

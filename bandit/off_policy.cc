@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
+#include "bandit/incomplete_gamma.h"
 
 namespace bandit {
 
@@ -23,12 +24,26 @@ std::string_view OffPolicyEstimatorName(OffPolicyEstimator e) {
   return "unknown";
 }
 
+std::string_view IntervalMethodName(IntervalMethod m) {
+  switch (m) {
+    case IntervalMethod::kClt:
+      return "clt";
+    case IntervalMethod::kGamma:
+      return "gamma";
+  }
+  return "unknown";
+}
+
 absl::Status ValidateOffPolicyOptions(const OffPolicyOptions& options) {
   if (!(options.clip > 0.0) || !std::isfinite(options.clip)) {
     return absl::InvalidArgumentError(absl::StrCat("clip must be > 0, got ", options.clip));
   }
   if (!(options.z > 0.0) || !std::isfinite(options.z)) {
     return absl::InvalidArgumentError(absl::StrCat("z must be > 0, got ", options.z));
+  }
+  if (!(options.gamma_reward_bound > 0.0) || !std::isfinite(options.gamma_reward_bound)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("gamma_reward_bound must be > 0, got ", options.gamma_reward_bound));
   }
   return absl::OkStatus();
 }
@@ -43,6 +58,9 @@ void OffPolicyAccumulator::Add(const OffPolicyEvent& e) {
   ips_.Add(w * r);
   clipped_.Add(cw * r);
   w2r_ += w * w * r;
+  max_w_ = std::max(max_w_, w);
+  max_reward_ = std::max(max_reward_, r);
+  if (w * r < 0.0) negative_term_ = true;
   if (e.replay_match.has_value() && *e.replay_match) {
     ++matched_;
     replay_.Add(r);
@@ -66,6 +84,9 @@ void OffPolicyAccumulator::Merge(const OffPolicyAccumulator& o) {
   clipped_.Merge(o.clipped_);
   dr_.Merge(o.dr_);
   w2r_ += o.w2r_;
+  max_w_ = std::max(max_w_, o.max_w_);
+  max_reward_ = std::max(max_reward_, o.max_reward_);
+  negative_term_ = negative_term_ || o.negative_term_;
 }
 
 // Mean of `count` terms with the CLT interval; the sample variance uses the n - 1 denominator.
@@ -82,7 +103,28 @@ OffPolicyEstimate OffPolicyAccumulator::MeanEstimate(const Moments& m, double co
   }
   out.lo = out.value - options_.z * out.std_error;
   out.hi = out.value + options_.z * out.std_error;
+  out.gamma_lo = out.lo;
+  out.gamma_hi = out.hi;
   return out;
+}
+
+void OffPolicyAccumulator::AddGammaInterval(const Moments& terms, double max_weight,
+                                            OffPolicyEstimate& out) const {
+  if (negative_term_ || n_ == 0) return;  // keeps the CLT copy and gamma_method = kClt
+  const double n = static_cast<double>(n_);
+  // Two-sided level of the CLT interval: alpha = 2 (1 - Phi(z)).
+  const double alpha = std::erfc(options_.z / std::sqrt(2.0));
+  const double y = terms.sum / n;
+  const double v = terms.sum_sq / (n * n);
+  const double w_m = max_weight * std::max(options_.gamma_reward_bound, max_reward_) / n;
+  out.gamma_method = IntervalMethod::kGamma;
+  // y > 0 implies v > 0 here (non-negative terms, one of them positive).
+  out.gamma_lo = y > 0.0 ? (v / y) * InverseRegularizedGammaP(y * y / v, alpha / 2) : 0.0;
+  const double y_up = y + w_m;
+  const double v_up = v + w_m * w_m;
+  out.gamma_hi =
+      y_up > 0.0 ? (v_up / y_up) * InverseRegularizedGammaP(y_up * y_up / v_up, 1 - alpha / 2)
+                 : 0.0;
 }
 
 OffPolicyEstimate OffPolicyAccumulator::Estimate(OffPolicyEstimator e) const {
@@ -91,10 +133,17 @@ OffPolicyEstimate OffPolicyAccumulator::Estimate(OffPolicyEstimator e) const {
   switch (e) {
     case OffPolicyEstimator::kReplay:
       return MeanEstimate(replay_, static_cast<double>(matched_), static_cast<double>(matched_));
-    case OffPolicyEstimator::kIps:
-      return MeanEstimate(ips_, n, kish);
-    case OffPolicyEstimator::kClippedIps:
-      return MeanEstimate(clipped_, n, cw_.sum_sq > 0 ? cw_.sum * cw_.sum / cw_.sum_sq : 0.0);
+    case OffPolicyEstimator::kIps: {
+      OffPolicyEstimate out = MeanEstimate(ips_, n, kish);
+      AddGammaInterval(ips_, max_w_, out);
+      return out;
+    }
+    case OffPolicyEstimator::kClippedIps: {
+      OffPolicyEstimate out =
+          MeanEstimate(clipped_, n, cw_.sum_sq > 0 ? cw_.sum * cw_.sum / cw_.sum_sq : 0.0);
+      AddGammaInterval(clipped_, std::min(max_w_, options_.clip), out);
+      return out;
+    }
     case OffPolicyEstimator::kDr:
       return MeanEstimate(dr_, n, kish);
     case OffPolicyEstimator::kSnips: {
@@ -109,6 +158,8 @@ OffPolicyEstimate OffPolicyAccumulator::Estimate(OffPolicyEstimator e) const {
       out.std_error = std::sqrt(num) / w_.sum;
       out.lo = v - options_.z * out.std_error;
       out.hi = v + options_.z * out.std_error;
+      out.gamma_lo = out.lo;
+      out.gamma_hi = out.hi;
       return out;
     }
   }

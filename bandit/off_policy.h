@@ -34,6 +34,32 @@
 //     on event i: see CrossFitRewardModel). Variance is that of IPS with r replaced by the
 //     residual r - rhat, usually much smaller. se^2 = s^2 / n over the terms.
 //
+// Gamma interval (IPS and clipped IPS; Fay & Feuer 1997, Statistics in Medicine 16:791). IPS is
+//   a weighted sum of rare events (clicks), so with few clicks its sampling distribution is
+//   right-skewed and the symmetric CLT interval under-covers on the upper side. Fay and Feuer
+//   treat sum_i w_i r_i as a weighted sum of Poisson counts and match a gamma distribution to
+//   its mean and variance. With the terms t_i = w_i r_i (w_i clipped for clipped IPS),
+//     y = sum t_i / n,   v = sum t_i^2 / n^2,   w_M = R max_i w_i / n,
+//     lo = G^-1(alpha/2; shape y^2/v, scale v/y)                     (0 when y = 0)
+//     hi = G^-1(1 - alpha/2; shape (y+w_M)^2/(v+w_M^2), scale (v+w_M^2)/(y+w_M))
+//   where G^-1 is the gamma quantile, alpha = 2 (1 - Phi(z)) and R = max(gamma_reward_bound,
+//   largest reward seen). The upper limit adds one more event of the largest possible size
+//   (the +1 of the exact Poisson limit), which makes the interval conservative by construction;
+//   with equal weights it is exactly the Garwood Poisson interval. v is the raw second moment
+//   (the Poisson variance), not the central one, which for non-rare rewards (r of mean p)
+//   overstates the variance by ~1 / (1 - p): wider, still conservative. For non-negative
+//   rewards that are not 0/1 the same formulas apply to the non-negative terms t_i. When any
+//   term is negative (a negative reward) the gamma model does not apply and gamma_lo/gamma_hi
+//   fall back to the CLT interval (gamma_method = kClt).
+//
+//   Headline: `lo`/`hi` stay the CLT interval for every estimator (one method, comparable across
+//   the table, and what the coverage tests and existing consumers read); the gamma interval is
+//   reported beside it for IPS and clipped IPS. Its cost is its width when a single event could
+//   carry a very large weight: w_M is the largest weight over ALL events, clicked or not (on the
+//   OBD BTS log, a uniform target has max w = 178, so w_M = 0.018 at n = 10,000 and the upper
+//   limit is about 10x the estimate). Read it as the conservative bound when few events carry
+//   the estimate; read the CLT interval when the clicked terms are many and of similar size.
+//
 // ESS for the weighted estimators is Kish's effective sample size (sum w)^2 / sum w^2 (of the
 // clipped weights for clipped IPS), n when every w = 1.
 //
@@ -73,6 +99,10 @@ struct OffPolicyOptions {
   double clip = 100.0;
   // Normal quantile of the two-sided interval. Default 1.959964 (95%).
   double z = 1.959963984540054;
+  // Largest possible reward R, the size of the one extra event in the gamma interval's upper
+  // limit (together with the largest weight). Must be > 0. Default 1 (click rewards). If a larger
+  // reward is seen, that is used instead.
+  double gamma_reward_bound = 1.0;
 };
 
 absl::Status ValidateOffPolicyOptions(const OffPolicyOptions& options);
@@ -91,11 +121,21 @@ struct OffPolicyEvent {
   std::optional<double> dm_logged;
 };
 
+// How an interval was computed.
+enum class IntervalMethod { kClt = 0, kGamma = 1 };
+// "clt", "gamma".
+std::string_view IntervalMethodName(IntervalMethod m);
+
 struct OffPolicyEstimate {
   double value = 0.0;
   double std_error = 0.0;
-  double lo = 0.0;  // value - z * std_error
+  double lo = 0.0;  // value - z * std_error (CLT; the headline interval of every estimator)
   double hi = 0.0;  // value + z * std_error
+  // The Fay-Feuer gamma interval at the same level (IPS and clipped IPS with no negative term:
+  // gamma_method = kGamma). Otherwise gamma_method = kClt and [gamma_lo, gamma_hi] = [lo, hi].
+  IntervalMethod gamma_method = IntervalMethod::kClt;
+  double gamma_lo = 0.0;
+  double gamma_hi = 0.0;
   double ess = 0.0;  // effective sample size (replay: matched events)
   int64_t events = 0;  // events that entered the estimate (replay: matched)
 };
@@ -131,6 +171,8 @@ class OffPolicyAccumulator {
     }
   };
   OffPolicyEstimate MeanEstimate(const Moments& m, double count, double ess) const;
+  // Sets the gamma fields of `out` from the terms' moments and the largest weight.
+  void AddGammaInterval(const Moments& terms, double max_weight, OffPolicyEstimate& out) const;
 
   OffPolicyOptions options_;
   int64_t n_ = 0;
@@ -142,6 +184,9 @@ class OffPolicyAccumulator {
   Moments clipped_;     // min(w, M) r
   Moments dr_;          // DR terms
   double w2r_ = 0.0;    // sum w^2 r (SNIPS delta method)
+  double max_w_ = 0.0;  // largest w (gamma interval's w_M)
+  double max_reward_ = 0.0;
+  bool negative_term_ = false;  // some w r < 0: no gamma interval
 };
 
 // Direct-method reward model: one ridge posterior per action and per fold, on the same feature

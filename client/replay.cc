@@ -394,16 +394,20 @@ absl::StatusOr<ReplayResult> Replay(LogReader& reader, const ReplayOptions& opti
 std::string FormatReplayTable(const ReplayResult& r) {
   size_t name_w = 6;
   for (const auto& t : r.targets) name_w = std::max(name_w, t.name.size());
-  std::string out =
-      absl::StrFormat("%-*s  %-11s  %10s  %21s  %10s  %10s  %8s\n", static_cast<int>(name_w),
-                      "target", "estimator", "value", "95% interval", "std_err", "ess", "n");
+  std::string out = absl::StrFormat(
+      "%-*s  %-11s  %10s  %22s  %22s  %10s  %10s  %8s\n", static_cast<int>(name_w), "target",
+      "estimator", "value", "95% interval (CLT)", "gamma (Fay-Feuer)", "std_err", "ess", "n");
   for (const auto& t : r.targets) {
     for (OffPolicyEstimator est : kAllOffPolicyEstimators) {
       const OffPolicyEstimate& e = t.estimate(est);
-      absl::StrAppendFormat(&out, "%-*s  %-11s  %10.6f  [%9.6f, %9.6f]  %10.6f  %10.1f  %8d\n",
-                            static_cast<int>(name_w), t.name,
-                            std::string(OffPolicyEstimatorName(est)), e.value, e.lo, e.hi,
-                            e.std_error, e.ess, e.events);
+      // The gamma interval exists for IPS and clipped IPS with non-negative terms only.
+      const std::string gamma = e.gamma_method == IntervalMethod::kGamma
+                                    ? absl::StrFormat("[%9.6f, %9.6f]", e.gamma_lo, e.gamma_hi)
+                                    : std::string("-");
+      absl::StrAppendFormat(
+          &out, "%-*s  %-11s  %10.6f  [%9.6f, %9.6f]  %22s  %10.6f  %10.1f  %8d\n",
+          static_cast<int>(name_w), t.name, std::string(OffPolicyEstimatorName(est)), e.value, e.lo,
+          e.hi, gamma, e.std_error, e.ess, e.events);
     }
   }
   absl::StrAppendFormat(
@@ -431,6 +435,11 @@ std::string FormatReplayJson(const ReplayResult& r) {
       tj["estimates"][std::string(OffPolicyEstimatorName(est))] = {
           {"value", e.value},         {"lo", e.lo},   {"hi", e.hi},
           {"std_error", e.std_error}, {"ess", e.ess}, {"events", e.events}};
+      if (e.gamma_method == IntervalMethod::kGamma) {
+        auto& ej = tj["estimates"][std::string(OffPolicyEstimatorName(est))];
+        ej["gamma_lo"] = e.gamma_lo;
+        ej["gamma_hi"] = e.gamma_hi;
+      }
     }
     j["targets"].push_back(std::move(tj));
   }

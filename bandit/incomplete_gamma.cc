@@ -8,7 +8,7 @@ namespace bandit {
 namespace {
 
 constexpr double kEps = 1e-16;
-constexpr double kTiny = 1e-300;  // keeps the Lentz recurrences off zero
+constexpr double kTiny = 1e-300;   // keeps the Lentz recurrences off zero
 constexpr int kMaxTerms = 100000;  // series/fraction need ~sqrt(a) terms; a <= 1e6 is ~1e3
 
 // log of x^a e^-x / Gamma(a), the common prefactor.
@@ -95,8 +95,8 @@ double InverseRegularizedGammaP(double a, double p) {
     return upper ? (1.0 - p) - RegularizedGammaQ(a, x) : RegularizedGammaP(a, x) - p;
   };
   const double lgamma_a = std::lgamma(a);
-  double lo = 0.0;                                       // g(lo) < 0
-  double hi = std::numeric_limits<double>::infinity();   // g(hi) >= 0
+  double lo = 0.0;                                      // g(lo) < 0
+  double hi = std::numeric_limits<double>::infinity();  // g(hi) >= 0
   double x = InitialGuess(a, p);
   for (int iter = 0; iter < 400; ++iter) {
     const double gx = g(x);

@@ -9,8 +9,10 @@
 // [P^-1(a = x, alpha / 2), P^-1(a = x + 1, 1 - alpha / 2)].
 //
 // Evaluation as in Numerical Recipes (3rd ed., 6.2): the power series for x < a + 1 and the
-// modified Lentz continued fraction for Q otherwise; relative accuracy ~1e-14 for a in
-// [1e-3, 1e6]. Pure functions, thread-safe.
+// modified Lentz continued fraction for Q otherwise. Relative accuracy ~5e-14 for a up to ~100,
+// degrading as ~1e-16 a ln a beyond (rounding of the prefactor's exponent; ~2e-10 at a = 1e5).
+// The off-policy gamma shapes are at most ~the number of clicks.
+// Pure functions, thread-safe.
 #ifndef BANDIT_INCOMPLETE_GAMMA_H_
 #define BANDIT_INCOMPLETE_GAMMA_H_
 

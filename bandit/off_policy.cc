@@ -122,9 +122,9 @@ void OffPolicyAccumulator::AddGammaInterval(const Moments& terms, double max_wei
   out.gamma_lo = y > 0.0 ? (v / y) * InverseRegularizedGammaP(y * y / v, alpha / 2) : 0.0;
   const double y_up = y + w_m;
   const double v_up = v + w_m * w_m;
-  out.gamma_hi =
-      y_up > 0.0 ? (v_up / y_up) * InverseRegularizedGammaP(y_up * y_up / v_up, 1 - alpha / 2)
-                 : 0.0;
+  out.gamma_hi = y_up > 0.0
+                     ? (v_up / y_up) * InverseRegularizedGammaP(y_up * y_up / v_up, 1 - alpha / 2)
+                     : 0.0;
 }
 
 OffPolicyEstimate OffPolicyAccumulator::Estimate(OffPolicyEstimator e) const {

@@ -57,8 +57,9 @@
 //   reported beside it for IPS and clipped IPS. Its cost is its width when a single event could
 //   carry a very large weight: w_M is the largest weight over ALL events, clicked or not (on the
 //   OBD BTS log, a uniform target has max w = 178, so w_M = 0.018 at n = 10,000 and the upper
-//   limit is about 10x the estimate). Read it as the conservative bound when few events carry
-//   the estimate; read the CLT interval when the clicked terms are many and of similar size.
+//   limit is 0.067 for an estimate of 0.003, against the CLT's 0.0045). Read it as the
+//   conservative bound when few events carry the estimate; read the CLT interval when the
+//   clicked terms are many and of similar size.
 //
 // ESS for the weighted estimators is Kish's effective sample size (sum w)^2 / sum w^2 (of the
 // clipped weights for clipped IPS), n when every w = 1.

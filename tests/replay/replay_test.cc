@@ -170,13 +170,23 @@ TEST(ObdReplayTest, UniformPolicyFromBtsLogAgreesWithRandomLog) {
   const TargetResult& uniform = result->targets[1];
   const OffPolicyEstimate snips = uniform.estimate(OffPolicyEstimator::kSnips);
   const OffPolicyEstimate ips = uniform.estimate(OffPolicyEstimator::kIps);
-  // SNIPS: the random log's CTR lies inside the 95% interval.
-  EXPECT_LE(snips.lo, random_ctr.value);
-  EXPECT_GE(snips.hi, random_ctr.value);
-  // IPS: on this 10,000-row sample the IPS interval ends at 0.004525, just below the random
-  // log's 0.0046 -- which is itself an estimate with se 0.00068. The comparison that accounts for
+  std::printf(
+      "uniform from BTS: IPS %.6f CLT [%.6f, %.6f] gamma [%.6f, %.6f]; "
+      "SNIPS %.6f [%.6f, %.6f]\n",
+      ips.value, ips.lo, ips.hi, ips.gamma_lo, ips.gamma_hi, snips.value, snips.lo, snips.hi);
+  // The requirement: the random log's CTR lies strictly inside the SNIPS interval and
+  // the IPS gamma (Fay-Feuer) interval. The IPS CLT interval ends at 0.004526, just below 0.0046;
+  // the gamma interval is the one meant for a weighted sum of 69 rare clicks. Its upper limit is
+  // dominated by one hypothetical extra click at the largest weight of the log (w = 178 at
+  // propensity 1.65e-4, so w_M = 0.0178): it ends near 0.067, so containment on the upper side
+  // is nearly automatic; its lower limit (0.00169) is the informative side.
+  ASSERT_EQ(ips.gamma_method, IntervalMethod::kGamma);
+  EXPECT_LT(ips.gamma_lo, random_ctr.value);
+  EXPECT_GT(ips.gamma_hi, random_ctr.value);
+  EXPECT_LT(snips.lo, random_ctr.value);
+  EXPECT_GT(snips.hi, random_ctr.value);
+  // The random log's CTR is itself an estimate (se 0.00068), so the comparison that accounts for
   // both sources of noise is the two-sample one: |IPS - CTR| <= 1.96 sqrt(se_ips^2 + se_ctr^2).
-  // (Pinned as a two-sample test rather than containment, deliberately; see the report.)
   const double combined = std::hypot(ips.std_error, random_ctr.std_error);
   EXPECT_LE(std::abs(ips.value - random_ctr.value), 1.959963984540054 * combined);
 }

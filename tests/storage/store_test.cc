@@ -518,6 +518,13 @@ TEST_F(StoreTest, DeleteModelDataRemovesOnlyThatModel) {
   // Not keyed by model id, so untouched (the caller deletes them separately).
   EXPECT_TRUE(store_->GetModel("one")->has_value());
   EXPECT_TRUE(store_->GetPending("p1")->has_value());
+
+  // The range deletes persist across a reopen (WAL replay) like point writes.
+  Reopen();
+  EXPECT_EQ(*store_->CountArms(1), 0);
+  EXPECT_EQ(store_->GetCounters(1)->decisions(), 0);
+  EXPECT_EQ(*store_->CountArms(2), 2);
+  EXPECT_EQ(store_->GetCounters(2)->decisions(), 5);
 }
 
 TEST_F(StoreTest, CommittedBatchSurvivesReopenWhole) {

@@ -8,6 +8,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "bandit/policies_internal.h"
+#include "bandit/sparse_scoring.h"
 
 namespace bandit {
 namespace {
@@ -18,18 +19,34 @@ constexpr PolicyKind kAllKinds[] = {
     PolicyKind::kSoftmax,
 };
 
-// The scoring kernel: for each candidate one GEMV A_k^-1 x_k into a thread-local scratch vector
-// (grown once to the largest dimension seen, so steady state does not allocate), then two dot
-// products. Calls sink(k, mean, sd).
+// The scoring kernel. Each column of features is scored sparsely (bandit/sparse_scoring.h) when
+// it has at most dim / 4 nonzeros, else densely: one GEMV A_k^-1 x_k into a thread-local scratch
+// vector (grown once to the largest dimension seen, so steady state does not allocate), then two
+// dot products. The nonzero scan stops at dim / 4 + 1 nonzeros, so dense inputs pay at most d
+// comparisons per column on top of the 2 d^2 flops. A shared column (features.cols() == 1) is
+// scanned once. Calls sink(k, mean, sd).
 template <typename Sink>
 void ForEachLinearScore(const Candidates& candidates, Sink&& sink) {
   thread_local Eigen::VectorXd scratch;
+  thread_local SparseFeatures sparse;
   const Eigen::Index dim = candidates.features.rows();
+  const int max_nnz = static_cast<int>(dim / 4);
   if (scratch.size() < dim) scratch.resize(dim);
   auto cov_x = scratch.head(dim);
   const int n = candidates.size();
+  const bool shared = candidates.features.cols() == 1;
+  bool use_sparse = shared && GatherNonzeros(candidates.x(0), max_nnz, &sparse);
   for (int k = 0; k < n; ++k) {
     const Posterior& p = *candidates.posteriors[k];
+    if (!shared) use_sparse = GatherNonzeros(candidates.x(k), max_nnz, &sparse);
+    if (use_sparse) {
+      // With a shared column the next arm reads the same coordinates: fetch them now.
+      if (shared && k + 1 < n) PrefetchSparse(*candidates.posteriors[k + 1], sparse);
+      double mean, sd;
+      SparseMeanSd(p, sparse, &mean, &sd);
+      sink(k, mean, sd);
+      continue;
+    }
     if (k + 1 < n) {
       // Start the next arm's covariance on its way from memory; the hardware prefetcher only
       // picks a stream up after a few misses, and each matrix is a separate allocation.
@@ -157,6 +174,15 @@ double ArgmaxProbability(std::span<const ArmScore> scored, int k) {
 }  // namespace internal
 
 void Policy::Choose(const Candidates& candidates, Rng& rng, Decision* out) const {
+  ChooseUnranked(candidates, rng, out);
+  // Best first; the index breaks exact ties so the order is deterministic. std::sort on a
+  // vector of PODs does not allocate.
+  std::sort(out->ranking.begin(), out->ranking.end(), [](const ArmScore& a, const ArmScore& b) {
+    return a.score > b.score || (a.score == b.score && a.index < b.index);
+  });
+}
+
+void Policy::ChooseUnranked(const Candidates& candidates, Rng& rng, Decision* out) const {
   ScoreAndPick(candidates, rng, out);
   const int n = candidates.size();
   const double floor = config_.exploration_floor;
@@ -169,11 +195,6 @@ void Policy::Choose(const Candidates& candidates, Rng& rng, Decision* out) const
   const double base = BaseProbability(candidates, out->ranking, chosen);
   out->chosen = chosen;
   out->propensity = (1.0 - floor) * base + floor / n;
-  // Best first; the index breaks exact ties so the order is deterministic. std::sort on a
-  // vector of PODs does not allocate.
-  std::sort(out->ranking.begin(), out->ranking.end(), [](const ArmScore& a, const ArmScore& b) {
-    return a.score > b.score || (a.score == b.score && a.index < b.index);
-  });
 }
 
 double Policy::ProbabilityOf(const Candidates& candidates, int k) const {

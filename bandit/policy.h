@@ -112,6 +112,10 @@ class Policy {
   // Picks one candidate. REQUIRES: candidates.size() >= 1, valid dimensions.
   // The draw uses only `rng`; the same rng state and candidates give the same decision.
   void Choose(const Candidates& candidates, Rng& rng, Decision* out) const;
+  // Choose without the sort: the same chosen, propensity and rng draws, but out->ranking is left
+  // in candidate order (ranking[k].index == k). For callers that need only the pick (offline
+  // replay), saving the O(K log K) sort.
+  void ChooseUnranked(const Candidates& candidates, Rng& rng, Decision* out) const;
 
   // Probability that Choose picks candidate k (floor included).
   double ProbabilityOf(const Candidates& candidates, int k) const;
@@ -142,7 +146,8 @@ std::unique_ptr<Policy> MakePolicy(const PolicyConfig& config);
 
 // The scoring kernel every linear policy shares: mean_k = theta_k^T x_k and
 // sd_k = sqrt(x_k^T A_k^-1 x_k) for every candidate. `means` and `sds` are resized to K (no
-// allocation once they have the capacity).
+// allocation once they have the capacity). Columns with at most dim / 4 nonzeros are scored by
+// the sparse kernels of bandit/sparse_scoring.h (same values up to rounding), others densely.
 void ScoreCandidates(const Candidates& candidates, std::vector<double>* means,
                      std::vector<double>* sds);
 

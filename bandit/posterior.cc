@@ -8,6 +8,7 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "bandit/sparse_scoring.h"
 #include "bandit/wire.h"
 
 namespace bandit {
@@ -92,12 +93,28 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
     ref_time_ = time;
   }
 
+  // A sparse x (at most dim / 4 nonzeros, e.g. one-hot features) touches only its nonzero
+  // rows and columns of S, and A^-1 x is a combination of nonzero columns; dropped terms are
+  // exact zeros, so the result is the dense one up to summation order.
+  thread_local SparseFeatures nz;
+  const int d = dim();
+  const bool sparse = GatherNonzeros(x, d / 4, &nz);
+  const double sqrt_w = std::sqrt(w);
   // S += u u^T with u = sqrt(w) x: u_i u_j == u_j u_i exactly (also under FMA), so S stays
   // exactly symmetric and Encode, which stores only the upper triangle, loses nothing.
   // ((w x_i) x_j and (w x_j) x_i differ in the last bit.)
-  scratch_.noalias() = std::sqrt(w) * x;
-  s_.noalias() += scratch_ * scratch_.transpose();
-  b_.noalias() += (w * r) * x;
+  if (sparse) {
+    for (int a = 0; a < nz.nnz(); ++a) {
+      const double ua = sqrt_w * nz.value[a];
+      double* col = s_.col(nz.index[a]).data();
+      for (int c = 0; c < nz.nnz(); ++c) col[nz.index[c]] += (sqrt_w * nz.value[c]) * ua;
+      b_[nz.index[a]] += (w * r) * nz.value[a];
+    }
+  } else {
+    scratch_.noalias() = sqrt_w * x;
+    s_.noalias() += scratch_ * scratch_.transpose();
+    b_.noalias() += (w * r) * x;
+  }
   weight_sum_ += w;
   reward_sum_ += w * r;
   reward_sq_sum_ += w * r * r;
@@ -108,8 +125,16 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
     return;
   }
   // Sherman-Morrison: (A + w x x^T)^-1 = A^-1 - w (A^-1 x)(A^-1 x)^T / (1 + w x^T A^-1 x).
-  scratch_.noalias() = cov_ * x;
-  const double denom = 1.0 + w * x.dot(scratch_);
+  double x_cov_x;
+  if (sparse) {
+    scratch_.setZero();
+    for (int a = 0; a < nz.nnz(); ++a) scratch_.noalias() += nz.value[a] * cov_.col(nz.index[a]);
+    x_cov_x = SparseDot(scratch_, nz);
+  } else {
+    scratch_.noalias() = cov_ * x;
+    x_cov_x = x.dot(scratch_);
+  }
+  const double denom = 1.0 + w * x_cov_x;
   cov_.noalias() -= (w / denom) * scratch_ * scratch_.transpose();
   theta_.noalias() = cov_ * b_;
 }

@@ -302,7 +302,8 @@ absl::Status ReplayEngine::Pass(LogReader& reader, int pass, int passes, double 
             // Replay learner: its own draw.
             for (int c = 0; c < k; ++c) ptrs_[c] = &t->replay[arms_[c]];
             Candidates rep{x_, ptrs_, index};
-            t->policy->Choose(rep, t->rng, &t->decision);
+            // Only the pick matters here: skip Choose's sort of the ranking.
+            t->policy->ChooseUnranked(rep, t->rng, &t->decision);
             const bool match = t->decision.chosen == logged;
             ope.replay_match = match;
             // Learn after evaluating: the estimate at event i uses only events before i.

@@ -303,17 +303,23 @@ std::string FormatTable(const ReplayResult& r, const std::vector<OffPolicyEstima
   for (const auto& t : r.targets) name_w = std::max(name_w, t.name.size());
   const int w = static_cast<int>(name_w);
   std::string out =
-      absl::StrFormat("%-*s  %-11s  %9s  %21s  %9s  %9s  %7s  %7s\n", w, "target", "estimator",
-                      "value", "95% interval", "std_err", "ess", "n", "matched");
+      absl::StrFormat("%-*s  %-11s  %9s  %23s  %9s  %9s  %7s  %7s  %s\n", w, "target", "estimator",
+                      "value", "95% interval (CLT)", "std_err", "ess", "n", "matched",
+                      "95% gamma (Fay-Feuer, IPS)");
   for (const auto& t : r.targets) {
     for (OffPolicyEstimator est : ests) {
       const OffPolicyEstimate& e = t.estimate(est);
       // "matched": events the replay learner learned from (policy targets only).
       const bool baseline = t.name == "logged" || t.name == "uniform";
-      absl::StrAppendFormat(&out, "%-*s  %-11s  %9.6f  [%9.6f, %9.6f]  %9.6f  %9.1f  %7d  %7s\n", w,
-                            t.name, Sv(OffPolicyEstimatorName(est)), e.value, e.lo, e.hi,
+      // The gamma interval exists for IPS and clipped IPS with non-negative terms.
+      const std::string gamma =
+          e.gamma_method == IntervalMethod::kGamma
+              ? absl::StrFormat("[%9.6f, %9.6f]", e.gamma_lo, e.gamma_hi)
+              : std::string("-");
+      absl::StrAppendFormat(&out, "%-*s  %-11s  %9.6f  [%10.6f, %10.6f]  %9.6f  %9.1f  %7d  %7s  %s\n",
+                            w, t.name, Sv(OffPolicyEstimatorName(est)), e.value, e.lo, e.hi,
                             e.std_error, e.ess, e.events,
-                            baseline ? std::string("-") : absl::StrCat(t.replay_updates));
+                            baseline ? std::string("-") : absl::StrCat(t.replay_updates), gamma);
     }
   }
   absl::StrAppendFormat(

@@ -315,4 +315,247 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
   return std::clamp(p, 0.0, 1.0);
 }
 
+
+namespace {
+
+// The union grid of ProbabilitiesOfMax may use more panels than one arm's window needs.
+constexpr int kMaxUnionPanels = 256;
+// Nodes up to mean_k + kUpperZ sd_k count for arm k: the normal mass beyond is 1e-21.
+constexpr double kUpperZ = 9.5;
+// Renormalise when the probabilities sum to within this of 1; a larger deficit means the grid
+// did not resolve the configuration, and the per-arm function is used instead.
+constexpr double kSumTolerance = 1e-6;
+
+// A continuous arm on the union grid, in s-space: Phi_j(s) = Phi((s - mean) * inv_sd), 1 to
+// double precision above `end`.
+struct GridArm {
+  double mean;
+  double inv_sd;
+  double sd;
+  double end;
+  int index;
+};
+
+inline double ArmZ(const GridArm& a, double s) { return (s - a.mean) * a.inv_sd; }
+
+// Fills out[k] for the continuous arms (the caller zeroed out and set the point masses).
+// s_lo >= every continuous arm's mean - 8.5 sd and >= the largest point mass.
+void IntegrateContinuousArms(std::span<const double> means, std::span<const double> sds,
+                             double s_lo, std::span<double> out) {
+  const int n = static_cast<int>(means.size());
+  thread_local std::vector<GridArm> arms;
+  arms.clear();
+  double s_hi = -std::numeric_limits<double>::infinity();
+  for (int j = 0; j < n; ++j) {
+    if (sds[j] <= 0.0) continue;
+    const double end = means[j] + kNegligibleZ * sds[j];
+    if (end <= s_lo) continue;  // Phi_j = 1 and phi_j ~ 0 over the whole range
+    arms.push_back({means[j], 1.0 / sds[j], sds[j], end, j});
+    s_hi = std::max(s_hi, means[j] + kHalfWidth * sds[j]);
+  }
+  if (arms.empty()) return;
+
+  // Raise s_lo to the last of 16 probes where G(s) = max_k prod_{j != k} Phi_j(s) < e^-30:
+  // below it every arm's integrand is < phi_k e^-30. G = F / min_j Phi_j, computed from the
+  // floored product, which can only overestimate it (safe: the limit is then raised less).
+  if (arms.size() > 1) {
+    constexpr int kProbes = 16;
+    alignas(64) double probes[kProbes];
+    alignas(64) double product[kProbes];
+    alignas(64) double smallest[kProbes];
+    for (int i = 0; i < kProbes; ++i) {
+      probes[i] = s_lo + (s_hi - s_lo) * (i + 1) / kProbes;
+      product[i] = 1.0;
+      smallest[i] = 1.0;
+    }
+    for (const GridArm& a : arms) {
+      for (int i = 0; i < kProbes; ++i) {
+        const double c = NormalCdf(ArmZ(a, probes[i]));
+        product[i] = MaxNonNegative(product[i] * c, kProductFloor);
+        smallest[i] = MinNonNegative(smallest[i], c);
+      }
+    }
+    const double negligible = std::exp(kNegligibleLog);
+    for (int i = kProbes - 2; i >= 0; --i) {
+      if (product[i] < negligible * smallest[i]) {
+        s_lo = probes[i];
+        break;
+      }
+    }
+    std::erase_if(arms, [&](const GridArm& a) { return a.end <= s_lo; });
+    s_hi = -std::numeric_limits<double>::infinity();
+    for (const GridArm& a : arms) s_hi = std::max(s_hi, a.mean + kHalfWidth * a.sd);
+  }
+  if (arms.size() == 1) {
+    // The others are 1 above s_lo: only the normal tail remains.
+    const GridArm& a = arms[0];
+    out[a.index] = 0.5 * std::erfc(ArmZ(a, s_lo) * kInvSqrt2);
+    return;
+  }
+  if (arms.empty() || s_lo >= s_hi) return;
+
+  // Width classes by the binary exponent of sd_j: class e needs panels of kSdsPerPanel * 2^e /
+  // sqrt(1 + 2 ln count) (as in ProbabilityOfMax; this also resolves each arm's own density,
+  // 4 sd) from s_lo up to the largest mean_j + 8.5 sd_j in the class. Every arm's window starts
+  // at or below s_lo, so the zones all start there and close as s grows.
+  auto exponent = [](double sd) {
+    return static_cast<int>((std::bit_cast<uint64_t>(sd) >> 52) & 0x7ff) - 1023;
+  };
+  int e_min = std::numeric_limits<int>::max(), e_max = std::numeric_limits<int>::min();
+  for (const GridArm& a : arms) {
+    e_min = std::min(e_min, exponent(a.sd));
+    e_max = std::max(e_max, exponent(a.sd));
+  }
+  thread_local std::vector<int> class_count;
+  thread_local std::vector<double> class_end;
+  class_count.assign(e_max - e_min + 1, 0);
+  class_end.assign(e_max - e_min + 1, -std::numeric_limits<double>::infinity());
+  for (const GridArm& a : arms) {
+    const int c = exponent(a.sd) - e_min;
+    ++class_count[c];
+    class_end[c] = std::max(class_end[c], a.mean + kHalfWidth * a.sd);
+  }
+  struct Zone {
+    double end;
+    double width;
+  };
+  thread_local std::vector<Zone> zones;
+  zones.clear();
+  for (int c = 0; c <= e_max - e_min; ++c) {
+    if (class_count[c] == 0) continue;
+    const double width = kSdsPerPanel * std::ldexp(1.0, c + e_min) /
+                         std::sqrt(1.0 + 2.0 * std::log(class_count[c]));
+    zones.push_back({class_end[c], width});
+  }
+
+  // Panels from s_lo up, each as wide as the finest zone open at its left end allows. Over
+  // kMaxUnionPanels, all widths grow until they fit; if that loses accuracy the caller's sum
+  // check notices and falls back to the per-arm rule.
+  thread_local std::vector<double> breaks;
+  for (double scale = 1.0;; scale *= 1.5) {
+    breaks.clear();
+    breaks.push_back(s_lo);
+    double s = s_lo;
+    while (s < s_hi && static_cast<int>(breaks.size()) <= kMaxUnionPanels) {
+      double width = std::numeric_limits<double>::infinity();
+      for (const Zone& z : zones) {
+        if (z.end > s) width = std::min(width, z.width * scale);
+      }
+      // Do not leave a sliver below the top.
+      s = s + 1.25 * width >= s_hi ? s_hi : s + width;
+      breaks.push_back(s);
+    }
+    if (s >= s_hi) break;
+  }
+
+  thread_local std::vector<double> nodes, weights, product, terms;
+  const int panels = static_cast<int>(breaks.size()) - 1;
+  const int node_count = panels * kNodesPerPanel;
+  nodes.resize(node_count);
+  weights.resize(node_count);
+  product.assign(node_count, 1.0);
+  terms.resize(node_count);
+  for (int p = 0; p < panels; ++p) {
+    const double c = 0.5 * (breaks[p] + breaks[p + 1]);
+    const double h = 0.5 * (breaks[p + 1] - breaks[p]);
+    for (int i = 0; i < kNodesPerPanel; ++i) {
+      nodes[p * kNodesPerPanel + i] = c + h * kGaussNodes[i];
+      weights[p * kNodesPerPanel + i] = h * kGaussWeights[i];
+    }
+  }
+  const double* node = nodes.data();
+  auto prefix = [&](double limit) {
+    return limit > node[node_count - 1]
+               ? node_count
+               : static_cast<int>(std::lower_bound(node, node + node_count, limit) - node);
+  };
+
+  // F(s) = prod_j Phi_j(s) at every node, floored as in MultiplyCdfs.
+  double* f = product.data();
+  for (const GridArm& a : arms) {
+    const int count = prefix(a.end);
+    const double mean = a.mean, inv_sd = a.inv_sd;
+    for (int i = 0; i < count; ++i) {
+      f[i] = MaxNonNegative(f[i] * NormalCdf((node[i] - mean) * inv_sd), kProductFloor);
+    }
+  }
+
+  // P_k = sum w phi_k F / Phi_k. Every node has z_k >= -8.5 (s_lo >= mean_k - 8.5 sd_k), so
+  // Phi_k >= 1e-17 and the floor costs < 1e-183; Phi_k is recomputed with the same expression
+  // as above, so the division cancels the factor exactly (above end_k the factor was left out
+  // and Phi_k rounds to 1).
+  const double* w = weights.data();
+  double* t = terms.data();
+  for (const GridArm& a : arms) {
+    const int count = prefix(a.mean + kUpperZ * a.sd);
+    const double mean = a.mean, inv_sd = a.inv_sd;
+    for (int i = 0; i < count; ++i) {
+      const double z = (node[i] - mean) * inv_sd;
+      t[i] = w[i] * ExpNonPositive(-0.5 * z * z) * f[i] / NormalCdf(z);
+    }
+    // Four partial sums: a single chain would serialise on the add latency.
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    int i = 0;
+    for (; i + 4 <= count; i += 4) {
+      s0 += t[i];
+      s1 += t[i + 1];
+      s2 += t[i + 2];
+      s3 += t[i + 3];
+    }
+    for (; i < count; ++i) s0 += t[i];
+    out[a.index] = std::clamp((s0 + s1 + s2 + s3) * kInvSqrt2Pi * inv_sd, 0.0, 1.0);
+  }
+}
+
+}  // namespace
+
+void ProbabilitiesOfMax(std::span<const double> means, std::span<const double> sds,
+                        std::span<double> out) {
+  const int n = static_cast<int>(means.size());
+  if (n == 1) {
+    out[0] = 1.0;
+    return;
+  }
+  std::fill(out.begin(), out.end(), 0.0);
+  double point_max = -std::numeric_limits<double>::infinity();
+  int point_ties = 0;
+  // The common lower limit: the largest point mass and every continuous arm's m_j - 8.5 sd_j
+  // (for each k, ProbabilityOfMax's limit is this same maximum).
+  double s_lo = -std::numeric_limits<double>::infinity();
+  bool any_continuous = false;
+  for (int j = 0; j < n; ++j) {
+    if (sds[j] > 0.0) {
+      any_continuous = true;
+      s_lo = std::max(s_lo, means[j] - kHalfWidth * sds[j]);
+    } else if (means[j] > point_max) {
+      point_max = means[j];
+      point_ties = 1;
+    } else if (means[j] == point_max) {
+      ++point_ties;
+    }
+  }
+  if (point_ties > 0) {
+    // Closed form, as in ProbabilityOfMax: the same for every tied top point mass.
+    double log_p = 0.0;
+    for (int j = 0; j < n; ++j) {
+      if (sds[j] > 0.0) log_p += LogNormalCdf((point_max - means[j]) / sds[j]);
+    }
+    const double p = std::exp(log_p) / point_ties;
+    for (int j = 0; j < n; ++j) {
+      if (sds[j] <= 0.0 && means[j] == point_max) out[j] = p;
+    }
+    s_lo = std::max(s_lo, point_max);
+  }
+  if (any_continuous) IntegrateContinuousArms(means, sds, s_lo, out);
+
+  double sum = 0.0;
+  for (double p : out) sum += p;
+  if (std::abs(sum - 1.0) <= kSumTolerance) {
+    const double inv_sum = 1.0 / sum;
+    for (double& p : out) p *= inv_sum;
+    return;
+  }
+  for (int k = 0; k < n; ++k) out[k] = ProbabilityOfMax(means, sds, k);
+}
+
 }  // namespace bandit

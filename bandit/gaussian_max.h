@@ -25,6 +25,18 @@ namespace bandit {
 // REQUIRES: means.size() == sds.size() >= 1, 0 <= k < size, sds >= 0, all finite.
 double ProbabilityOfMax(std::span<const double> means, std::span<const double> sds, int k);
 
+// All K probabilities at once: out[k] = ProbabilityOfMax(means, sds, k) (within 1e-5; the
+// same error budget), in O(K * nodes) instead of O(K^2 * nodes). One composite Gauss-Legendre
+// grid covers the union of the arms' windows, its panels as narrow as the narrowest arm (width
+// class) still varying there; F(s) = prod_j Phi_j(s) is formed once per node and
+// P_k = sum_nodes w phi_k F / Phi_k (Phi_k >= Phi(-8.5) at every node, so the division is
+// safe). Point masses use the closed form. The result is renormalised when its sum is within
+// 1e-6 of 1; otherwise (a grid that could not resolve the configuration) it falls back to
+// ProbabilityOfMax per arm. Threading: as ProbabilityOfMax (thread-local buffers).
+// REQUIRES: means.size() == sds.size() == out.size() >= 1, sds >= 0, all finite.
+void ProbabilitiesOfMax(std::span<const double> means, std::span<const double> sds,
+                        std::span<double> out);
+
 }  // namespace bandit
 
 #endif  // BANDIT_GAUSSIAN_MAX_H_

@@ -20,17 +20,40 @@ void LinearTsPolicy::ScoreAndPick(const Candidates& candidates, Rng& rng, Decisi
   out->chosen = internal::ArgmaxUniformTies(out->ranking, rng);
 }
 
+namespace {
+
+// The sampled scores' laws N(AdjustedMean_j, (ts_scale sd_j)^2) of every candidate, into
+// thread-local buffers (no allocation once warmed up).
+struct ScoreLaws {
+  std::vector<double> means;
+  std::vector<double> sds;
+};
+
+}  // namespace
+
 double LinearTsPolicy::BaseProbability(const Candidates& candidates,
                                        std::span<const ArmScore> scored, int k) const {
-  thread_local std::vector<double> means;
-  thread_local std::vector<double> sds;
-  means.resize(scored.size());
-  sds.resize(scored.size());
+  thread_local ScoreLaws laws;
+  FillScoreLaws(candidates, scored, &laws.means, &laws.sds);
+  return ProbabilityOfMax(laws.means, laws.sds, k);
+}
+
+void LinearTsPolicy::BaseProbabilities(const Candidates& candidates,
+                                       std::span<const ArmScore> scored,
+                                       std::span<double> out) const {
+  thread_local ScoreLaws laws;
+  FillScoreLaws(candidates, scored, &laws.means, &laws.sds);
+  ProbabilitiesOfMax(laws.means, laws.sds, out);
+}
+
+void LinearTsPolicy::FillScoreLaws(const Candidates& candidates, std::span<const ArmScore> scored,
+                                   std::vector<double>* means, std::vector<double>* sds) const {
+  means->resize(scored.size());
+  sds->resize(scored.size());
   for (size_t j = 0; j < scored.size(); ++j) {
-    means[j] = AdjustedMean(*candidates.posteriors[j], scored[j].mean);
-    sds[j] = config_.ts_scale * scored[j].sd;
+    (*means)[j] = AdjustedMean(*candidates.posteriors[j], scored[j].mean);
+    (*sds)[j] = config_.ts_scale * scored[j].sd;
   }
-  return ProbabilityOfMax(means, sds, k);
 }
 
 std::unique_ptr<Policy> MakeLinearTs(const PolicyConfig& config) {

@@ -46,7 +46,8 @@ class LinUcbPolicy final : public Policy {
 };
 
 // Linear Thompson sampling on the 1-D predictive score of each arm:
-// score_k = AdjustedMean_k + ts_scale * sd_k * N(0, 1); propensity by ProbabilityOfMax.
+// score_k = AdjustedMean_k + ts_scale * sd_k * N(0, 1); propensity by ProbabilityOfMax, the
+// whole distribution by ProbabilitiesOfMax.
 class LinearTsPolicy final : public Policy {
  public:
   explicit LinearTsPolicy(const PolicyConfig& config) : Policy(config) {}
@@ -55,6 +56,13 @@ class LinearTsPolicy final : public Policy {
   void ScoreAndPick(const Candidates& candidates, Rng& rng, Decision* out) const override;
   double BaseProbability(const Candidates& candidates, std::span<const ArmScore> scored,
                          int k) const override;
+  void BaseProbabilities(const Candidates& candidates, std::span<const ArmScore> scored,
+                         std::span<double> out) const override;
+
+ private:
+  // means[j] = AdjustedMean_j, sds[j] = ts_scale * sd_j: the sampled scores' laws.
+  void FillScoreLaws(const Candidates& candidates, std::span<const ArmScore> scored,
+                     std::vector<double>* means, std::vector<double>* sds) const;
 };
 
 // Epsilon-greedy on AdjustedMean (score = adjusted mean): with probability Epsilon(round) a

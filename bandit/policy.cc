@@ -215,8 +215,14 @@ void Policy::Probabilities(const Candidates& candidates, std::vector<double>* ou
   const int n = candidates.size();
   const double floor = config_.exploration_floor;
   out->resize(n);
-  for (int k = 0; k < n; ++k) {
-    (*out)[k] = (1.0 - floor) * BaseProbability(candidates, scratch.ranking, k) + floor / n;
+  BaseProbabilities(candidates, scratch.ranking, *out);
+  for (double& p : *out) p = (1.0 - floor) * p + floor / n;
+}
+
+void Policy::BaseProbabilities(const Candidates& candidates, std::span<const ArmScore> scored,
+                               std::span<double> out) const {
+  for (int k = 0; k < static_cast<int>(out.size()); ++k) {
+    out[k] = BaseProbability(candidates, scored, k);
   }
 }
 

@@ -120,7 +120,9 @@ class Policy {
   // Probability that Choose picks candidate k (floor included).
   double ProbabilityOf(const Candidates& candidates, int k) const;
 
-  // All K probabilities (floor included); they sum to 1 up to integration error.
+  // All K probabilities (floor included); they sum to 1 up to integration error. For linear TS
+  // they come from one shared quadrature grid, so they may differ from ProbabilityOf by its
+  // error (< 1e-5), not bit for bit.
   void Probabilities(const Candidates& candidates, std::vector<double>* out) const;
 
  protected:
@@ -134,6 +136,11 @@ class Policy {
   // score twice. Deterministic: never draws.
   virtual double BaseProbability(const Candidates& candidates, std::span<const ArmScore> scored,
                                  int k) const = 0;
+  // All K base probabilities (no floor) into out (size K), given `scored` as above. The default
+  // calls BaseProbability per candidate; override where the whole distribution is cheaper at
+  // once (linear TS). Deterministic: never draws.
+  virtual void BaseProbabilities(const Candidates& candidates, std::span<const ArmScore> scored,
+                                 std::span<double> out) const;
 
   // Optimistic-initialisation-adjusted mean of a posterior-mean prediction.
   double AdjustedMean(const Posterior& p, double mean) const;

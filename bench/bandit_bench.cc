@@ -466,6 +466,28 @@ void BM_ProbabilityOfMax(benchmark::State& state) {
   const uint64_t allocations = g_allocations.load(std::memory_order_relaxed) - before;
   state.counters["allocs_per_call"] = static_cast<double>(allocations) / state.iterations();
 }
-BENCHMARK(BM_ProbabilityOfMax)->Arg(5)->Arg(100)->Arg(1000);
+BENCHMARK(BM_ProbabilityOfMax)->Arg(5)->Arg(34)->Arg(100)->Arg(1000);
+
+// All K probabilities at once (the LinTS full distribution that offline replay needs), same
+// arms as BM_ProbabilityOfMax: compare with K times its per-arm time.
+void BM_ProbabilitiesOfMax(benchmark::State& state) {
+  const int n = static_cast<int>(state.range(0));
+  Rng rng(5);
+  std::vector<double> means(n), sds(n), out(n);
+  for (int j = 0; j < n; ++j) {
+    means[j] = 0.1 * rng.Normal();
+    sds[j] = 0.5 + rng.Uniform();
+  }
+  for (int i = 0; i < 10; ++i) ProbabilitiesOfMax(means, sds, out);
+  const uint64_t before = g_allocations.load(std::memory_order_relaxed);
+  for (auto _ : state) {
+    ProbabilitiesOfMax(means, sds, out);
+    benchmark::DoNotOptimize(out.data());
+    benchmark::ClobberMemory();
+  }
+  const uint64_t allocations = g_allocations.load(std::memory_order_relaxed) - before;
+  state.counters["allocs_per_call"] = static_cast<double>(allocations) / state.iterations();
+}
+BENCHMARK(BM_ProbabilitiesOfMax)->Arg(5)->Arg(34)->Arg(100)->Arg(1000);
 }  // namespace
 }  // namespace bandit

@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <limits>
 #include <span>
+#include <string>
 #include <numeric>
 #include <vector>
 
@@ -380,6 +381,124 @@ TEST(ProbabilityOfMaxTest, NarrowArmAtTheTopOfAWideOne) {
       const double expected = Phi(-c / std::hypot(1.0, tiny));
       EXPECT_NEAR(ProbabilityOfMax(m, s, 0), expected, 1e-7) << c << " " << tiny;
       EXPECT_NEAR(ProbabilityOfMax(m, s, 1), 1.0 - expected, 1e-7) << c << " " << tiny;
+    }
+  }
+}
+
+// ---- ProbabilitiesOfMax (all K at once) ----
+
+// All K at once against the per-arm function. Both rules carry absolute error < ~1.4e-6
+// against the adaptive reference (see MatchesAdaptiveReference), so they agree within 2 x that
+// plus the renormalisation (< 1e-6 relative); 1e-5 keeps a margin while any mis-resolved step
+// (>= 1e-3) still fails.
+constexpr double kAllVsPerArmTolerance = 1e-5;
+
+void ExpectMatchesPerArm(const std::vector<double>& m, const std::vector<double>& s,
+                         const std::string& label, double* worst) {
+  const int n = static_cast<int>(m.size());
+  std::vector<double> all(n, -1.0);
+  ProbabilitiesOfMax(m, s, all);
+  double sum = 0.0;
+  for (int k = 0; k < n; ++k) {
+    const double expected = ProbabilityOfMax(m, s, k);
+    *worst = std::max(*worst, std::abs(all[k] - expected));
+    ASSERT_NEAR(all[k], expected, kAllVsPerArmTolerance)
+        << label << " k=" << k << " mean " << m[k] << " sd " << s[k];
+    ASSERT_GE(all[k], 0.0);
+    sum += all[k];
+  }
+  // Renormalised (or the per-arm fallback, whose sums the tests above hold to 1e-6).
+  EXPECT_NEAR(sum, 1.0, 1e-6) << label;
+}
+
+TEST(ProbabilitiesOfMaxTest, MatchesPerArmOnRandomFamilies) {
+  Rng rng(77);
+  double worst = 0.0;
+  for (int kind = 0; kind < 5; ++kind) {
+    for (int n : {2, 3, 5, 10, 34, 100, 300, 1000}) {
+      const int trials = n <= 34 ? 10 : (n <= 100 ? 3 : 1);
+      for (int trial = 0; trial < trials; ++trial) {
+        const Scenario sc = MakeScenario(kind, n, rng);
+        ExpectMatchesPerArm(sc.means, sc.sds,
+                            "kind " + std::to_string(kind) + " K=" + std::to_string(n) +
+                                " trial " + std::to_string(trial),
+                            &worst);
+        if (HasFatalFailure()) return;
+      }
+    }
+  }
+  std::printf("max |all-at-once - per-arm| = %.3g\n", worst);
+}
+
+TEST(ProbabilitiesOfMaxTest, SumsToOneAcrossScalesWithPointMasses) {
+  // The family of SumsToOneAcrossScales: sds over 8 decades, 10% exact point masses.
+  Rng rng(7);
+  double worst = 0.0;
+  for (int trial = 0; trial < 50; ++trial) {
+    const int n = 2 + static_cast<int>(rng.Below(30));
+    std::vector<double> m(n), s(n);
+    for (int j = 0; j < n; ++j) {
+      m[j] = rng.Normal();
+      s[j] = rng.Below(10) == 0 ? 0.0 : std::pow(10.0, -6.0 + 8.0 * rng.Uniform());
+    }
+    ExpectMatchesPerArm(m, s, "trial " + std::to_string(trial), &worst);
+    if (HasFatalFailure()) return;
+  }
+}
+
+TEST(ProbabilitiesOfMaxTest, ClosedFormsAndEdgeCases) {
+  std::vector<double> out(1);
+  ProbabilitiesOfMax(std::vector<double>{0.3}, std::vector<double>{2.0}, out);
+  EXPECT_EQ(out[0], 1.0);
+  {
+    // Two arms: P(X1 > X2) = Phi((m1 - m2) / sqrt(s1^2 + s2^2)).
+    const std::vector<double> m = {0.2, 0.0}, s = {0.1, 3.0};
+    out.resize(2);
+    ProbabilitiesOfMax(m, s, out);
+    const double expected = Phi(0.2 / std::hypot(0.1, 3.0));
+    EXPECT_NEAR(out[0], expected, kQuadTolerance);
+    EXPECT_NEAR(out[1], 1.0 - expected, kQuadTolerance);
+  }
+  {
+    // Identical arms share equally (K = 1000: each 1e-3, the bound is absolute).
+    for (int n : {2, 34, 1000}) {
+      const std::vector<double> m(n, 1.5), s(n, 0.7);
+      out.resize(n);
+      ProbabilitiesOfMax(m, s, out);
+      for (int k : {0, n / 2, n - 1}) EXPECT_NEAR(out[k], 1.0 / n, kQuadTolerance) << n;
+    }
+  }
+  {
+    // Point masses: the larger one wins whenever the continuous arm falls below it.
+    const std::vector<double> m = {1.0, 2.0, 0.0}, s = {0.0, 0.0, 0.5};
+    out.resize(3);
+    ProbabilitiesOfMax(m, s, out);
+    EXPECT_EQ(out[0], 0.0);
+    EXPECT_NEAR(out[1], Phi(4.0), 1e-12);
+    EXPECT_NEAR(out[2], 1.0 - Phi(4.0), kQuadTolerance);
+  }
+  {
+    // Only point masses: a deterministic argmax with equal tie shares.
+    const std::vector<double> m = {3.0, 1.0, 3.0, 3.0}, s = {0.0, 0.0, 0.0, 0.0};
+    out.resize(4);
+    ProbabilitiesOfMax(m, s, out);
+    EXPECT_NEAR(out[0], 1.0 / 3.0, 1e-15);
+    EXPECT_EQ(out[1], 0.0);
+    EXPECT_NEAR(out[2], 1.0 / 3.0, 1e-15);
+  }
+  {
+    // A narrow arm stepping inside a wide one's bulk (the two-arm closed form, a third arm far
+    // below changing nothing).
+    for (double c : {-2.0, -0.37, 0.81}) {
+      for (double tiny : {1e-9, 1e-5, 1e-2}) {
+        const std::vector<double> m = {0.0, c, -100.0}, s = {1.0, tiny, 1.0};
+        out.resize(3);
+        ProbabilitiesOfMax(m, s, out);
+        const double expected = Phi(-c / std::hypot(1.0, tiny));
+        EXPECT_NEAR(out[0], expected, 1e-6) << c << " " << tiny;
+        EXPECT_NEAR(out[1], 1.0 - expected, 1e-6) << c << " " << tiny;
+        EXPECT_LT(out[2], 1e-12);
+      }
     }
   }
 }

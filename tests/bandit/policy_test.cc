@@ -243,7 +243,9 @@ TEST_P(PropensityTest, MatchesChoiceFrequenciesAndSumsToOne) {
     ++counts[d.chosen];
     if (t < 300) {
       EXPECT_NEAR(d.propensity, policy->ProbabilityOf(candidates, d.chosen), 1e-12);
-      EXPECT_NEAR(d.propensity, probs[d.chosen], 1e-12);
+      // Linear TS computes the full distribution on one shared grid (ProbabilitiesOfMax), a
+      // different quadrature from the per-arm one: they agree within its 1e-5 error budget.
+      EXPECT_NEAR(d.propensity, probs[d.chosen], pc.kind == PolicyKind::kLinearTs ? 1e-5 : 1e-12);
       EXPECT_GT(d.propensity, 0.0);
       // The ranking holds every candidate once, best score first.
       ASSERT_EQ(d.ranking.size(), static_cast<size_t>(kArms));

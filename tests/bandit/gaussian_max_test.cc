@@ -430,6 +430,43 @@ TEST(ProbabilitiesOfMaxTest, MatchesPerArmOnRandomFamilies) {
   std::printf("max |all-at-once - per-arm| = %.3g\n", worst);
 }
 
+TEST(ProbabilitiesOfMaxTest, MatchesAdaptiveReference) {
+  // The same families and sampling of k as ProbabilityOfMaxTest.MatchesAdaptiveReference and
+  // the same 1e-5 (the shared grid's panels are never wider than the per-arm rule's).
+  constexpr double kTolerance = 1e-5;
+  Rng rng(99);
+  double worst = 0.0;
+  for (int kind = 0; kind < 5; ++kind) {
+    for (int n : {2, 5, 34, 100, 1000}) {
+      const int trials = n <= 34 ? 5 : 1;
+      for (int trial = 0; trial < trials; ++trial) {
+        const Scenario sc = MakeScenario(kind, n, rng);
+        std::vector<double> all(n);
+        ProbabilitiesOfMax(sc.means, sc.sds, all);
+        std::vector<int> ks;
+        if (n <= 34) {
+          for (int k = 0; k < n; ++k) ks.push_back(k);
+        } else {
+          std::vector<int> order(n);
+          std::iota(order.begin(), order.end(), 0);
+          std::sort(order.begin(), order.end(), [&](int a, int b) {
+            return sc.means[a] + 2.0 * sc.sds[a] > sc.means[b] + 2.0 * sc.sds[b];
+          });
+          for (int i = 0; i < 6; ++i) ks.push_back(order[i]);
+          for (int i = 0; i < 4; ++i) ks.push_back(static_cast<int>(rng.Below(n)));
+        }
+        for (int k : ks) {
+          const double expected = ReferenceProbabilityOfMax(sc.means, sc.sds, k);
+          worst = std::max(worst, std::abs(all[k] - expected));
+          ASSERT_NEAR(all[k], expected, kTolerance)
+              << "kind " << kind << " K=" << n << " trial " << trial << " k=" << k;
+        }
+      }
+    }
+  }
+  std::printf("max |all-at-once - adaptive| = %.3g\n", worst);
+}
+
 TEST(ProbabilitiesOfMaxTest, SumsToOneAcrossScalesWithPointMasses) {
   // The family of SumsToOneAcrossScales: sds over 8 decades, 10% exact point masses.
   Rng rng(7);

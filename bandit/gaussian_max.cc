@@ -470,28 +470,45 @@ void IntegrateContinuousArms(std::span<const double> means, std::span<const doub
                : static_cast<int>(std::lower_bound(node, node + node_count, limit) - node);
   };
 
-  // F(s) = prod_j Phi_j(s) at every node, floored as in MultiplyCdfs.
+  // F(s) = prod_j Phi_j(s) at every node, floored as in MultiplyCdfs. Each arm's factors are
+  // kept (arm-major, the prefix of nodes below its end) for the division below.
+  thread_local std::vector<double> cdfs;
+  thread_local std::vector<int> cdf_start;
+  cdf_start.resize(arms.size() + 1);
+  cdf_start[0] = 0;
+  for (size_t a = 0; a < arms.size(); ++a) {
+    cdf_start[a + 1] = cdf_start[a] + prefix(arms[a].end);
+  }
+  cdfs.resize(cdf_start.back());
   double* f = product.data();
-  for (const GridArm& a : arms) {
-    const int count = prefix(a.end);
-    const double mean = a.mean, inv_sd = a.inv_sd;
+  for (size_t a = 0; a < arms.size(); ++a) {
+    const int count = cdf_start[a + 1] - cdf_start[a];
+    const double mean = arms[a].mean, inv_sd = arms[a].inv_sd;
+    double* cdf = cdfs.data() + cdf_start[a];
     for (int i = 0; i < count; ++i) {
-      f[i] = MaxNonNegative(f[i] * NormalCdf((node[i] - mean) * inv_sd), kProductFloor);
+      cdf[i] = NormalCdf((node[i] - mean) * inv_sd);
+      f[i] = MaxNonNegative(f[i] * cdf[i], kProductFloor);
     }
   }
 
   // P_k = sum w phi_k F / Phi_k. Every node has z_k >= -8.5 (s_lo >= mean_k - 8.5 sd_k), so
-  // Phi_k >= 1e-17 and the floor costs < 1e-183; Phi_k is recomputed with the same expression
-  // as above, so the division cancels the factor exactly (above end_k the factor was left out
-  // and Phi_k rounds to 1).
+  // Phi_k >= 1e-17 and the floor costs < 1e-183; dividing by the stored factor cancels it
+  // exactly. Above end_k the factor was left out of F (Phi_k is 1 to double precision there).
   const double* w = weights.data();
   double* t = terms.data();
-  for (const GridArm& a : arms) {
+  for (size_t arm = 0; arm < arms.size(); ++arm) {
+    const GridArm& a = arms[arm];
     const int count = prefix(a.mean + kUpperZ * a.sd);
+    const int varying = cdf_start[arm + 1] - cdf_start[arm];  // <= count: end_k is lower
+    const double* cdf = cdfs.data() + cdf_start[arm];
     const double mean = a.mean, inv_sd = a.inv_sd;
-    for (int i = 0; i < count; ++i) {
+    for (int i = 0; i < varying; ++i) {
       const double z = (node[i] - mean) * inv_sd;
-      t[i] = w[i] * ExpNonPositive(-0.5 * z * z) * f[i] / NormalCdf(z);
+      t[i] = w[i] * ExpNonPositive(-0.5 * z * z) * f[i] / cdf[i];
+    }
+    for (int i = varying; i < count; ++i) {
+      const double z = (node[i] - mean) * inv_sd;
+      t[i] = w[i] * ExpNonPositive(-0.5 * z * z) * f[i];
     }
     // Four partial sums: a single chain would serialise on the add latency.
     double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;

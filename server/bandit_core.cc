@@ -382,16 +382,8 @@ absl::StatusOr<bandit::v1::RewardResponse> BanditCore::Reward(const bandit::v1::
     if (!m.ok()) return m.status();
     named_model = *m;
   }
-  if (named_model != nullptr) {
-    // A reward naming a model must be for one of its decisions.
-    absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(req.event_id());
-    if (p.ok() && p->has_value() && (*p)->model_id() != named_model->id()) {
-      return absl::InvalidArgumentError(absl::StrCat("event_id \"", req.event_id(),
-                                                     "\" belongs to model \"", (*p)->model(),
-                                                     "\", not \"", req.model(), "\""));
-    }
-  }
-  absl::StatusOr<RewardVerdict> v = log_->AppendReward(req.event_id(), req.reward(), clock_(), models_);
+  absl::StatusOr<RewardVerdict> v = log_->AppendReward(req.event_id(), req.reward(), clock_(), models_,
+                                                       named_model.get());
   if (!v.ok()) {
     switch (v.status().code()) {
       case absl::StatusCode::kNotFound:

@@ -64,7 +64,8 @@ absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, b
 }
 
 absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, double reward,
-                                                     int64_t now_us, const ModelRegistry& models) {
+                                                     int64_t now_us, const ModelRegistry& models,
+                                                     const ModelState* expected_model) {
   absl::MutexLock lock(&mu_);
   const std::string id(event_id);
   absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
@@ -79,6 +80,11 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
     }
     return absl::OkStatus();
   };
+  auto check_model = [&](uint64_t model_id) -> absl::Status {
+    if (expected_model == nullptr || model_id == expected_model->id()) return absl::OkStatus();
+    return absl::InvalidArgumentError(absl::StrCat("event_id \"", id, "\" does not belong to model \"",
+                                                   expected_model->name(), "\""));
+  };
   if (!pending->has_value()) {
     absl::StatusOr<std::optional<storage::OutcomeRecord>> outcome = store_->GetOutcome(id);
     if (!outcome.ok()) return outcome.status();
@@ -86,6 +92,7 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
       // Unknown ids cannot be attributed to a model here; the caller counts them.
       return absl::NotFoundError(absl::StrCat("event_id \"", id, "\" is unknown"));
     }
+    if (absl::Status s = check_model((*outcome)->model_id()); !s.ok()) return s;
     std::shared_ptr<const ModelState> model = models.ById((*outcome)->model_id());
     if (absl::Status s = check_range(model.get()); !s.ok()) return s;
     if ((*outcome)->outcome() == bandit::v1::REWARDED) {
@@ -97,6 +104,7 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
         "event_id \"", id, "\": the reward window expired; the default reward was applied"));
   }
   const storage::PendingDecision& p = **pending;
+  if (absl::Status s = check_model(p.model_id()); !s.ok()) return s;
   std::shared_ptr<const ModelState> model = models.ById(p.model_id());
   if (model == nullptr) {
     return absl::NotFoundError(absl::StrCat("event_id \"", id, "\": its model was deleted"));

@@ -47,9 +47,11 @@ class EventLog {
   // Decides and logs a reward. OK(kAccepted) once logged durably; OK(kDuplicate) when a reward
   // was already accepted; NOT_FOUND for an unknown event; FAILED_PRECONDITION when the window
   // expired; INVALID_ARGUMENT when out of the model's range; RESOURCE_EXHAUSTED when the learner
-  // lags. Bumps the model's rejection counters.
+  // lags. Bumps the model's rejection counters. `expected_model` (may be null) is the model the
+  // caller named: an event of another model is INVALID_ARGUMENT.
   absl::StatusOr<RewardVerdict> AppendReward(std::string_view event_id, double reward,
-                                             int64_t now_us, const ModelRegistry& models);
+                                             int64_t now_us, const ModelRegistry& models,
+                                             const ModelState* expected_model);
 
   // Logs the expiry of a pending decision whose deadline passed, unless it has a reward or an
   // expiry logged already. Returns whether it logged one.

@@ -25,31 +25,37 @@ if(BANDIT_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# Every dependency is required: a missing one stops configure with its name (README's command
+# installs them all).
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(absl REQUIRED)
 find_package(Threads REQUIRED)
+find_package(Protobuf REQUIRED)
+find_package(gRPC CONFIG REQUIRED)
+find_package(RocksDB CONFIG REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
 
-# Later layers are optional at configure time so the math library builds alone.
-find_package(Protobuf CONFIG QUIET)
-if(NOT Protobuf_FOUND)
-  find_package(Protobuf QUIET)
-endif()
-find_package(gRPC CONFIG QUIET)
-find_package(RocksDB CONFIG QUIET)
+# Layering is enforced by include paths: a module's headers are reachable as "<module>/x.h" only
+# by targets that link that module. bandit_module(<target> <folder>) gives <target> an include
+# root holding just <folder> (a symlink to the source folder).
+function(bandit_module target folder)
+  set(root ${CMAKE_BINARY_DIR}/include/${folder})
+  if(NOT EXISTS ${root}/${folder})
+    file(MAKE_DIRECTORY ${root})
+    file(CREATE_LINK ${PROJECT_SOURCE_DIR}/${folder} ${root}/${folder} SYMBOLIC)
+  endif()
+  target_include_directories(${target} PUBLIC ${root})
+endfunction()
 
+# The dependency graph (README, "Layout"):
+#   bandit <- spec <- storage <- server <- bandit-server
+#   bandit <- replay <- client <- banditctl;  proto targets beside them
+add_subdirectory(proto)
 add_subdirectory(bandit)
-if(gRPC_FOUND AND Protobuf_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/proto/CMakeLists.txt)
-  add_subdirectory(proto)
-endif()
-if(RocksDB_FOUND AND TARGET bandit_proto AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/storage/CMakeLists.txt)
-  add_subdirectory(storage)
-endif()
-if(TARGET bandit_proto AND TARGET storage AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/server/CMakeLists.txt)
-  add_subdirectory(server)
-endif()
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/client/CMakeLists.txt)
-  add_subdirectory(client)
-endif()
+add_subdirectory(spec)
+add_subdirectory(storage)
+add_subdirectory(server)
+add_subdirectory(client)
 
 if(BANDIT_BUILD_TESTS)
   enable_testing()

@@ -1,5 +1,8 @@
 #include "bandit/features.h"
 
+#include <cassert>
+#include <cstdint>
+
 #include "bandit/random.h"
 
 namespace bandit {
@@ -19,12 +22,31 @@ void AddHashedFeature(std::string_view name, double value, Eigen::Ref<Eigen::Vec
   out(HashedBucket(name, dim)) += HashedSign(name) * value;
 }
 
-void WriteSharedPart(const FeatureLayout& layout, const Eigen::Ref<const Eigen::VectorXd>& context,
-                     Eigen::Ref<Eigen::MatrixXd> x, int col) {
-  auto c = x.col(col);
-  if (layout.bias) c(0) = 1.0;
-  c.segment(layout.context_offset(), layout.context_dim) = context;
-  c.segment(layout.arm_offset(), layout.arm_feature_dim).setZero();
+void BuildFeatures(const FeatureLayout& layout, absl::Span<const double> context,
+                   absl::Span<const double> arm_features, int num_candidates,
+                   Eigen::Ref<Eigen::MatrixXd> x) {
+  const int cols = FeatureColumns(layout, num_candidates);
+  const int a = layout.arm_feature_dim;
+  assert(x.rows() == layout.dim() && x.cols() == cols);
+  assert(static_cast<int>(context.size()) == layout.context_dim);
+  assert(static_cast<int64_t>(arm_features.size()) == static_cast<int64_t>(num_candidates) * a);
+  const Eigen::Map<const Eigen::VectorXd> ctx(context.data(), layout.context_dim);
+  for (int c = 0; c < cols; ++c) {
+    auto col = x.col(c);
+    if (layout.bias) col(0) = 1.0;
+    col.segment(layout.context_offset(), layout.context_dim) = ctx;
+    if (a > 0) {
+      col.segment(layout.arm_offset(), a) =
+          Eigen::Map<const Eigen::VectorXd>(arm_features.data() + static_cast<int64_t>(c) * a, a);
+    }
+  }
+}
+
+Eigen::MatrixXd BuildFeatures(const FeatureLayout& layout, absl::Span<const double> context,
+                              absl::Span<const double> arm_features, int num_candidates) {
+  Eigen::MatrixXd x(layout.dim(), FeatureColumns(layout, num_candidates));
+  BuildFeatures(layout, context, arm_features, num_candidates, x);
+  return x;
 }
 
 }  // namespace bandit

@@ -15,6 +15,8 @@
 
 #include <Eigen/Core>
 
+#include "absl/types/span.h"
+
 namespace bandit {
 
 struct FeatureLayout {
@@ -34,10 +36,30 @@ void AddHashedFeature(std::string_view name, double value, Eigen::Ref<Eigen::Vec
 int HashedBucket(std::string_view name, int dim);
 double HashedSign(std::string_view name);
 
-// Writes the shared part of x (bias and context) into column `col` of `x`, zeroing the arm part.
-// REQUIRES: x.rows() == layout.dim(), context.size() == layout.context_dim.
-void WriteSharedPart(const FeatureLayout& layout, const Eigen::Ref<const Eigen::VectorXd>& context,
-                     Eigen::Ref<Eigen::MatrixXd> x, int col);
+// Columns of a decision's feature matrix: one per candidate when the model has per-arm
+// features, else 1 (every candidate sees the same x, column 0).
+inline int FeatureColumns(const FeatureLayout& layout, int num_candidates) {
+  return layout.arm_feature_dim > 0 ? num_candidates : 1;
+}
+
+// Column of the feature matrix that candidate `index` reads.
+inline int FeatureColumn(const FeatureLayout& layout, int index) {
+  return layout.arm_feature_dim > 0 ? index : 0;
+}
+
+// The one place x_{t,a} is assembled: writes the decision's feature matrix into `x`
+// (layout.dim() rows, FeatureColumns(layout, num_candidates) columns). `context` has
+// layout.context_dim values; `arm_features` is candidate-major, num_candidates *
+// layout.arm_feature_dim values (empty when arm_feature_dim is 0). Used by Choose, the learner,
+// GetArm, offline replay and the simulators alike.
+// REQUIRES: the sizes above (checked by assert only: callers validate their input first).
+void BuildFeatures(const FeatureLayout& layout, absl::Span<const double> context,
+                   absl::Span<const double> arm_features, int num_candidates,
+                   Eigen::Ref<Eigen::MatrixXd> x);
+
+// As BuildFeatures, returning a new matrix (off the hot path: allocates).
+Eigen::MatrixXd BuildFeatures(const FeatureLayout& layout, absl::Span<const double> context,
+                              absl::Span<const double> arm_features, int num_candidates);
 
 }  // namespace bandit
 

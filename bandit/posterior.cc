@@ -33,7 +33,7 @@ Posterior::Posterior(int dim, const PosteriorOptions& options)
     : options_(options),
       s_(Eigen::MatrixXd::Zero(dim, dim)),
       b_(Eigen::VectorXd::Zero(dim)),
-      cov_(Eigen::MatrixXd::Identity(dim, dim) / options.lambda),
+      cov_(Eigen::MatrixXd::Identity(dim, dim) / options.ridge_lambda),
       theta_(Eigen::VectorXd::Zero(dim)),
       scratch_(dim) {}
 
@@ -41,13 +41,13 @@ absl::Status Posterior::Validate(int dim, const PosteriorOptions& options) {
   if (dim < 1 || dim > static_cast<int>(kMaxDim)) {
     return absl::InvalidArgumentError(absl::StrCat("dim must be in [1, ", kMaxDim, "], got ", dim));
   }
-  if (!(options.lambda > 0.0) || !std::isfinite(options.lambda)) {
+  if (!(options.ridge_lambda > 0.0) || !std::isfinite(options.ridge_lambda)) {
     return absl::InvalidArgumentError(
-        absl::StrCat("lambda must be finite and > 0, got ", options.lambda));
+        absl::StrCat("lambda must be finite and > 0, got ", options.ridge_lambda));
   }
-  if (!(options.half_life >= 0.0) || !std::isfinite(options.half_life)) {
+  if (!(options.forgetting_half_life >= 0.0) || !std::isfinite(options.forgetting_half_life)) {
     return absl::InvalidArgumentError(
-        absl::StrCat("half_life must be finite and >= 0, got ", options.half_life));
+        absl::StrCat("half_life must be finite and >= 0, got ", options.forgetting_half_life));
   }
   return absl::OkStatus();
 }
@@ -63,7 +63,7 @@ void Posterior::Rescale(double factor) {
 double Posterior::QuantiseTime(double t) const {
   // Monotone in t (each rounded operation is), so the maximum over events of QuantiseTime(t_i),
   // which is what ref_time_ ends up as, equals QuantiseTime(max t_i) whatever the order.
-  const double q = options_.half_life / kTimeQuantaPerHalfLife;
+  const double q = options_.forgetting_half_life / kTimeQuantaPerHalfLife;
   const double quantised = std::floor(t / q) * q;
   return std::isfinite(quantised) ? quantised : t;
 }
@@ -71,7 +71,7 @@ double Posterior::QuantiseTime(double t) const {
 void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, double w,
                        double time) {
   bool rescaled = false;
-  if (options_.half_life > 0.0) {
+  if (options_.forgetting_half_life > 0.0) {
     const double quantised = QuantiseTime(time);
     if (update_count_ == 0) {
       as_of_ = time;
@@ -79,7 +79,7 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
     } else {
       if (quantised > ref_time_) {
         // A new quantum: age the existing statistics to its start.
-        Rescale(std::exp2(-(quantised - ref_time_) / options_.half_life));
+        Rescale(std::exp2(-(quantised - ref_time_) / options_.forgetting_half_life));
         ref_time_ = quantised;
         rescaled = true;
       }
@@ -87,7 +87,7 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
     }
     // Discount by the observation's age relative to T_ref; an observation in the current quantum
     // (time > T_ref) grows by less than 2^{1/64}, which saves the O(d^3) rescale.
-    if (time != ref_time_) w *= std::exp2(-(ref_time_ - time) / options_.half_life);
+    if (time != ref_time_) w *= std::exp2(-(ref_time_ - time) / options_.forgetting_half_life);
   } else if (time > as_of_ || update_count_ == 0) {
     as_of_ = time;
     ref_time_ = time;
@@ -140,19 +140,19 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
 }
 
 void Posterior::Merge(const Posterior& other) {
-  if (options_.half_life > 0.0 && other.update_count_ > 0) {
+  if (options_.forgetting_half_life > 0.0 && other.update_count_ > 0) {
     if (update_count_ == 0) {
       as_of_ = other.as_of_;
       ref_time_ = other.ref_time_;
     } else {
       if (other.ref_time_ > ref_time_) {
-        Rescale(std::exp2(-(other.ref_time_ - ref_time_) / options_.half_life));
+        Rescale(std::exp2(-(other.ref_time_ - ref_time_) / options_.forgetting_half_life));
         ref_time_ = other.ref_time_;
       }
       as_of_ = std::max(as_of_, other.as_of_);
     }
     // Exactly 1 when both are discounted to the same quantum, the common case.
-    const double g = std::exp2(-(ref_time_ - other.ref_time_) / options_.half_life);
+    const double g = std::exp2(-(ref_time_ - other.ref_time_) / options_.forgetting_half_life);
     s_ += g * other.s_;
     b_ += g * other.b_;
     weight_sum_ += g * other.weight_sum_;
@@ -182,7 +182,7 @@ void Posterior::Refactor() {
   if (work.rows() < d) work.resize(d, d);
   Eigen::Ref<Eigen::MatrixXd> a = work.topLeftCorner(d, d);
   a = s_;
-  a.diagonal().array() += options_.lambda;
+  a.diagonal().array() += options_.ridge_lambda;
   Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>> llt(a);
   cov_.setIdentity(d, d);
   llt.solveInPlace(cov_);
@@ -201,7 +201,7 @@ void Posterior::Refactor() {
 
 Eigen::MatrixXd Posterior::Precision() const {
   Eigen::MatrixXd a = s_;
-  a.diagonal().array() += options_.lambda;
+  a.diagonal().array() += options_.ridge_lambda;
   return a;
 }
 
@@ -228,8 +228,8 @@ std::string Posterior::Encode() const {
   w.Reserve(1 + 4 + 8 * 8 + 8 * (d * (d + 1) / 2 + d));
   w.U8(kVersion);
   w.U32(static_cast<uint32_t>(d));
-  w.F64(options_.lambda);
-  w.F64(options_.half_life);
+  w.F64(options_.ridge_lambda);
+  w.F64(options_.forgetting_half_life);
   w.F64(as_of_);
   w.F64(ref_time_);
   w.I64(update_count_);
@@ -257,7 +257,7 @@ absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
   PosteriorOptions options;
   double as_of = 0, ref_time = 0, weight_sum = 0, reward_sum = 0, reward_sq_sum = 0;
   int64_t count = 0;
-  if (!r.F64(&options.lambda) || !r.F64(&options.half_life) || !r.F64(&as_of)) {
+  if (!r.F64(&options.ridge_lambda) || !r.F64(&options.forgetting_half_life) || !r.F64(&as_of)) {
     return absl::InvalidArgumentError("posterior: truncated header");
   }
   // Version 1 statistics were discounted to the newest event; Update advances T_ref from there

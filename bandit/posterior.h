@@ -46,10 +46,10 @@ namespace bandit {
 
 struct PosteriorOptions {
   // Ridge strength (prior precision). Must be > 0. Default 1.
-  double lambda = 1.0;
+  double ridge_lambda = 1.0;
   // Half-life of exponential forgetting, in the same unit as the `time` passed to Update
   // (the server uses seconds). 0 means no forgetting. Must be >= 0.
-  double half_life = 0.0;
+  double forgetting_half_life = 0.0;
 };
 
 class Posterior {

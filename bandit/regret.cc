@@ -113,7 +113,7 @@ class Scorer {
       const Posterior* p = entry.posterior;
       if (p->weight_sum() < 2.0) continue;
       entry.rss = p->ResidualVariance(kDefaultResidualVariance) * p->weight_sum();
-      entry.fit_dof = std::clamp(p->dim() - p->options().lambda * p->covariance().trace(), 0.0,
+      entry.fit_dof = std::clamp(p->dim() - p->options().ridge_lambda * p->covariance().trace(), 0.0,
                                  static_cast<double>(p->dim()));
       if (std::find(seen.begin(), seen.end(), p) != seen.end()) continue;
       seen.push_back(p);

@@ -288,7 +288,7 @@ void BM_UpdateForgetting(benchmark::State& state) {
     for (int j = 0; j < d; ++j) xs(j, i) = rng.Normal();
     rs(i) = rng.Normal();
   }
-  Posterior p(d, PosteriorOptions{.half_life = kHalfLife});
+  Posterior p(d, PosteriorOptions{.forgetting_half_life = kHalfLife});
   int i = 0;
   double t = 0.0;
   for (; i < Posterior::kRefactorInterval + kWarmupCalls; ++i, t += kDt) {

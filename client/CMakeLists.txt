@@ -10,10 +10,9 @@ add_executable(banditctl ${CMAKE_CURRENT_SOURCE_DIR}/banditctl_main.cc)
 target_link_libraries(banditctl PRIVATE client_offline)
 
 # gRPC client (client/bandit_client.h) and banditctl's RPC subcommands (client/commands.h).
-if(TARGET bandit_proto)
   add_library(client_lib STATIC ${CMAKE_CURRENT_SOURCE_DIR}/bandit_client.cc)
   target_include_directories(client_lib PUBLIC ${PROJECT_SOURCE_DIR})
-  target_link_libraries(client_lib PUBLIC bandit_proto gRPC::grpc++ absl::status absl::statusor
+  target_link_libraries(client_lib PUBLIC api_grpc spec absl::status absl::statusor
     absl::strings absl::time absl::span absl::function_ref client_offline)
   file(GLOB CLIENT_COMMAND_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_*.cc)
   add_library(client_commands STATIC ${CMAKE_CURRENT_SOURCE_DIR}/commands.cc
@@ -21,5 +20,4 @@ if(TARGET bandit_proto)
   target_link_libraries(client_commands PUBLIC client_lib absl::str_format)
   target_link_libraries(banditctl PRIVATE client_commands)
   target_compile_definitions(banditctl PRIVATE BANDITCTL_WITH_RPC=1)
-endif()
 include(${CMAKE_CURRENT_SOURCE_DIR}/replay.cmake)

@@ -38,7 +38,7 @@ struct SpecFlags {
   bool bias = true;
   double alpha = 1;
   double ts_scale = 1;
-  double lambda = 1;
+  double ridge_lambda = 1;
   double epsilon0 = 0;
   double half_life_s = 0;
   int64_t reward_window_ms = 3600000;
@@ -65,7 +65,7 @@ struct SpecFlags {
     flags.Bool("bias", &bias, "prepend a constant 1 to the context (immutable)");
     flags.Double("alpha", &alpha, "LinUCB width");
     flags.Double("ts_scale", &ts_scale, "linear TS posterior scale v");
-    flags.Double("lambda", &lambda, "ridge prior precision (immutable)");
+    flags.Double("ridge_lambda", &ridge_lambda, "ridge prior precision (immutable)");
     flags.Double("epsilon0", &epsilon0, "exploration floor in [0, 1)");
     flags.Double("half_life_s", &half_life_s,
                  "forgetting half-life in seconds, 0 = none (immutable)");
@@ -131,7 +131,7 @@ struct SpecFlags {
     if (flags.IsSet("bias")) spec.set_bias(bias);
     if (flags.IsSet("alpha")) spec.set_alpha(alpha);
     if (flags.IsSet("ts_scale")) spec.set_ts_scale(ts_scale);
-    if (flags.IsSet("lambda")) spec.set_ridge_lambda(lambda);
+    if (flags.IsSet("ridge_lambda")) spec.set_ridge_lambda(ridge_lambda);
     if (flags.IsSet("epsilon0")) spec.set_exploration_floor(epsilon0);
     if (flags.IsSet("half_life_s")) {
       if (!(half_life_s >= 0) || !std::isfinite(half_life_s)) {

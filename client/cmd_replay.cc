@@ -102,8 +102,8 @@ struct ReplayFlags {
   std::string temperature = "0.1";
   double floor = 0;
   std::string estimators = "all";
-  double lambda = 1;
-  double half_life = 0;
+  double ridge_lambda = 1;
+  double forgetting_half_life = 0;
   bool arm_features = false;
   bool bias = true;
   bool skip_bad = false;
@@ -136,8 +136,8 @@ struct ReplayFlags {
     f.String("temperature", &temperature, "softmax temperature grid");
     f.Double("floor", &floor, "exploration floor epsilon0 of every policy target");
     f.String("estimators", &estimators, "all, or a subset of replay,ips,clipped_ips,snips,dr");
-    f.Double("lambda", &lambda, "ridge prior precision of the policies' posteriors");
-    f.Double("half_life", &half_life, "forgetting half-life in seconds of event time; 0 = none");
+    f.Double("ridge_lambda", &ridge_lambda, "ridge prior precision of the policies' posteriors");
+    f.Double("forgetting_half_life", &forgetting_half_life, "forgetting half-life in seconds of event time; 0 = none");
     f.Bool("arm_features", &arm_features, "append the per-candidate features to x");
     f.Bool("bias", &bias, "constant 1 first in x");
     f.Bool("skip_bad", &skip_bad, "skip malformed rows (counted) instead of failing");
@@ -380,7 +380,7 @@ int Train(const ReplayFlags& f, const ReplayOptions& base, const std::vector<Rep
       "context_dim %d, arm_feature_dim %d, bias %s, ridge_lambda %g)\n",
       grid.front().name, r.events, r.read.skipped, arms->size(), updates, (*engine)->dim(), f.out,
       spec.name, spec.context_dim, spec.arm_feature_dim, spec.bias ? "true" : "false",
-      spec.posterior.lambda);
+      spec.posterior.ridge_lambda);
   return cli::kExitOk;
 }
 
@@ -415,8 +415,8 @@ int RunReplayCommand(absl::Span<const std::string> args) {
 
   ReplayOptions o;
   o.targets = *grid;
-  o.posterior.lambda = f.lambda;
-  o.posterior.half_life = f.half_life;
+  o.posterior.ridge_lambda = f.ridge_lambda;
+  o.posterior.forgetting_half_life = f.forgetting_half_life;
   o.bias = f.bias;
   o.use_arm_features = f.arm_features;
   o.estimators.clip = f.clip;

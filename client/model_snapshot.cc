@@ -45,7 +45,7 @@ absl::StatusOr<bandit::v1::ModelSnapshot> MakeModelSnapshot(
   m->set_bias(spec.bias);
   m->set_alpha(spec.policy.alpha);
   m->set_ts_scale(spec.policy.ts_scale);
-  m->set_ridge_lambda(spec.posterior.lambda);
+  m->set_ridge_lambda(spec.posterior.ridge_lambda);
   m->set_exploration_floor(spec.policy.exploration_floor);
   m->set_epsilon(spec.policy.epsilon);
   m->set_epsilon_decay(spec.policy.decay);
@@ -53,8 +53,8 @@ absl::StatusOr<bandit::v1::ModelSnapshot> MakeModelSnapshot(
   m->set_temperature(spec.policy.temperature);
   m->set_optimistic_value(spec.policy.optimistic_value);
   m->set_optimistic_count(spec.policy.optimistic_count);
-  if (spec.posterior.half_life > 0) {
-    const double h = spec.posterior.half_life;
+  if (spec.posterior.forgetting_half_life > 0) {
+    const double h = spec.posterior.forgetting_half_life;
     const double whole = std::floor(h);
     const int64_t seconds = static_cast<int64_t>(whole);
     const int32_t nanos = static_cast<int32_t>(std::llround((h - whole) * 1e9));
@@ -78,8 +78,8 @@ absl::StatusOr<bandit::v1::ModelSnapshot> MakeModelSnapshot(
       return absl::InvalidArgumentError(absl::StrCat("arm \"", id, "\": posterior dimension ",
                                                      p.dim(), ", the spec implies ", dim));
     }
-    if (p.options().lambda != spec.posterior.lambda ||
-        p.options().half_life != spec.posterior.half_life) {
+    if (p.options().ridge_lambda != spec.posterior.ridge_lambda ||
+        p.options().forgetting_half_life != spec.posterior.forgetting_half_life) {
       return absl::InvalidArgumentError(
           absl::StrCat("arm \"", id, "\": posterior lambda / half-life differ from the spec's"));
     }

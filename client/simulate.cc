@@ -163,7 +163,7 @@ absl::Status RunSimulation(const SimulateOptions& options, std::ostream& out) {
   // Linear: lambda = v^2 makes the posteriors' prior N(0, (v^2 / lambda) I) the environment's
   // N(0, I). Logistic: click-rate weights are small (sd ~ 0.1-0.2 per unit of logit), so a
   // stronger ridge (prior sd v / sqrt(lambda) = 0.5) suits them.
-  sopts.posterior.lambda = options.env == EnvironmentKind::kLinearGaussian ? kNoiseSd * kNoiseSd
+  sopts.posterior.ridge_lambda = options.env == EnvironmentKind::kLinearGaussian ? kNoiseSd * kNoiseSd
                                                                            : 1.0;
   sopts.regret.seed = options.seed;
 

@@ -168,8 +168,8 @@ absl::StatusOr<MulticlassOptions> ParseMulticlassFlags(absl::Span<const std::str
       s = ParseNumber(name, value, &o.ts_scale);
       positive(o.ts_scale);
     } else if (name == "lambda") {
-      s = ParseNumber(name, value, &o.lambda);
-      positive(o.lambda);
+      s = ParseNumber(name, value, &o.ridge_lambda);
+      positive(o.ridge_lambda);
     } else if (name == "epsilon") {
       s = ParseNumber(name, value, &o.epsilon);
       if (s.ok() && (o.epsilon < 0 || o.epsilon > 1))
@@ -240,7 +240,7 @@ MulticlassResult RunMulticlassPass(const MulticlassData& data, const PolicyConfi
   const int64_t n = static_cast<int64_t>(data.labels.size());
   const std::unique_ptr<Policy> policy = MakePolicy(config);
   PosteriorOptions po;
-  po.lambda = options.lambda;
+  po.ridge_lambda = options.ridge_lambda;
   std::vector<Posterior> posteriors(k, Posterior(d, po));
   std::vector<const Posterior*> ptrs(k);
   for (int a = 0; a < k; ++a) ptrs[a] = &posteriors[a];
@@ -282,7 +282,7 @@ absl::Status RunMulticlass(const MulticlassOptions& options, std::ostream& out) 
       "%s: %d rows, %d features, %d classes; %s%s; lambda %g, alpha %g, ts_scale %g\n",
       options.data, data->labels.size(), data->features.rows(), data->classes,
       options.standardize ? "standardized" : "raw features",
-      options.scale != 1.0 ? absl::StrCat(", scaled by 1/", options.scale) : "", options.lambda,
+      options.scale != 1.0 ? absl::StrCat(", scaled by 1/", options.scale) : "", options.ridge_lambda,
       options.alpha, options.ts_scale);
   out << "progressive accuracy (mean reward of one pass in file order, bandit feedback)\n\n";
   bool header = false;

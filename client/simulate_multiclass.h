@@ -47,7 +47,7 @@ struct MulticlassOptions {
   double scale = 1.0;        // --scale: divide every feature by this (> 0); after standardize
   double alpha = 1.0;        // --alpha: LinUCB width (greedy is alpha 0)
   double ts_scale = 0.25;    // --ts_scale: LinTS v
-  double lambda = 1.0;       // --lambda: ridge prior precision of every arm's posterior
+  double ridge_lambda = 1.0;      // --lambda: ridge prior precision of every arm's posterior
   double epsilon = 0.1;      // --epsilon: epsilon-greedy rate; decaying: initial value 1
   double decay = 100.0;      // --decay: decaying epsilon half-life in rounds
   double temperature = 0.1;  // --temperature: softmax

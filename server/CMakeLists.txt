@@ -7,11 +7,9 @@ add_library(server_core STATIC
   grpc_service.cc
   learner.cc
   metrics.cc
-  model_registry.cc
-  model_spec.cc
-  request_validation.cc)
-target_include_directories(server_core PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(server_core PUBLIC storage bandit bandit_proto gRPC::grpc++ absl::synchronization
+  model_registry.cc)
+bandit_module(server_core server)
+target_link_libraries(server_core PUBLIC storage spec bandit api_grpc config_proto absl::synchronization
   absl::strings absl::str_format absl::time Threads::Threads)
 
 add_executable(bandit-server main.cc)

@@ -558,7 +558,7 @@ absl::StatusOr<bandit::v1::ImportModelResponse> BanditCore::ImportModel(
       return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), ".posterior has dimension ", p->dim(),
                                                      "; the spec implies ", layout.dim()));
     }
-    if (p->options().lambda != po.lambda || p->options().half_life != po.half_life) {
+    if (p->options().ridge_lambda != po.ridge_lambda || p->options().forgetting_half_life != po.forgetting_half_life) {
       return absl::InvalidArgumentError(
           absl::StrCat(bandit::Sv(field), ".posterior was trained with another ridge_lambda or half-life"));
     }

@@ -65,7 +65,7 @@ ClosedForm Solve(const std::vector<Event>& events, int d, const PosteriorOptions
                  std::optional<double> t_ref = std::nullopt) {
   const double t_max = t_ref.value_or(MaxTime(events));
   ClosedForm cf;
-  cf.a = opt.lambda * Eigen::MatrixXd::Identity(d, d);
+  cf.a = opt.ridge_lambda * Eigen::MatrixXd::Identity(d, d);
   cf.b = Eigen::VectorXd::Zero(d);
   // X^T W X by blocked GEMM: a different summation order from the posterior's rank-one sums.
   constexpr int kBlock = 4096;
@@ -76,7 +76,7 @@ ClosedForm Solve(const std::vector<Event>& events, int d, const PosteriorOptions
     for (int i = 0; i < n; ++i) {
       const Event& e = events[start + i];
       x.row(i) = e.x.transpose();
-      const double g = opt.half_life > 0.0 ? std::exp2(-(t_max - e.t) / opt.half_life) : 1.0;
+      const double g = opt.forgetting_half_life > 0.0 ? std::exp2(-(t_max - e.t) / opt.forgetting_half_life) : 1.0;
       wg(i) = e.w * g;
       r(i) = e.r;
       cf.weight_sum += wg(i);
@@ -116,7 +116,7 @@ void ApplyAll(Posterior& p, const std::vector<Event>& events) {
 }
 
 TEST(PosteriorTest, PriorHasZeroMeanAndCovarianceIdentityOverLambda) {
-  Posterior p(3, {.lambda = 4.0});
+  Posterior p(3, {.ridge_lambda = 4.0});
   EXPECT_EQ(p.dim(), 3);
   EXPECT_EQ(p.theta(), Eigen::VectorXd::Zero(3));
   EXPECT_EQ(p.covariance(), Eigen::MatrixXd::Identity(3, 3) / 4.0);
@@ -129,9 +129,9 @@ TEST(PosteriorTest, PriorHasZeroMeanAndCovarianceIdentityOverLambda) {
 // reproduce it bit for bit; Merge and forgetting rescales must keep it so.
 TEST(PosteriorTest, StatisticsStayExactlySymmetric) {
   for (const double half_life : {0.0, 20.0}) {
-    Posterior p(7, {.half_life = half_life});
+    Posterior p(7, {.forgetting_half_life = half_life});
     ApplyAll(p, MakeEvents(500, 7, 30, 100.0));
-    Posterior q(7, {.half_life = half_life});
+    Posterior q(7, {.forgetting_half_life = half_life});
     ApplyAll(q, MakeEvents(300, 7, 31, 200.0));
     p.Merge(q);
     EXPECT_EQ(p.stats_xx(), p.stats_xx().transpose()) << "half_life = " << half_life;
@@ -148,7 +148,7 @@ TEST(PosteriorTest, StatisticsStayExactlySymmetric) {
 TEST(PosteriorTest, MatchesClosedFormRidgeAfterMillionUpdates) {
   constexpr int kDim = 16;
   constexpr int kN = 1000000;
-  const PosteriorOptions opt{.lambda = 1.0};
+  const PosteriorOptions opt{.ridge_lambda = 1.0};
   const std::vector<Event> events = MakeEvents(kN, kDim, /*seed=*/1, /*t_span=*/1e6);
   Posterior p(kDim, opt);
   ApplyAll(p, events);
@@ -171,7 +171,7 @@ TEST(PosteriorTest, MatchesClosedFormRidgeAfterMillionUpdates) {
 // factorised one: check at counts that are not multiples of kRefactorInterval.
 TEST(PosteriorTest, ShermanMorrisonStepsMatchClosedForm) {
   constexpr int kDim = 5;
-  const PosteriorOptions opt{.lambda = 0.5};
+  const PosteriorOptions opt{.ridge_lambda = 0.5};
   const std::vector<Event> events = MakeEvents(2 * Posterior::kRefactorInterval + 7, kDim, 3, 1.0);
   Posterior p(kDim, opt);
   for (int n = 1; n <= static_cast<int>(events.size()); ++n) {
@@ -197,19 +197,19 @@ TEST(PosteriorTest, ShermanMorrisonStepsMatchClosedForm) {
 // off by up to 2^{1/64} - 1 ~ 1.1% in the weights, the wrong sign of an age would be O(1).
 TEST(PosteriorTest, ForgettingMatchesDiscountedClosedFormInAnyOrder) {
   constexpr int kDim = 8;
-  const PosteriorOptions opt{.lambda = 1.0, .half_life = 50.0};
+  const PosteriorOptions opt{.ridge_lambda = 1.0, .forgetting_half_life = 50.0};
   std::vector<Event> events = MakeEvents(3000, kDim, 4, /*t_span=*/1000.0);
   const double t_max = MaxTime(events);
-  const double t_ref = QuantisedTime(t_max, opt.half_life);
+  const double t_ref = QuantisedTime(t_max, opt.forgetting_half_life);
   ASSERT_LE(t_ref, t_max);
-  ASSERT_GT(t_ref, t_max - opt.half_life / 64);
+  ASSERT_GT(t_ref, t_max - opt.forgetting_half_life / 64);
   // This seed's newest event sits well inside its quantum, so comparing at T_ref is not vacuous:
   // weights anchored at T instead would differ by >= 2^{0.3/64} - 1 ~ 3e-3.
-  ASSERT_GT(t_max - t_ref, 0.3 * opt.half_life / 64);
+  ASSERT_GT(t_max - t_ref, 0.3 * opt.forgetting_half_life / 64);
   const ClosedForm cf = Solve(events, kDim, opt, t_ref);
   // As of the newest event: the same statistics discounted by 2^{-(T - T_ref)/h}.
   const ClosedForm cf_newest = Solve(events, kDim, opt);
-  const double to_newest = std::exp2(-(t_max - t_ref) / opt.half_life);
+  const double to_newest = std::exp2(-(t_max - t_ref) / opt.forgetting_half_life);
 
   // Events arrive in random time order (the generator draws t uniformly).
   Posterior shuffled(kDim, opt);
@@ -230,7 +230,7 @@ TEST(PosteriorTest, ForgettingMatchesDiscountedClosedFormInAnyOrder) {
     EXPECT_LE(RelErr(p->theta(), cf.theta), 1e-8);
     // Rescaled to T the statistics are those as of the newest event.
     const Eigen::MatrixXd s_newest =
-        cf_newest.a - opt.lambda * Eigen::MatrixXd::Identity(kDim, kDim);
+        cf_newest.a - opt.ridge_lambda * Eigen::MatrixXd::Identity(kDim, kDim);
     EXPECT_LE((to_newest * p->stats_xx() - s_newest).norm() / s_newest.norm(), 1e-8);
     EXPECT_LE(RelErr(to_newest * p->weight_sum(), cf_newest.weight_sum), 1e-8);
     EXPECT_LE((p->Precision() - cf.a).norm() / cf.a.norm(), 1e-8);
@@ -247,7 +247,7 @@ TEST(PosteriorTest, ForgettingMatchesDiscountedClosedFormInAnyOrder) {
 }
 
 TEST(PosteriorTest, ForgettingHalvesStatisticsAfterOneHalfLife) {
-  Posterior p(1, {.lambda = 1.0, .half_life = 10.0});
+  Posterior p(1, {.ridge_lambda = 1.0, .forgetting_half_life = 10.0});
   const Eigen::VectorXd x = Eigen::VectorXd::Ones(1);
   p.Update(x, 2.0, 1.0, 5.0);
   p.Update(x, 0.0, 0.0, 15.0);  // zero weight: only advances time by one half-life
@@ -266,7 +266,7 @@ TEST(PosteriorTest, ForgettingHalvesStatisticsAfterOneHalfLife) {
 // reference time must equal: it is checked exactly.
 TEST(PosteriorTest, ForgettingReferenceTimeAdvancesOnlyAtQuantumBoundaries) {
   constexpr double kH = 64.0;
-  Posterior p(1, {.lambda = 1.0, .half_life = kH});
+  Posterior p(1, {.ridge_lambda = 1.0, .forgetting_half_life = kH});
   const Eigen::VectorXd x = Eigen::VectorXd::Ones(1);
   p.Update(x, 2.0, 1.0, 10.25);
   EXPECT_EQ(p.reference_time(), 10.0);
@@ -323,7 +323,7 @@ TEST(PosteriorTest, MergeOfTwoHalvesEqualsOnePosterior) {
   constexpr int kDim = 6;
   for (const double half_life : {0.0, 30.0}) {
     SCOPED_TRACE(testing::Message() << "half_life = " << half_life);
-    const PosteriorOptions opt{.lambda = 2.0, .half_life = half_life};
+    const PosteriorOptions opt{.ridge_lambda = 2.0, .forgetting_half_life = half_life};
     const std::vector<Event> events = MakeEvents(2000, kDim, 6, 500.0);
     Posterior all(kDim, opt);
     ApplyAll(all, events);
@@ -384,8 +384,8 @@ Posterior MakeTrained(int d, const PosteriorOptions& opt, int n, uint64_t seed) 
 
 void ExpectSamePosterior(const Posterior& got, const Posterior& want, double tol) {
   ASSERT_EQ(got.dim(), want.dim());
-  EXPECT_EQ(got.options().lambda, want.options().lambda);
-  EXPECT_EQ(got.options().half_life, want.options().half_life);
+  EXPECT_EQ(got.options().ridge_lambda, want.options().ridge_lambda);
+  EXPECT_EQ(got.options().forgetting_half_life, want.options().forgetting_half_life);
   EXPECT_EQ(got.update_count(), want.update_count());
   EXPECT_EQ(got.as_of_time(), want.as_of_time());
   EXPECT_EQ(got.reference_time(), want.reference_time());
@@ -404,7 +404,7 @@ void ExpectSamePosterior(const Posterior& got, const Posterior& want, double tol
 // Sherman-Morrison steps away from one; both are within ~d * eps * cond(A) ~ 1e-14 of exact.
 TEST(PosteriorWireTest, RoundTrip) {
   for (const PosteriorOptions& opt :
-       {PosteriorOptions{}, PosteriorOptions{.lambda = 0.25, .half_life = 40.0}}) {
+       {PosteriorOptions{}, PosteriorOptions{.ridge_lambda = 0.25, .forgetting_half_life = 40.0}}) {
     for (const int d : {1, 3, 16}) {
       const Posterior p = MakeTrained(d, opt, 1000, 10 + d);
       const std::string bytes = p.Encode();
@@ -417,7 +417,7 @@ TEST(PosteriorWireTest, RoundTrip) {
     }
   }
   // The prior round-trips too.
-  absl::StatusOr<Posterior> prior = Posterior::Decode(Posterior(2, {.lambda = 3.0}).Encode());
+  absl::StatusOr<Posterior> prior = Posterior::Decode(Posterior(2, {.ridge_lambda = 3.0}).Encode());
   ASSERT_THAT(prior, IsOk());
   // Decode refactorises: 1 / sqrt(3) / sqrt(3) is within an ulp or two of 1 / 3.
   EXPECT_TRUE(prior->covariance().isApprox(Eigen::MatrixXd::Identity(2, 2) / 3.0, 1e-15));
@@ -458,7 +458,7 @@ std::string WithF64(std::string bytes, size_t offset, double v) {
 
 TEST(PosteriorWireTest, DecodeRejectsNonFiniteAndOutOfRangeValues) {
   constexpr int kDim = 3;
-  const std::string good = MakeTrained(kDim, {.half_life = 5.0}, 30, 22).Encode();
+  const std::string good = MakeTrained(kDim, {.forgetting_half_life = 5.0}, 30, 22).Encode();
   ASSERT_THAT(Posterior::Decode(good), IsOk());
   const double nan = std::nan("");
   const double inf = HUGE_VAL;
@@ -519,7 +519,7 @@ std::string EncodeVersion1(const PosteriorOptions& opt, double as_of, int64_t co
   auto put = [&out](const void* v, size_t n) { out.append(static_cast<const char*>(v), n); };
   const uint32_t dim = static_cast<uint32_t>(b.size());
   put(&dim, 4);
-  for (const double v : {opt.lambda, opt.half_life, as_of}) put(&v, 8);
+  for (const double v : {opt.ridge_lambda, opt.forgetting_half_life, as_of}) put(&v, 8);
   put(&count, 8);
   for (const double v : {weight_sum, reward_sum, reward_sq_sum}) put(&v, 8);
   for (int i = 0; i < s.rows(); ++i)
@@ -534,14 +534,14 @@ std::string EncodeVersion1(const PosteriorOptions& opt, double as_of, int64_t co
 // reached through a different product of rounded factors, ~1e-12 relative.
 TEST(PosteriorWireTest, DecodesVersion1AndContinuesFromAsOf) {
   constexpr int kDim = 4;
-  const PosteriorOptions opt{.lambda = 0.5, .half_life = 40.0};
+  const PosteriorOptions opt{.ridge_lambda = 0.5, .forgetting_half_life = 40.0};
   const std::vector<Event> early = MakeEvents(500, kDim, 26, 100.0);
   std::vector<Event> late = MakeEvents(500, kDim, 27, 100.0);
   for (Event& e : late) e.t += 90.0;  // overlaps the end of `early`, then runs past it
   Posterior p(kDim, opt);
   ApplyAll(p, early);
   // What the version-1 code stored: the statistics as of the newest event.
-  const double g = std::exp2(-(p.as_of_time() - p.reference_time()) / opt.half_life);
+  const double g = std::exp2(-(p.as_of_time() - p.reference_time()) / opt.forgetting_half_life);
   const std::string v1 =
       EncodeVersion1(opt, p.as_of_time(), p.update_count(), g * p.weight_sum(), g * p.reward_sum(),
                      g * p.reward_sq_sum(), g * p.stats_xx(), g * p.stats_xr());
@@ -592,7 +592,7 @@ TEST(PosteriorWireTest, DecodeRejectsRandomBytesWithoutCrashing) {
 
 TEST(PosteriorWireTest, DecodeOfMutatedEncodingEitherFailsCleanlyOrIsUsable) {
   Rng rng(24);
-  const std::string good = MakeTrained(4, {.half_life = 8.0}, 200, 25).Encode();
+  const std::string good = MakeTrained(4, {.forgetting_half_life = 8.0}, 200, 25).Encode();
   int accepted = 0;
   for (int trial = 0; trial < 4000; ++trial) {
     std::string bytes = good;
@@ -619,7 +619,7 @@ TEST(PosteriorWireTest, DecodeOfMutatedEncodingEitherFailsCleanlyOrIsUsable) {
 
 TEST(PosteriorValidateTest, AcceptsValidOptions) {
   EXPECT_THAT(Posterior::Validate(1, {}), IsOk());
-  EXPECT_THAT(Posterior::Validate(128, {.lambda = 1e-6, .half_life = 3600.0}), IsOk());
+  EXPECT_THAT(Posterior::Validate(128, {.ridge_lambda = 1e-6, .forgetting_half_life = 3600.0}), IsOk());
   EXPECT_THAT(Posterior::Validate(1 << 14, {}), IsOk());
 }
 
@@ -632,12 +632,12 @@ TEST(PosteriorValidateTest, RejectsBadFieldsByName) {
         << dim;
   }
   for (const double lambda : {0.0, -1.0, nan, inf}) {
-    EXPECT_THAT(Posterior::Validate(4, {.lambda = lambda}),
+    EXPECT_THAT(Posterior::Validate(4, {.ridge_lambda = lambda}),
                 StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("lambda")))
         << lambda;
   }
   for (const double half_life : {-1.0, -1e-300, nan, inf}) {
-    EXPECT_THAT(Posterior::Validate(4, {.half_life = half_life}),
+    EXPECT_THAT(Posterior::Validate(4, {.forgetting_half_life = half_life}),
                 StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("half_life")))
         << half_life;
   }

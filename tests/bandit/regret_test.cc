@@ -37,7 +37,7 @@ RegretSample MakeSample(int64_t index, int arms, const Eigen::MatrixXd& features
 // Cholesky solve rather than Sherman-Morrison steps started from the ill-conditioned I / lambda.
 std::vector<Posterior> ExactPosteriors(const Eigen::MatrixXd& theta, uint64_t seed) {
   PosteriorOptions opts;
-  opts.lambda = 1e-9;
+  opts.ridge_lambda = 1e-9;
   Rng rng(seed);
   std::vector<Posterior> out;
   for (int a = 0; a < theta.cols(); ++a) {

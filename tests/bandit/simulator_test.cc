@@ -131,7 +131,7 @@ class LinearGaussianRegretTest : public testing::Test {
     opts.rounds = 20000;
     opts.seed = 7;
     opts.checkpoints = 2;  // 10k and 20k
-    opts.posterior.lambda = 0.25;
+    opts.posterior.ridge_lambda = 0.25;
     opts.regret.seed = 3;
 
     PolicyConfig linucb;

@@ -73,7 +73,7 @@ TEST(SparseScoringTest, MeanAndVarianceMatchTheDenseFormsOnALearnedPosterior) {
 TEST(SparseScoringTest, SparseUpdatesGiveTheDirectSolvePosterior) {
   Rng rng(3);
   PosteriorOptions options;
-  options.lambda = 2.0;
+  options.ridge_lambda = 2.0;
   Posterior p(kDim, options);
   Eigen::MatrixXd s = Eigen::MatrixXd::Zero(kDim, kDim);
   Eigen::VectorXd b = Eigen::VectorXd::Zero(kDim);
@@ -85,7 +85,7 @@ TEST(SparseScoringTest, SparseUpdatesGiveTheDirectSolvePosterior) {
     b += r * x;
   }
   const Eigen::MatrixXd cov =
-      (s + options.lambda * Eigen::MatrixXd::Identity(kDim, kDim)).inverse();
+      (s + options.ridge_lambda * Eigen::MatrixXd::Identity(kDim, kDim)).inverse();
   // S and b: sums of 300 terms with |x_i x_j| <= 1.5^2 (|r x_i| <= 1.5), the same terms in the
   // same order (dropped terms are exact zeros) up to FMA contraction: 2 gamma_300 * 300 * 2.25.
   const double sum_tol = 2.0 * 300 * kEps * 300 * 2.25;

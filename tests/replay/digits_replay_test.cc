@@ -69,7 +69,7 @@ constexpr uint64_t kThinSeed = 23;
 MulticlassOptions DigitsOptions() {
   MulticlassOptions o;
   o.standardize = true;
-  o.lambda = 5.0;
+  o.ridge_lambda = 5.0;
   o.alpha = 0.1;
   o.seed = 7;
   return o;
@@ -152,7 +152,7 @@ absl::StatusOr<OffPolicyEstimate> ReplayLinUcb(const MulticlassData& stream,
   ReplayOptions ro;
   ro.include_baselines = false;
   ro.doubly_robust = false;  // only the replay estimator is under test: one pass
-  ro.posterior.lambda = DigitsOptions().lambda;
+  ro.posterior.ridge_lambda = DigitsOptions().ridge_lambda;
   ro.bias = true;
   ro.seed = replay_seed;
   ro.targets.push_back({ReplayTarget::Kind::kPolicy, "linucb", config});

@@ -425,7 +425,7 @@ TEST(ReplayTest, UniformLogMatchesAboutOneInK) {
 }
 
 TEST(CrossFitRewardModelTest, PredictsFromTheOtherFoldOnly) {
-  CrossFitRewardModel model(1, PosteriorOptions{.lambda = 1e-6});
+  CrossFitRewardModel model(1, PosteriorOptions{.ridge_lambda = 1e-6});
   Eigen::VectorXd x(1);
   x << 1.0;
   // Fold 0 (even events) sees reward 1, fold 1 (odd) reward 0 for action 0.

@@ -76,7 +76,7 @@ ReplayOptions LinUcbReplay() {
   o.include_baselines = false;
   o.bias = false;
   o.doubly_robust = false;
-  o.posterior.lambda = kLambda;
+  o.posterior.ridge_lambda = kLambda;
   return o;
 }
 
@@ -162,7 +162,7 @@ TEST(WarmStartTest, SnapshotRoundTripsThroughTheWireFormat) {
   spec.bias = false;
   spec.context_dim = kDim;
   spec.arm_feature_dim = 0;
-  spec.posterior.lambda = kLambda;
+  spec.posterior.ridge_lambda = kLambda;
   auto snap = MakeModelSnapshot(spec, named);
   ASSERT_THAT(snap.status(), testutil::IsOk());
 
@@ -190,7 +190,7 @@ TEST(WarmStartTest, SnapshotRoundTripsThroughTheWireFormat) {
     auto p = Posterior::Decode(read->arms(i).posterior());
     ASSERT_THAT(p.status(), testutil::IsOk());
     ASSERT_EQ(p->dim(), kDim);
-    EXPECT_EQ(p->options().lambda, kLambda);
+    EXPECT_EQ(p->options().ridge_lambda, kLambda);
     EXPECT_EQ(p->update_count(), original.update_count());
     // S and b are stored as raw doubles: exact.
     EXPECT_EQ(p->stats_xx(), original.stats_xx());
@@ -209,15 +209,15 @@ TEST(WarmStartTest, SnapshotRejectsPosteriorsThatDoNotMatchTheSpec) {
   SnapshotSpec spec;
   spec.bias = true;  // implies dim 9, the posteriors have 8
   spec.context_dim = kDim;
-  spec.posterior.lambda = kLambda;
+  spec.posterior.ridge_lambda = kLambda;
   EXPECT_THAT(
       MakeModelSnapshot(spec, named).status(),
       testutil::StatusIs(absl::StatusCode::kInvalidArgument, testing::HasSubstr("dimension")));
   spec.bias = false;
-  spec.posterior.lambda = 1.0;  // the posteriors were learned with 0.25
+  spec.posterior.ridge_lambda = 1.0;  // the posteriors were learned with 0.25
   EXPECT_THAT(MakeModelSnapshot(spec, named).status(),
               testutil::StatusIs(absl::StatusCode::kInvalidArgument, testing::HasSubstr("lambda")));
-  spec.posterior.lambda = kLambda;
+  spec.posterior.ridge_lambda = kLambda;
   spec.name = "Bad Name";
   EXPECT_THAT(MakeModelSnapshot(spec, named).status(),
               testutil::StatusIs(absl::StatusCode::kInvalidArgument, testing::HasSubstr("name")));

@@ -126,7 +126,7 @@ bandit::v1::DecisionRecord MakeRecord(const std::string& event_id) {
 }
 
 bandit::Posterior MakePosterior(double scale) {
-  bandit::Posterior p(3, bandit::PosteriorOptions{.lambda = 2.0, .half_life = 0.0});
+  bandit::Posterior p(3, bandit::PosteriorOptions{.ridge_lambda = 2.0, .forgetting_half_life = 0.0});
   for (int i = 0; i < 5; ++i) {
     Eigen::Vector3d x(1.0, scale * i, -0.5 * i);
     p.Update(x, 0.1 * i + scale, 1.0, static_cast<double>(i));
@@ -138,8 +138,8 @@ bandit::Posterior MakePosterior(double scale) {
 // and the encoding stores them as raw doubles, so they must come back bit-identical.
 void ExpectSamePosterior(const bandit::Posterior& got, const bandit::Posterior& want) {
   EXPECT_EQ(got.dim(), want.dim());
-  EXPECT_EQ(got.options().lambda, want.options().lambda);
-  EXPECT_EQ(got.options().half_life, want.options().half_life);
+  EXPECT_EQ(got.options().ridge_lambda, want.options().ridge_lambda);
+  EXPECT_EQ(got.options().forgetting_half_life, want.options().forgetting_half_life);
   EXPECT_EQ(got.stats_xx(), want.stats_xx());
   EXPECT_EQ(got.stats_xr(), want.stats_xr());
   EXPECT_EQ(got.weight_sum(), want.weight_sum());

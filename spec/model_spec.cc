@@ -1,11 +1,13 @@
-#include "server/model_spec.h"
+#include "spec/model_spec.h"
 
 #include <cmath>
+#include <unordered_set>
 
 #include "absl/strings/str_cat.h"
 #include "bandit/absl_compat.h"
+#include "spec/request_validation.h"
 
-namespace server {
+namespace spec {
 namespace {
 
 using bandit::v1::ModelSpec;
@@ -19,7 +21,9 @@ absl::Status Bad(std::string_view field, std::string_view rule, double got) {
   return absl::InvalidArgumentError(absl::StrCat("spec.", bandit::Sv(field), " ", bandit::Sv(rule), ", got ", got));
 }
 
-bandit::PolicyKind KindOf(bandit::v1::Policy p) {
+}  // namespace
+
+bandit::PolicyKind ToPolicyKind(bandit::v1::Policy p) {
   switch (p) {
     case bandit::v1::LINEAR_TS: return bandit::PolicyKind::kLinearTs;
     case bandit::v1::EPSILON_GREEDY: return bandit::PolicyKind::kEpsilonGreedy;
@@ -27,25 +31,39 @@ bandit::PolicyKind KindOf(bandit::v1::Policy p) {
     case bandit::v1::UCB1: return bandit::PolicyKind::kUcb1;
     case bandit::v1::BETA_TS: return bandit::PolicyKind::kBetaTs;
     case bandit::v1::SOFTMAX: return bandit::PolicyKind::kSoftmax;
+    case bandit::v1::LINUCB:
+    case bandit::v1::POLICY_UNSPECIFIED:
     default: return bandit::PolicyKind::kLinUcb;
   }
 }
 
-}  // namespace
+bandit::v1::Policy ToProtoPolicy(bandit::PolicyKind kind) {
+  switch (kind) {
+    case bandit::PolicyKind::kLinUcb: return bandit::v1::LINUCB;
+    case bandit::PolicyKind::kLinearTs: return bandit::v1::LINEAR_TS;
+    case bandit::PolicyKind::kEpsilonGreedy: return bandit::v1::EPSILON_GREEDY;
+    case bandit::PolicyKind::kDecayingEpsilon: return bandit::v1::DECAYING_EPSILON;
+    case bandit::PolicyKind::kUcb1: return bandit::v1::UCB1;
+    case bandit::PolicyKind::kBetaTs: return bandit::v1::BETA_TS;
+    case bandit::PolicyKind::kSoftmax: return bandit::v1::SOFTMAX;
+  }
+  return bandit::v1::LINUCB;
+}
 
 void ApplySpecDefaults(ModelSpec* spec) {
   if (spec->policy() == bandit::v1::POLICY_UNSPECIFIED) spec->set_policy(bandit::v1::LINUCB);
   if (!spec->has_bias()) spec->set_bias(true);
   if (!spec->has_alpha()) spec->set_alpha(1.0);
-  if (spec->ts_scale() == 0) spec->set_ts_scale(1.0);
-  if (spec->ridge_lambda() == 0) spec->set_ridge_lambda(1.0);
+  if (!spec->has_ts_scale()) spec->set_ts_scale(1.0);
+  if (!spec->has_ridge_lambda()) spec->set_ridge_lambda(1.0);
   if (!spec->has_reward_window()) spec->mutable_reward_window()->set_seconds(3600);
-  if (spec->reward_min() == 0 && spec->reward_max() == 0) spec->set_reward_max(1.0);
-  if (spec->max_candidates() == 0) spec->set_max_candidates(1000);
+  if (!spec->has_reward_min()) spec->set_reward_min(0.0);
+  if (!spec->has_reward_max()) spec->set_reward_max(1.0);
+  if (!spec->has_max_candidates()) spec->set_max_candidates(1000);
   if (!spec->has_epsilon()) spec->set_epsilon(0.1);
-  if (spec->epsilon_decay() == 0) spec->set_epsilon_decay(100.0);
+  if (!spec->has_epsilon_decay()) spec->set_epsilon_decay(100.0);
   if (!spec->has_ucb_c()) spec->set_ucb_c(2.0);
-  if (spec->temperature() == 0) spec->set_temperature(0.1);
+  if (!spec->has_temperature()) spec->set_temperature(0.1);
 }
 
 absl::Status ValidateModelName(std::string_view name, std::string_view field) {
@@ -128,7 +146,7 @@ absl::Status CheckImmutableFields(const ModelSpec& current, const ModelSpec& req
 
 bandit::PolicyConfig ToPolicyConfig(const ModelSpec& spec) {
   bandit::PolicyConfig c;
-  c.kind = KindOf(spec.policy());
+  c.kind = ToPolicyKind(spec.policy());
   c.alpha = spec.alpha();
   c.ts_scale = spec.ts_scale();
   c.epsilon = spec.epsilon();
@@ -143,8 +161,8 @@ bandit::PolicyConfig ToPolicyConfig(const ModelSpec& spec) {
 
 bandit::PosteriorOptions ToPosteriorOptions(const ModelSpec& spec) {
   bandit::PosteriorOptions o;
-  o.lambda = spec.ridge_lambda();
-  o.half_life = Seconds(spec.forgetting_half_life());
+  o.ridge_lambda = spec.ridge_lambda();
+  o.forgetting_half_life = Seconds(spec.forgetting_half_life());
   return o;
 }
 
@@ -160,4 +178,75 @@ int64_t RewardWindowMicros(const ModelSpec& spec) {
   return spec.reward_window().seconds() * 1000000 + spec.reward_window().nanos() / 1000;
 }
 
-}  // namespace server
+absl::StatusOr<ModelSpec> MakeSpec(std::string_view name, const bandit::PolicyConfig& policy,
+                                   const bandit::FeatureLayout& layout,
+                                   const bandit::PosteriorOptions& posterior) {
+  ModelSpec m;
+  m.set_name(std::string(name));
+  m.set_policy(ToProtoPolicy(policy.kind));
+  m.set_context_dim(layout.context_dim);
+  m.set_arm_feature_dim(layout.arm_feature_dim);
+  m.set_bias(layout.bias);
+  m.set_alpha(policy.alpha);
+  m.set_ts_scale(policy.ts_scale);
+  m.set_ridge_lambda(posterior.ridge_lambda);
+  m.set_exploration_floor(policy.exploration_floor);
+  m.set_epsilon(policy.epsilon);
+  m.set_epsilon_decay(policy.decay);
+  m.set_ucb_c(policy.ucb_c);
+  m.set_temperature(policy.temperature);
+  m.set_optimistic_value(policy.optimistic_value);
+  m.set_optimistic_count(policy.optimistic_count);
+  if (posterior.forgetting_half_life > 0) {
+    const double h = posterior.forgetting_half_life;
+    const double whole = std::floor(h);
+    const int64_t seconds = static_cast<int64_t>(whole);
+    const int32_t nanos = static_cast<int32_t>(std::llround((h - whole) * 1e9));
+    // Import compares the posteriors' half-life with seconds + nanos * 1e-9 exactly.
+    if (static_cast<double>(seconds) + nanos * 1e-9 != h) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "spec.forgetting_half_life ", h,
+          " s is not exactly representable as a Duration; use whole seconds"));
+    }
+    m.mutable_forgetting_half_life()->set_seconds(seconds);
+    m.mutable_forgetting_half_life()->set_nanos(nanos);
+  }
+  ApplySpecDefaults(&m);
+  if (absl::Status s = ValidateSpec(m); !s.ok()) return s;
+  return m;
+}
+
+absl::StatusOr<std::vector<std::pair<std::string, bandit::Posterior>>> DecodeSnapshotArms(
+    const bandit::v1::ModelSnapshot& snap, const ModelSpec& spec) {
+  const bandit::FeatureLayout layout = ToFeatureLayout(spec);
+  const bandit::PosteriorOptions po = ToPosteriorOptions(spec);
+  std::vector<std::pair<std::string, bandit::Posterior>> arms;
+  arms.reserve(snap.arms_size());
+  std::unordered_set<std::string_view> seen;
+  for (int i = 0; i < snap.arms_size(); ++i) {
+    const bandit::v1::ArmSnapshot& a = snap.arms(i);
+    const std::string field = absl::StrCat("snapshot.arms[", i, "]");
+    if (absl::Status s = ValidateId(a.arm_id(), field + ".arm_id"); !s.ok()) return s;
+    if (!seen.insert(a.arm_id()).second) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(field, ".arm_id \"", a.arm_id(), "\" is duplicated"));
+    }
+    absl::StatusOr<bandit::Posterior> p = bandit::Posterior::Decode(a.posterior());
+    if (!p.ok()) {
+      return absl::InvalidArgumentError(absl::StrCat(field, ".posterior: ", p.status().message()));
+    }
+    if (p->dim() != layout.dim()) {
+      return absl::InvalidArgumentError(absl::StrCat(field, ".posterior has dimension ", p->dim(),
+                                                     "; the spec implies ", layout.dim()));
+    }
+    if (p->options().ridge_lambda != po.ridge_lambda ||
+        p->options().forgetting_half_life != po.forgetting_half_life) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          field, ".posterior was trained with another ridge_lambda or forgetting_half_life"));
+    }
+    arms.emplace_back(a.arm_id(), *std::move(p));
+  }
+  return arms;
+}
+
+}  // namespace spec

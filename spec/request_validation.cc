@@ -1,11 +1,11 @@
-#include "server/request_validation.h"
+#include "spec/request_validation.h"
 
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
 #include "bandit/absl_compat.h"
 
-namespace server {
+namespace spec {
 
 absl::Status FeaturesToVector(const bandit::v1::Features& features, int dim, std::string_view field,
                               Eigen::Ref<Eigen::VectorXd> out) {
@@ -55,4 +55,4 @@ absl::Status ValidateId(std::string_view id, std::string_view field) {
   return absl::OkStatus();
 }
 
-}  // namespace server
+}  // namespace spec

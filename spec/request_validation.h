@@ -2,8 +2,8 @@
 // Every error is InvalidArgument and names the field ("candidates[3].arm_id ...").
 //
 // Threading: pure functions.
-#ifndef SERVER_REQUEST_VALIDATION_H_
-#define SERVER_REQUEST_VALIDATION_H_
+#ifndef SPEC_REQUEST_VALIDATION_H_
+#define SPEC_REQUEST_VALIDATION_H_
 
 #include <string_view>
 
@@ -13,7 +13,7 @@
 #include "bandit/features.h"
 #include "bandit/v1/bandit.pb.h"
 
-namespace server {
+namespace spec {
 
 constexpr size_t kMaxIdBytes = 128;
 
@@ -25,6 +25,6 @@ absl::Status FeaturesToVector(const bandit::v1::Features& features, int dim, std
 // Ids (arm ids, event ids): 1..128 bytes, no control characters.
 absl::Status ValidateId(std::string_view id, std::string_view field);
 
-}  // namespace server
+}  // namespace spec
 
-#endif  // SERVER_REQUEST_VALIDATION_H_
+#endif  // SPEC_REQUEST_VALIDATION_H_

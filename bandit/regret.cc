@@ -307,8 +307,12 @@ std::optional<int> RegretEstimator::ReservoirSlot(uint64_t seed, int64_t index, 
   return std::nullopt;
 }
 
-void RegretEstimator::Observe(RegretSample sample) {
-  assert(sample.index == decisions_);
+absl::Status RegretEstimator::Observe(RegretSample sample) {
+  if (sample.index != decisions_) {
+    return absl::FailedPreconditionError(absl::StrCat("regret sample index ", sample.index,
+                                                      " observed out of order (expected ",
+                                                      decisions_, ")"));
+  }
   const int64_t index = decisions_;
   ++decisions_;
   reward_sum_ += sample.reward;
@@ -329,6 +333,7 @@ void RegretEstimator::Observe(RegretSample sample) {
     recent_[static_cast<size_t>(recent_next_ % static_cast<int64_t>(window))] = std::move(sample);
   }
   ++recent_next_;
+  return absl::OkStatus();
 }
 
 std::vector<const RegretSample*> RegretEstimator::Recent() const {

@@ -109,8 +109,9 @@ class RegretEstimator {
   // (seed, index, size): Vitter's algorithm R with a hashed, not sequential, random stream.
   static std::optional<int> ReservoirSlot(uint64_t seed, int64_t index, int size);
 
-  // Records a finalised decision. REQUIRES: sample.index == decisions() (observed in order).
-  void Observe(RegretSample sample);
+  // Records a finalised decision. FAILED_PRECONDITION (nothing recorded) unless
+  // sample.index == decisions(): samples must be observed in order.
+  absl::Status Observe(RegretSample sample);
 
   // Re-scores the kept decisions with the posteriors `lookup` returns; `prior` stands in for
   // arms it does not know.

@@ -120,7 +120,9 @@ SimulationResult Simulate(const Environment& env, const PolicyConfig& policy_con
       sample.chosen = chosen;
       sample.propensity = decision.propensity;
       sample.reward = reward;
-      estimator->Observe(std::move(sample));
+      // In order by construction (index == round), so Observe cannot refuse it.
+      const absl::Status observed = estimator->Observe(std::move(sample));
+      static_cast<void>(observed);
     }
     while (next_checkpoint < result.rounds_at.size() &&
            result.rounds_at[next_checkpoint] == round + 1) {

@@ -42,6 +42,7 @@ void ArmCache::Put(uint64_t model_id, std::string_view arm,
   std::string key = Key(model_id, arm);
   Shard& s = ShardFor(key);
   absl::MutexLock lock(&s.mu);
+  ++s.writes;
   auto it = s.index.find(key);
   if (it != s.index.end()) {
     it->second->second = std::move(p);
@@ -51,21 +52,36 @@ void ArmCache::Put(uint64_t model_id, std::string_view arm,
   InsertLocked(s, std::move(key), std::move(p));
 }
 
-std::shared_ptr<const bandit::Posterior> ArmCache::PutIfAbsent(
-    uint64_t model_id, std::string_view arm, std::shared_ptr<const bandit::Posterior> p) {
+absl::StatusOr<std::shared_ptr<const bandit::Posterior>> ArmCache::GetOrLoad(
+    uint64_t model_id, std::string_view arm,
+    absl::FunctionRef<absl::StatusOr<std::shared_ptr<const bandit::Posterior>>()> load) {
   std::string key = Key(model_id, arm);
   Shard& s = ShardFor(key);
+  uint64_t writes_before = 0;
+  {
+    absl::MutexLock lock(&s.mu);
+    auto it = s.index.find(key);
+    if (it != s.index.end()) {
+      s.lru.splice(s.lru.begin(), s.lru, it->second);
+      return it->second->second;
+    }
+    writes_before = s.writes;
+  }
+  absl::StatusOr<std::shared_ptr<const bandit::Posterior>> loaded = load();
+  if (!loaded.ok()) return loaded.status();
   absl::MutexLock lock(&s.mu);
   auto it = s.index.find(key);
-  if (it != s.index.end()) return it->second->second;
-  InsertLocked(s, std::move(key), p);
-  return p;
+  if (it != s.index.end()) return it->second->second;  // a writer published meanwhile
+  if (s.writes != writes_before) return loaded;        // maybe stale: serve, do not cache
+  InsertLocked(s, std::move(key), *loaded);
+  return loaded;
 }
 
 void ArmCache::EraseModel(uint64_t model_id) {
   const std::string prefix = Key(model_id, "");
   for (Shard& s : shards_) {
     absl::MutexLock lock(&s.mu);
+    ++s.writes;
     for (auto it = s.lru.begin(); it != s.lru.end();) {
       if (it->first.compare(0, prefix.size(), prefix) == 0) {
         s.index.erase(it->first);

@@ -2,10 +2,18 @@
 //
 // Readers get a std::shared_ptr<const Posterior> and keep using it while the learner publishes
 // a newer one, so Choose never waits for the learner and always sees a consistent arm. The cache
-// is bounded (LRU per shard); a miss is filled from the store by the caller, so the catalogue may
-// be far larger than memory.
+// is bounded (LRU per shard); a miss is filled from the store through GetOrLoad, so the
+// catalogue may be far larger than memory.
 //
-// Threading: thread-safe; 16 shards, each with its own mutex held only for the map operation.
+// Writers and fillers: only the learner (after its commit) and admin paths (import, delete)
+// Put or Erase. Readers fill misses with GetOrLoad, which cannot put a stale value back: each
+// shard counts its writes, and a fill inserts only if no write reached the shard between the
+// moment it started reading the store and the insert (else it returns the value uncached).
+// So a value read before an import or a learner write, then evicted, never overwrites a newer
+// one. The learner does not read this cache for its base state (it reads the store).
+//
+// Threading: thread-safe; 16 shards, each with its own mutex held only for the map operation
+// (never across a load).
 #ifndef SERVER_ARM_CACHE_H_
 #define SERVER_ARM_CACHE_H_
 
@@ -17,6 +25,8 @@
 #include <unordered_map>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/functional/function_ref.h"
+#include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
 #include "bandit/posterior.h"
 
@@ -31,10 +41,11 @@ class ArmCache {
   std::shared_ptr<const bandit::Posterior> Get(uint64_t model_id, std::string_view arm);
   // Inserts or replaces; evicts the least recently used entry of the shard when full.
   void Put(uint64_t model_id, std::string_view arm, std::shared_ptr<const bandit::Posterior> p);
-  // Inserts only if absent (a reader filling a miss must not overwrite a newer learner write).
-  // Returns the entry now cached.
-  std::shared_ptr<const bandit::Posterior> PutIfAbsent(uint64_t model_id, std::string_view arm,
-                                                       std::shared_ptr<const bandit::Posterior> p);
+  // The cached posterior, else load() (called without any lock held) inserted unless a write
+  // reached the shard meanwhile. load's error is returned as is (nothing is cached).
+  absl::StatusOr<std::shared_ptr<const bandit::Posterior>> GetOrLoad(
+      uint64_t model_id, std::string_view arm,
+      absl::FunctionRef<absl::StatusOr<std::shared_ptr<const bandit::Posterior>>()> load);
   // Drops every entry of a model (after a delete or an import). O(entries).
   void EraseModel(uint64_t model_id);
   int64_t size() const;
@@ -46,6 +57,7 @@ class ArmCache {
     using Lru = std::list<std::pair<std::string, std::shared_ptr<const bandit::Posterior>>>;
     Lru lru ABSL_GUARDED_BY(mu);  // front = most recent
     std::unordered_map<std::string_view, Lru::iterator> index ABSL_GUARDED_BY(mu);
+    uint64_t writes ABSL_GUARDED_BY(mu) = 0;  // Put / Erase count: fills started before are stale
   };
   static std::string Key(uint64_t model_id, std::string_view arm);
   Shard& ShardFor(std::string_view key);

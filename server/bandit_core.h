@@ -1,99 +1,66 @@
-// The service's behaviour, independent of gRPC: every RPC as a function from request proto to
-// absl::Status / response proto. server/grpc_service.cc adapts it to the wire.
-//
-// Read path (Choose): model snapshot from the registry, arm snapshots from the hot-arm cache
-// (filled from RocksDB on a miss), the policy, then one durable append of the decision. It never
-// waits for the learner. Write path (Reward): one durable append, decided by EventLog.
+// The server's behaviour, independent of gRPC, wired in one place. Each concept has its own
+// class and file: ModelAdmin (model_admin.h), Decisions (decisions.h, Choose), Rewards
+// (rewards.h), Reports (reports.h: regret, arms, the decision log). server/grpc_service.cc adapts
+// them to the wire.
 //
 // Threading: every method is thread-safe.
 #ifndef SERVER_BANDIT_CORE_H_
 #define SERVER_BANDIT_CORE_H_
 
 #include <atomic>
-#include <functional>
 #include <memory>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "absl/synchronization/mutex.h"
 #include "bandit/server/v1/server_config.pb.h"
-#include "bandit/v1/bandit.pb.h"
-#include "server/arm_cache.h"
-#include "server/event_log.h"
-#include "server/learner.h"
-#include "server/model_registry.h"
-#include "storage/store.h"
+#include "server/clock.h"
+#include "server/core_context.h"
+#include "server/decisions.h"
+#include "server/model_admin.h"
+#include "server/reports.h"
+#include "server/rewards.h"
 
 namespace server {
 
-// Fills unset ServerConfig fields with their documented defaults.
-void ApplyConfigDefaults(bandit::server::v1::ServerConfig* config);
-// InvalidArgument naming the field.
-absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& config);
-
-// Server-wide counters for /metrics.
-struct ServerCounters {
-  std::atomic<int64_t> choose{0};
-  std::atomic<int64_t> rewards_accepted{0};
-  std::atomic<int64_t> rewards_duplicate{0};
-  std::atomic<int64_t> rewards_unknown{0};
-  std::atomic<int64_t> rewards_late{0};
-  std::atomic<int64_t> invalid_requests{0};
-  std::atomic<int64_t> resource_exhausted{0};
-};
-
 class BanditCore {
  public:
-  // Opens the store, restores models and regret state, applies any unapplied log tail, and
-  // starts the learner. REQUIRES: config valid with defaults applied.
+  // Opens the store (config.data_dir, or options.path of `store_options` when given for tests),
+  // restores models and regret state, applies any unapplied log tail, and starts the learner's
+  // threads. Errors: the store's (DATA_LOSS for a corrupt directory, UNAVAILABLE for I/O or a
+  // directory locked by another process). REQUIRES: config validated with defaults applied.
   static absl::StatusOr<std::unique_ptr<BanditCore>> Create(
-      const bandit::server::v1::ServerConfig& config, Clock clock = WallClockMicros);
-  ~BanditCore();
+      const bandit::server::v1::ServerConfig& config, Clock clock = WallClockMicros,
+      const storage::StoreOptions* store_options = nullptr);
+  ~BanditCore();  // Shutdown()
 
-  absl::StatusOr<bandit::v1::Model> CreateModel(const bandit::v1::CreateModelRequest& req);
-  absl::StatusOr<bandit::v1::Model> GetModel(const bandit::v1::GetModelRequest& req);
-  absl::StatusOr<bandit::v1::ListModelsResponse> ListModels();
-  absl::StatusOr<bandit::v1::Model> UpdateModel(const bandit::v1::UpdateModelRequest& req);
-  absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req);
-  absl::Status Choose(const bandit::v1::ChooseRequest& req, bandit::v1::ChooseResponse* resp);
-  absl::StatusOr<bandit::v1::RewardResponse> Reward(const bandit::v1::RewardRequest& req);
-  absl::StatusOr<bandit::v1::GetRegretResponse> GetRegret(const bandit::v1::GetRegretRequest& req);
-  absl::StatusOr<bandit::v1::GetArmResponse> GetArm(const bandit::v1::GetArmRequest& req);
-  // Calls fn for each record in finalisation-time order; fn returns false to stop.
-  absl::Status ExportDecisions(const bandit::v1::ExportDecisionsRequest& req,
-                               const std::function<bool(const bandit::v1::DecisionRecord&)>& fn);
-  absl::StatusOr<bandit::v1::ImportModelResponse> ImportModel(
-      const bandit::v1::ImportModelRequest& req);
+  ModelAdmin& admin() { return *admin_; }
+  Decisions& decisions() { return *decisions_; }
+  Rewards& rewards() { return *rewards_; }
+  Reports& reports() { return *reports_; }
 
-  // Applies everything logged so far (tests, shutdown).
-  absl::Status Drain() { return learner_->Drain(); }
+  // Applies everything logged so far (tests, shutdown); the learner's first error.
+  absl::Status Drain() { return core_.learner->Drain(); }
+  // Logs the expiry of every decision due by the clock (tests with a manual clock).
+  absl::Status ExpireDue() { return core_.learner->ExpireDue(); }
   // Stops the learner after draining. Idempotent.
   void Shutdown();
 
-  const ServerCounters& counters() const { return counters_; }
-  uint64_t learner_lag() const { return log_->end_seq() - log_->applied_seq(); }
-  int64_t cached_arms() const { return cache_->size(); }
-  std::vector<std::shared_ptr<const ModelState>> models() const { return models_.All(); }
+  ServerCounters& counters() { return core_.counters; }
+  const ServerCounters& counters() const { return core_.counters; }
+  uint64_t learner_lag() const { return core_.log->end_seq() - core_.log->applied_seq(); }
+  int64_t cached_arms() const { return core_.cache->size(); }
+  std::vector<std::shared_ptr<const ModelState>> models() const { return core_.models.All(); }
 
  private:
   BanditCore() = default;
   absl::Status Restore();
-  absl::StatusOr<std::shared_ptr<const ModelState>> FindModel(std::string_view name,
-                                                              std::string_view field) const;
-  absl::StatusOr<bandit::v1::Model> ModelWithArmCount(const ModelState& state);
-  std::string NewEventId();
 
-  bandit::server::v1::ServerConfig config_;
-  Clock clock_;
-  std::unique_ptr<storage::Store> store_;
-  ModelRegistry models_;
-  std::unique_ptr<ArmCache> cache_;
-  std::unique_ptr<EventLog> log_;
-  std::unique_ptr<Learner> learner_;
-  ServerCounters counters_;
-  absl::Mutex admin_mu_;  // serialises model create/update/delete/import
-  std::atomic<uint64_t> id_counter_{0};
-  uint64_t id_salt_ = 0;
+  CoreContext core_;
+  std::unique_ptr<ModelAdmin> admin_;
+  std::unique_ptr<Decisions> decisions_;
+  std::unique_ptr<Rewards> rewards_;
+  std::unique_ptr<Reports> reports_;
   std::atomic<bool> shut_down_{false};
 };
 

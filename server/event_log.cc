@@ -1,6 +1,7 @@
 #include "server/event_log.h"
 
 #include <cmath>
+#include <optional>
 
 #include "absl/strings/str_cat.h"
 
@@ -70,55 +71,56 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
   const std::string id(event_id);
   absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
   if (!pending.ok()) return pending.status();
-  // The range is checked before anything else, so an invalid reward is never "duplicate".
-  auto check_range = [&](const ModelState* model) -> absl::Status {
-    if (model == nullptr) return absl::OkStatus();
+  auto verdict = [](RewardVerdictKind kind, std::shared_ptr<const ModelState> model,
+                    std::string message) {
+    return RewardVerdict{kind, std::move(message), std::move(model)};
+  };
+  // Range and model checks come first, so an invalid reward is never "duplicate" or "late".
+  auto invalid = [&](uint64_t model_id,
+                     const std::shared_ptr<const ModelState>& model) -> std::optional<RewardVerdict> {
+    if (expected_model != nullptr && model_id != expected_model->id()) {
+      return verdict(RewardVerdictKind::kInvalid, nullptr,
+                     absl::StrCat("model: event_id \"", id, "\" does not belong to model \"",
+                                  expected_model->name(), "\""));
+    }
+    if (model == nullptr) return std::nullopt;
     const auto& spec = model->spec();
     if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
-      return absl::InvalidArgumentError(absl::StrCat("reward ", reward, " is outside the model's range [",
-                                                     spec.reward_min(), ", ", spec.reward_max(), "]"));
+      return verdict(RewardVerdictKind::kInvalid, model,
+                     absl::StrCat("reward ", reward, " is outside the model's range [",
+                                  spec.reward_min(), ", ", spec.reward_max(), "]"));
     }
-    return absl::OkStatus();
-  };
-  auto check_model = [&](uint64_t model_id) -> absl::Status {
-    if (expected_model == nullptr || model_id == expected_model->id()) return absl::OkStatus();
-    return absl::InvalidArgumentError(absl::StrCat("event_id \"", id, "\" does not belong to model \"",
-                                                   expected_model->name(), "\""));
+    return std::nullopt;
   };
   if (!pending->has_value()) {
     absl::StatusOr<std::optional<storage::OutcomeRecord>> outcome = store_->GetOutcome(id);
     if (!outcome.ok()) return outcome.status();
     if (!outcome->has_value()) {
-      // Unknown ids cannot be attributed to a model here; the caller counts them.
-      return absl::NotFoundError(absl::StrCat("event_id \"", id, "\" is unknown"));
+      return verdict(RewardVerdictKind::kUnknown, nullptr,
+                     absl::StrCat("event_id \"", id, "\" is unknown"));
     }
-    if (absl::Status s = check_model((*outcome)->model_id()); !s.ok()) return s;
     std::shared_ptr<const ModelState> model = models.ById((*outcome)->model_id());
-    if (absl::Status s = check_range(model.get()); !s.ok()) return s;
-    if ((*outcome)->outcome() == bandit::v1::REWARDED) {
-      if (model) model->runtime->duplicate.fetch_add(1);
-      return RewardVerdict::kDuplicate;
+    if (auto v = invalid((*outcome)->model_id(), model)) return *std::move(v);
+    if ((*outcome)->outcome() == ::bandit::storage::v1::REWARDED) {
+      return verdict(RewardVerdictKind::kDuplicate, model, "");
     }
-    if (model) model->runtime->late.fetch_add(1);
-    return absl::FailedPreconditionError(absl::StrCat(
-        "event_id \"", id, "\": the reward window expired; the default reward was applied"));
+    return verdict(RewardVerdictKind::kLate, model,
+                   absl::StrCat("event_id \"", id,
+                                "\": the reward window expired; the default reward was applied"));
   }
   const storage::PendingDecision& p = **pending;
-  if (absl::Status s = check_model(p.model_id()); !s.ok()) return s;
   std::shared_ptr<const ModelState> model = models.ById(p.model_id());
+  if (auto v = invalid(p.model_id(), model)) return *std::move(v);
   if (model == nullptr) {
-    return absl::NotFoundError(absl::StrCat("event_id \"", id, "\": its model was deleted"));
+    return verdict(RewardVerdictKind::kUnknown, nullptr,
+                   absl::StrCat("event_id \"", id, "\": its model was deleted"));
   }
-  if (absl::Status s = check_range(model.get()); !s.ok()) return s;
-  if (rewarded_.contains(id)) {
-    model->runtime->duplicate.fetch_add(1);
-    return RewardVerdict::kDuplicate;
-  }
+  if (rewarded_.contains(id)) return verdict(RewardVerdictKind::kDuplicate, model, "");
   if (now_us > p.deadline_us() || expired_.contains(id)) {
-    model->runtime->late.fetch_add(1);
-    return absl::FailedPreconditionError(absl::StrCat(
-        "event_id \"", id, "\": the reward window expired ", (now_us - p.deadline_us()) / 1000,
-        " ms ago; the default reward applies"));
+    return verdict(RewardVerdictKind::kLate, model,
+                   absl::StrCat("event_id \"", id, "\": the reward window expired ",
+                                (now_us - p.deadline_us()) / 1000,
+                                " ms ago; the default reward applies"));
   }
   if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
   LogEvent event;
@@ -132,7 +134,7 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
   if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
   ++next_seq_;
   rewarded_.insert(id);
-  return RewardVerdict::kAccepted;
+  return verdict(RewardVerdictKind::kAccepted, model, "");
 }
 
 absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t model_id,

@@ -30,7 +30,23 @@
 
 namespace server {
 
-enum class RewardVerdict { kAccepted, kDuplicate };
+// What a reward turned out to be. Decided in one place (EventLog::AppendReward, after the
+// request checks of server/rewards.cc) and counted once (server/rewards.cc).
+enum class RewardVerdictKind {
+  kAccepted,   // logged durably; the learner will apply it
+  kDuplicate,  // a reward for this event was already accepted; nothing changed
+  kUnknown,    // no such event (or its model was deleted)
+  kLate,       // the reward window had ended; the default reward applies
+  kInvalid,    // the request is wrong (bad field, out of the model's range, wrong model)
+};
+
+struct RewardVerdict {
+  RewardVerdictKind kind = RewardVerdictKind::kInvalid;
+  // Why, naming the field or the event, for every kind but kAccepted.
+  std::string message;
+  // The event's model when known (counted per model), else null.
+  std::shared_ptr<const ModelState> model;
+};
 
 class EventLog {
  public:
@@ -41,20 +57,24 @@ class EventLog {
   absl::Status Recover();
 
   // Logs a decision and stores it as pending, atomically. `client_id`: the event id came from
-  // the client, so a reuse is ALREADY_EXISTS.
+  // the client, so a reuse is ALREADY_EXISTS. Errors: RESOURCE_EXHAUSTED when the learner lags;
+  // the store's (UNAVAILABLE, DATA_LOSS). Nothing is logged on error.
   absl::Status AppendDecision(const storage::PendingDecision& pending, bool client_id);
 
-  // Decides and logs a reward. OK(kAccepted) once logged durably; OK(kDuplicate) when a reward
-  // was already accepted; NOT_FOUND for an unknown event; FAILED_PRECONDITION when the window
-  // expired; INVALID_ARGUMENT when out of the model's range; RESOURCE_EXHAUSTED when the learner
-  // lags. Bumps the model's rejection counters. `expected_model` (may be null) is the model the
-  // caller named: an event of another model is INVALID_ARGUMENT.
+  // Decides a reward and logs it when accepted. Returns the verdict: kAccepted once logged
+  // durably; kDuplicate when a reward was already accepted; kUnknown for an unknown event or
+  // one whose model was deleted; kLate when the window ended (checked against now_us, under the
+  // same lock as expiry); kInvalid when the reward is outside the event's model's range or the
+  // event belongs to another model than `expected_model` (may be null: not checked). The range
+  // is checked first, so an invalid reward is never "duplicate". Counts nothing.
+  // Errors (nothing logged): RESOURCE_EXHAUSTED when the learner lags; the store's
+  // (UNAVAILABLE, DATA_LOSS).
   absl::StatusOr<RewardVerdict> AppendReward(std::string_view event_id, double reward,
                                              int64_t now_us, const ModelRegistry& models,
                                              const ModelState* expected_model);
 
   // Logs the expiry of a pending decision whose deadline passed, unless it has a reward or an
-  // expiry logged already. Returns whether it logged one.
+  // expiry logged already. Returns whether it logged one. Errors as AppendDecision.
   absl::StatusOr<bool> AppendExpire(std::string_view event_id, uint64_t model_id, int64_t now_us);
 
   // Called by the learner after committing events up to (excluding) `end_seq`, with the event

@@ -2,16 +2,31 @@
 
 #include <deque>
 
+#include "server/rewards.h"
+
 namespace server {
 namespace {
 
 // Decision records an export reads from the store at a time.
 constexpr size_t kExportChunk = 1024;
 
+// Counts the answers the operator watches for (rejected input, shed load).
+void CountAnswer(ServerCounters& c, const absl::Status& s) {
+  if (absl::IsInvalidArgument(s)) c.invalid_requests.fetch_add(1);
+  if (absl::IsResourceExhausted(s)) c.resource_exhausted.fetch_add(1);
+}
+
 template <typename Fn>
-grpc::ServerUnaryReactor* Unary(grpc::CallbackServerContext* ctx, grpc::Status auth, Fn fn) {
+grpc::ServerUnaryReactor* Unary(BanditCore* core, grpc::CallbackServerContext* ctx,
+                                grpc::Status auth, Fn fn) {
   grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  reactor->Finish(auth.ok() ? ToGrpcStatus(fn()) : auth);
+  if (!auth.ok()) {
+    reactor->Finish(auth);
+    return reactor;
+  }
+  const absl::Status s = fn();
+  CountAnswer(core->counters(), s);
+  reactor->Finish(ToGrpcStatus(s));
   return reactor;
 }
 
@@ -54,52 +69,57 @@ grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx) const {
 grpc::ServerUnaryReactor* GrpcService::CreateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::CreateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->CreateModel(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().CreateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetModel(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::GetModelRequest* req,
                                                 bandit::v1::Model* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->GetModel(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().GetModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ListModels(grpc::CallbackServerContext* ctx,
                                                   const bandit::v1::ListModelsRequest*,
                                                   bandit::v1::ListModelsResponse* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->ListModels(), resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().ListModels(), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::UpdateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::UpdateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->UpdateModel(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().UpdateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::DeleteModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::DeleteModelRequest* req,
                                                    bandit::v1::DeleteModelResponse*) {
-  return Unary(ctx, Authorize(ctx), [&] { return core_->DeleteModel(*req); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return core_->admin().DeleteModel(*req); });
 }
 grpc::ServerUnaryReactor* GrpcService::Choose(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::ChooseRequest* req,
                                               bandit::v1::ChooseResponse* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return core_->Choose(*req, resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return core_->decisions().Choose(*req, resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::RewardRequest* req,
                                               bandit::v1::RewardResponse* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->Reward(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&]() -> absl::Status {
+    absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(*req);
+    if (!v.ok()) return v.status();
+    resp->set_duplicate(v->kind == RewardVerdictKind::kDuplicate);
+    return VerdictStatus(*v);
+  });
 }
 grpc::ServerUnaryReactor* GrpcService::GetRegret(grpc::CallbackServerContext* ctx,
                                                  const bandit::v1::GetRegretRequest* req,
                                                  bandit::v1::GetRegretResponse* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->GetRegret(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->reports().GetRegret(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetArm(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::GetArmRequest* req,
                                               bandit::v1::GetArmResponse* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->GetArm(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->reports().GetArm(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ImportModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::ImportModelRequest* req,
                                                    bandit::v1::ImportModelResponse* resp) {
-  return Unary(ctx, Authorize(ctx), [&] { return Assign(core_->ImportModel(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().ImportModel(*req), resp); });
 }
 
 // Client-streaming rewards: each message goes through the same path as Reward; the summary
@@ -121,23 +141,23 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
         Finish(grpc::Status::OK);
         return;
       }
-      absl::StatusOr<bandit::v1::RewardResponse> r = core_->Reward(request_);
-      if (r.ok()) {
-        if (r->duplicate()) {
-          summary_->set_duplicate(summary_->duplicate() + 1);
-        } else {
-          summary_->set_accepted(summary_->accepted() + 1);
-        }
-      } else {
-        switch (r.status().code()) {
-          case absl::StatusCode::kNotFound: summary_->set_unknown(summary_->unknown() + 1); break;
-          case absl::StatusCode::kFailedPrecondition: summary_->set_late(summary_->late() + 1); break;
-          case absl::StatusCode::kResourceExhausted:
-            Finish(ToGrpcStatus(r.status()));
-            return;
-          default: summary_->set_invalid(summary_->invalid() + 1); break;
-        }
-        if (summary_->errors_size() < 10) summary_->add_errors(r.status().ToString());
+      absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(request_);
+      if (!v.ok()) {
+        // Shed load or a store failure: end the stream; the client retries what was not
+        // counted in the summary.
+        CountAnswer(core_->counters(), v.status());
+        Finish(ToGrpcStatus(v.status()));
+        return;
+      }
+      switch (v->kind) {
+        case RewardVerdictKind::kAccepted: summary_->set_accepted(summary_->accepted() + 1); break;
+        case RewardVerdictKind::kDuplicate: summary_->set_duplicate(summary_->duplicate() + 1); break;
+        case RewardVerdictKind::kUnknown: summary_->set_unknown(summary_->unknown() + 1); break;
+        case RewardVerdictKind::kLate: summary_->set_late(summary_->late() + 1); break;
+        case RewardVerdictKind::kInvalid: summary_->set_invalid(summary_->invalid() + 1); break;
+      }
+      if (!v->message.empty() && summary_->errors_size() < 10) {
+        summary_->add_errors(VerdictStatus(*v).ToString());
       }
       StartRead(&request_);
     }
@@ -196,7 +216,7 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
       bandit::v1::ExportDecisionsRequest r = req_;
       if (have_last_) *r.mutable_start_time() = last_time_;
       size_t taken = 0;
-      absl::Status s = core_->ExportDecisions(r, [&](const bandit::v1::DecisionRecord& rec) {
+      absl::Status s = core_->reports().ExportDecisions(r, [&](const bandit::v1::DecisionRecord& rec) {
         if (have_last_) {
           const auto& t = rec.finalize_time();
           const bool same_time = t.seconds() == last_time_.seconds() && t.nanos() == last_time_.nanos();

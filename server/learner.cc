@@ -8,22 +8,18 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
-#include "server/decision_features.h"
+#include "absl/types/span.h"
+#include "bandit/features.h"
+#include "server/stored_records.h"
 
 namespace server {
 
 namespace records = ::bandit::storage::v1;
 
-int64_t WallClockMicros() {
-  return std::chrono::duration_cast<std::chrono::microseconds>(
-             std::chrono::system_clock::now().time_since_epoch())
-      .count();
-}
-
 Learner::Learner(storage::Store* store, ModelRegistry* models, ArmCache* cache, EventLog* log,
-                 const LearnerOptions& options, Clock clock)
-    : store_(store), models_(models), cache_(cache), log_(log), options_(options),
-      clock_(std::move(clock)) {}
+                 ServerCounters* counters, const LearnerOptions& options, Clock clock)
+    : store_(store), models_(models), cache_(cache), log_(log), counters_(counters),
+      options_(options), clock_(std::move(clock)) {}
 
 Learner::~Learner() { Stop(); }
 
@@ -39,19 +35,19 @@ void Learner::Stop() {
   if (expiry_thread_.joinable()) expiry_thread_.join();
 }
 
-std::shared_ptr<const bandit::Posterior> Learner::LoadArm(storage::Store* store, ArmCache* cache,
-                                                          const ModelState& model,
-                                                          std::string_view arm) {
-  if (auto p = cache->Get(model.id(), arm)) return p;
-  absl::StatusOr<std::optional<bandit::Posterior>> stored = store->GetArm(model.id(), arm);
-  if (!stored.ok() || !stored->has_value()) {
-    // Absent (or unreadable, reported by the learner when it writes): the prior.
-    if (stored.ok()) return cache->PutIfAbsent(model.id(), arm, model.prior);
-    return model.prior;
-  }
-  return cache->PutIfAbsent(model.id(), arm,
-                            std::make_shared<const bandit::Posterior>(**std::move(stored)));
+namespace {
+
+// A stored pending decision the learner can apply: sizes match the model's layout. A row that
+// fails (a bug or a corrupt value) is dropped and counted rather than wedging the log.
+bool PendingFitsModel(const storage::PendingDecision& p, const bandit::FeatureLayout& layout) {
+  const int k = p.candidate_arms_size();
+  return k >= 1 && p.chosen_index() >= 0 && p.chosen_index() < k &&
+         p.context_size() == layout.context_dim &&
+         static_cast<int64_t>(p.arm_features_size()) ==
+             static_cast<int64_t>(k) * layout.arm_feature_dim;
 }
+
+}  // namespace
 
 absl::Status Learner::Drain() {
   while (log_->applied_seq() < log_->end_seq()) {
@@ -67,8 +63,9 @@ void Learner::ApplyLoop() {
     log_->WaitForEventsAfter(log_->applied_seq(), absl::Milliseconds(50));
     absl::StatusOr<int> n = ApplyBatch();
     if (!n.ok()) {
+      counters_->CountError(ErrorKind::kLearnerBatch);
       std::fprintf(stderr, "learner: %s\n", n.status().ToString().c_str());
-      absl::SleepFor(absl::Milliseconds(100));
+      absl::SleepFor(absl::Milliseconds(100));  // back off; the batch is retried from the cursor
     }
   }
 }
@@ -129,27 +126,44 @@ absl::StatusOr<int> Learner::ApplyBatch() {
     if (!wp.ok()) return wp.status();
     ModelWork& w = **wp;
 
+    if (!PendingFitsModel(p, model->layout)) {
+      counters_->CountError(ErrorKind::kCorruptPending);
+      std::fprintf(stderr, "learner: pending decision \"%s\" does not fit model \"%s\"; dropped\n",
+                   p.event_id().c_str(), model->name().c_str());
+      continue;
+    }
+
     const bool rewarded = e.type() == records::REWARD;
     const double reward = rewarded ? e.reward() : model->spec().default_reward();
     const std::string& arm = p.candidate_arms(p.chosen_index());
     auto key = std::make_pair(model->id(), arm);
     auto it = arms.find(key);
     if (it == arms.end()) {
-      std::shared_ptr<const bandit::Posterior> current = LoadArm(store_, cache_, *model, arm);
-      it = arms.emplace(key, *current).first;
+      // Base state from the store only; a read error fails the batch (nothing is written).
+      absl::StatusOr<std::optional<bandit::Posterior>> stored = store_->GetArm(model->id(), arm);
+      if (!stored.ok()) return stored.status();
+      if (stored->has_value() && (*stored)->dim() != model->layout.dim()) {
+        return absl::DataLossError(absl::StrCat("arm \"", arm, "\" of model \"", model->name(),
+                                                "\" has a stored posterior of dimension ",
+                                                (*stored)->dim()));
+      }
+      it = arms.emplace(key, stored->has_value() ? **std::move(stored) : *model->prior).first;
     }
-    Eigen::MatrixXd x = DecisionFeatures(model->layout, p);
-    const int col = x.cols() == 1 ? 0 : p.chosen_index();
+    Eigen::MatrixXd x = bandit::BuildFeatures(
+        model->layout, absl::MakeConstSpan(p.context().data(), p.context_size()),
+        absl::MakeConstSpan(p.arm_features().data(), p.arm_features_size()),
+        p.candidate_arms_size());
+    const int col = bandit::FeatureColumn(model->layout, p.chosen_index());
     it->second.Update(x.col(col), reward, 1.0, p.decision_time_us() * 1e-6);
 
     const int64_t now_us = clock_();
     records::OutcomeRecord outcome;
     outcome.set_model_id(model->id());
-    outcome.set_outcome(rewarded ? bandit::v1::REWARDED : bandit::v1::DEFAULTED);
+    outcome.set_outcome(rewarded ? records::REWARDED : records::DEFAULTED);
     outcome.set_finalize_time_us(now_us);
     outcome.set_decision_time_us(p.decision_time_us());
     batch.PutOutcome(p.event_id(), outcome);
-    batch.PutDecisionRecord(model->id(), now_us, ToDecisionRecord(*model, p, reward, rewarded, now_us));
+    batch.PutDecisionRecord(model->id(), now_us, MakeDecisionLogRecord(p, reward, rewarded, now_us));
 
     const int64_t index = w.counters.rewarded() + w.counters.defaulted();
     if (rewarded) {
@@ -213,7 +227,14 @@ absl::StatusOr<int> Learner::ApplyBatch() {
   for (auto& [id, w] : work) {
     if (w.samples.empty()) continue;
     absl::MutexLock tracker_lock(&w.model->regret->mu);
-    for (bandit::RegretSample& s : w.samples) w.model->regret->estimator.Observe(std::move(s));
+    for (bandit::RegretSample& s : w.samples) {
+      // In order by construction (indices come from the committed counters); a refusal is a
+      // bug, counted and reported, and the estimate then skips the sample.
+      if (absl::Status o = w.model->regret->estimator.Observe(std::move(s)); !o.ok()) {
+        counters_->CountError(ErrorKind::kRegretObserve);
+        std::fprintf(stderr, "learner: %s\n", o.ToString().c_str());
+      }
+    }
   }
   log_->MarkApplied(end, finalized_ids);
   batches_.fetch_add(1);
@@ -225,12 +246,14 @@ void Learner::ExpiryLoop() {
   while (!stop_) {
     absl::SleepFor(absl::Milliseconds(options_.expiry_interval_ms));
     if (absl::Status s = ExpireDue(); !s.ok()) {
+      counters_->CountError(ErrorKind::kExpiryScan);
       std::fprintf(stderr, "expiry: %s\n", s.ToString().c_str());
     }
     const int64_t now = clock_();
     if (now - last_sweep_us_ > 60LL * 1000000) {
       last_sweep_us_ = now;
       if (absl::Status s = SweepRetention(); !s.ok()) {
+        counters_->CountError(ErrorKind::kRetentionSweep);
         std::fprintf(stderr, "retention: %s\n", s.ToString().c_str());
       }
     }
@@ -264,8 +287,8 @@ absl::Status Learner::SweepRetention() {
     storage::Batch batch = store_->NewBatch();
     absl::Status s = store_->ScanDecisions(
         model->id(), std::numeric_limits<int64_t>::min(), cutoff,
-        [&](const bandit::v1::DecisionRecord& r) {
-          const int64_t us = r.finalize_time().seconds() * 1000000 + r.finalize_time().nanos() / 1000;
+        [&](const storage::DecisionLogRecord& r) {
+          const int64_t us = TimestampMicros(r.finalize_time());
           batch.DeleteDecisionRecord(model->id(), us, r.event_id());
           batch.DeleteOutcome(r.event_id());
           return batch.Count() < 20000;

@@ -9,8 +9,14 @@
 // Updates are applied by decision time (Posterior::Update's `time`), so with forgetting the
 // result does not depend on the order in which rewards arrived.
 //
-// Threading: Start() launches two threads (apply, expiry); Stop() joins them. Other methods are
-// thread-safe.
+// Base state: each batch reads the arms it updates from the store (never from the readers'
+// cache), and a read error fails the whole batch (nothing is committed, the cursor does not
+// move, the batch is retried), so a posterior the learner did not load is never persisted.
+// After the commit it publishes the new posteriors to the cache. Errors of the background loops
+// are counted by kind (ServerCounters::errors) and retried.
+//
+// Threading: Start() launches two threads (apply, expiry); Stop() joins them. Drain,
+// RunExclusive and the accessors are thread-safe; batches never run concurrently.
 #ifndef SERVER_LEARNER_H_
 #define SERVER_LEARNER_H_
 
@@ -22,6 +28,8 @@
 
 #include "absl/status/status.h"
 #include "server/arm_cache.h"
+#include "server/clock.h"
+#include "server/counters.h"
 #include "server/event_log.h"
 #include "server/model_registry.h"
 #include "storage/store.h"
@@ -34,26 +42,25 @@ struct LearnerOptions {
   int64_t retention_us = 7LL * 86400 * 1000000;  // decision-log retention
 };
 
-// Microseconds since the Unix epoch; injectable for tests.
-using Clock = std::function<int64_t()>;
-int64_t WallClockMicros();
-
 class Learner {
  public:
+  // The pointers must outlive the learner.
   Learner(storage::Store* store, ModelRegistry* models, ArmCache* cache, EventLog* log,
-          const LearnerOptions& options, Clock clock);
-  ~Learner();
+          ServerCounters* counters, const LearnerOptions& options, Clock clock);
+  ~Learner();  // Stop()
 
+  // Starts the apply and expiry threads. Stop() joins them; idempotent.
   void Start();
   void Stop();
 
-  // Applies every event logged so far (tests and shutdown). Returns the first error.
+  // Applies every event logged so far, on the calling thread (tests, restore and shutdown).
+  // Returns the first batch error (the store's: UNAVAILABLE, DATA_LOSS); what was committed
+  // before it stays committed.
   absl::Status Drain();
 
-  // The current posterior of an arm: cache, then store, else the model's prior.
-  static std::shared_ptr<const bandit::Posterior> LoadArm(storage::Store* store, ArmCache* cache,
-                                                          const ModelState& model,
-                                                          std::string_view arm);
+  // Logs an EXPIRE for every pending decision whose deadline is before clock() (what the
+  // expiry thread does each interval), on the calling thread. Returns the store's error.
+  absl::Status ExpireDue();
 
   // Runs fn while no batch is being applied (model delete and import replace arm state).
   absl::Status RunExclusive(const std::function<absl::Status()>& fn) {
@@ -69,13 +76,13 @@ class Learner {
   absl::StatusOr<int> ApplyBatch();
   void ApplyLoop();
   void ExpiryLoop();
-  absl::Status ExpireDue();
   absl::Status SweepRetention();
 
   storage::Store* const store_;
   ModelRegistry* const models_;
   ArmCache* const cache_;
   EventLog* const log_;
+  ServerCounters* const counters_;
   const LearnerOptions options_;
   const Clock clock_;
 

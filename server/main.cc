@@ -17,6 +17,7 @@
 #include "absl/strings/str_split.h"
 #include "google/protobuf/text_format.h"
 #include "server/bandit_core.h"
+#include "server/config.h"
 #include "server/grpc_service.h"
 #include "server/metrics.h"
 
@@ -125,7 +126,13 @@ int main(int argc, char** argv) {
     // Write then rename, so a reader never sees a partial file.
     const std::string tmp = path + ".tmp";
     std::ofstream(tmp) << address << "\n";
-    std::filesystem::rename(tmp, path);
+    std::error_code error;
+    std::filesystem::rename(tmp, path, error);
+    if (error) {
+      std::fprintf(stderr, "bandit-server: --port_file %s: %s\n", path.c_str(),
+                   error.message().c_str());
+      return 1;
+    }
   }
 
   int sig = 0;

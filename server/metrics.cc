@@ -26,8 +26,16 @@ std::string RenderMetrics(const BanditCore& core) {
   counter("bandit_rewards_duplicate_total", "Rewards for an already rewarded event.", c.rewards_duplicate.load());
   counter("bandit_rewards_unknown_total", "Rewards for an unknown event id.", c.rewards_unknown.load());
   counter("bandit_rewards_late_total", "Rewards after the reward window.", c.rewards_late.load());
+  counter("bandit_rewards_invalid_total", "Rewards rejected as invalid.", c.rewards_invalid.load());
   counter("bandit_invalid_requests_total", "Requests rejected as invalid.", c.invalid_requests.load());
   counter("bandit_resource_exhausted_total", "Requests shed because the learner lagged.", c.resource_exhausted.load());
+  absl::StrAppend(&out, "# HELP bandit_errors_total Internal errors by kind (retried or dropped).\n",
+                  "# TYPE bandit_errors_total counter\n");
+  for (int k = 0; k < static_cast<int>(ErrorKind::kNumKinds); ++k) {
+    const auto kind = static_cast<ErrorKind>(k);
+    absl::StrAppend(&out, "bandit_errors_total{kind=\"", ErrorKindName(kind), "\"} ",
+                    c.error_count(kind), "\n");
+  }
   gauge("bandit_learner_lag_events", "Events logged but not yet applied.", static_cast<double>(core.learner_lag()));
   gauge("bandit_cached_arms", "Arm posteriors in the hot-arm cache.", static_cast<double>(core.cached_arms()));
   absl::StrAppend(&out, "# HELP bandit_model_decisions Decisions answered per model.\n",

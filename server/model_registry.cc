@@ -2,32 +2,47 @@
 
 #include <algorithm>
 
-#include "server/model_spec.h"
+#include "absl/strings/str_cat.h"
+#include "bandit/absl_compat.h"
+#include "spec/model_spec.h"
 
 namespace server {
 
-std::shared_ptr<const ModelState> MakeModelState(const storage::StoredModel& stored,
+std::shared_ptr<const ModelState> MakeModelState(uint64_t model_id, const bandit::v1::Model& model,
                                                  const bandit::RegretOptions& regret_options,
                                                  const ModelState* previous) {
   auto state = std::make_shared<ModelState>();
-  state->stored = stored;
-  const bandit::v1::ModelSpec& spec = stored.model().spec();
-  state->layout = ToFeatureLayout(spec);
-  state->posterior_options = ToPosteriorOptions(spec);
-  state->policy = bandit::MakePolicy(ToPolicyConfig(spec));
+  state->model_id = model_id;
+  state->model = model;
+  state->model.clear_arm_count();
+  const bandit::v1::ModelSpec& spec = model.spec();
+  state->layout = spec::ToFeatureLayout(spec);
+  state->posterior_options = spec::ToPosteriorOptions(spec);
+  state->policy = bandit::MakePolicy(spec::ToPolicyConfig(spec));
   state->prior = std::make_shared<const bandit::Posterior>(state->layout.dim(),
                                                            state->posterior_options);
-  state->reward_window_us = RewardWindowMicros(spec);
+  state->reward_window_us = spec::RewardWindowMicros(spec);
   if (previous != nullptr) {
     state->regret = previous->regret;
     state->runtime = previous->runtime;
   } else {
     bandit::RegretOptions o = regret_options;
-    o.seed = spec.seed() ^ stored.model_id();
+    o.seed = spec.seed() ^ model_id;
     state->regret = std::make_shared<RegretTracker>(o);
     state->runtime = std::make_shared<RuntimeCounters>();
   }
   return state;
+}
+
+absl::StatusOr<std::shared_ptr<const ModelState>> ModelRegistry::Find(
+    std::string_view name, std::string_view field) const {
+  if (absl::Status s = spec::ValidateModelName(name, field); !s.ok()) return s;
+  std::shared_ptr<const ModelState> m = ByName(name);
+  if (m == nullptr) {
+    return absl::NotFoundError(absl::StrCat(bandit::Sv(field), ": model \"", bandit::Sv(name),
+                                            "\" not found"));
+  }
+  return m;
 }
 
 std::shared_ptr<const ModelState> ModelRegistry::ByName(std::string_view name) const {

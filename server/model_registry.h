@@ -16,17 +16,19 @@
 #include <vector>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
 #include "bandit/features.h"
 #include "bandit/policy.h"
 #include "bandit/posterior.h"
 #include "bandit/regret.h"
-#include "storage/store.h"
+#include "bandit/v1/bandit.pb.h"
 
 namespace server {
 
-// Counters the RPC path bumps without a store write; the learner folds them into the persisted
-// ModelCounters with its next batch.
+// Rejected-reward counts the RPC path bumps without a store write (server/rewards.cc counts
+// each verdict once); the learner folds them into the persisted ModelCounters with its next
+// batch.
 struct RuntimeCounters {
   std::atomic<int64_t> duplicate{0};
   std::atomic<int64_t> unknown{0};
@@ -47,7 +49,8 @@ struct RegretTracker {
 };
 
 struct ModelState {
-  storage::StoredModel stored;  // spec (defaults applied), version, times, model id
+  uint64_t model_id = 0;     // incarnation id (storage keys)
+  bandit::v1::Model model;   // spec (defaults applied), version, times; arm_count unset
   bandit::FeatureLayout layout;
   bandit::PosteriorOptions posterior_options;
   std::unique_ptr<bandit::Policy> policy;
@@ -56,23 +59,32 @@ struct ModelState {
   std::shared_ptr<RegretTracker> regret;
   std::shared_ptr<RuntimeCounters> runtime;
 
-  uint64_t id() const { return stored.model_id(); }
-  const bandit::v1::ModelSpec& spec() const { return stored.model().spec(); }
-  const std::string& name() const { return stored.model().spec().name(); }
-  int64_t version() const { return stored.model().version(); }
+  uint64_t id() const { return model_id; }
+  const bandit::v1::ModelSpec& spec() const { return model.spec(); }
+  const std::string& name() const { return model.spec().name(); }
+  int64_t version() const { return model.version(); }
 };
 
-// Builds a state for `stored`, reusing `previous`'s regret tracker and counters when given.
-// REQUIRES: the spec is valid (ValidateSpec) with defaults applied.
-std::shared_ptr<const ModelState> MakeModelState(const storage::StoredModel& stored,
+// Builds a state for `model` (incarnation `model_id`), reusing `previous`'s regret tracker and
+// counters when given. REQUIRES: the spec is valid (ValidateSpec) with defaults applied.
+std::shared_ptr<const ModelState> MakeModelState(uint64_t model_id, const bandit::v1::Model& model,
                                                  const bandit::RegretOptions& regret_options,
                                                  const ModelState* previous);
 
+// The published models. Every method is thread-safe; lookups return the snapshot current at
+// the call (a concurrent Put or Remove is seen by later calls only).
 class ModelRegistry {
  public:
+  // The model named `name`, checked as a request field called `field`: INVALID_ARGUMENT when
+  // the name is malformed, NOT_FOUND when no such model exists.
+  absl::StatusOr<std::shared_ptr<const ModelState>> Find(std::string_view name,
+                                                         std::string_view field) const;
+  // nullptr when absent.
   std::shared_ptr<const ModelState> ByName(std::string_view name) const;
   std::shared_ptr<const ModelState> ById(uint64_t id) const;
+  // Sorted by name.
   std::vector<std::shared_ptr<const ModelState>> All() const;
+  // Publishes (or replaces, by id and by name) a model.
   void Put(std::shared_ptr<const ModelState> state);
   void Remove(uint64_t id);
 

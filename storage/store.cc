@@ -147,7 +147,7 @@ void Batch::DeleteOutcome(std::string_view event_id) {
   batch_->Delete(store_->cf(kOutcomes), S(event_id));
 }
 void Batch::PutDecisionRecord(uint64_t model_id, int64_t finalize_time_us,
-                              const bandit::v1::DecisionRecord& record) {
+                              const DecisionLogRecord& record) {
   batch_->Put(store_->cf(kDecisions), DecisionKey(model_id, finalize_time_us, record.event_id()),
               Encode(record));
 }
@@ -361,7 +361,7 @@ absl::Status Store::ScanPending(const std::function<bool(const PendingDecision&)
 
 absl::Status Store::ScanDecisions(
     uint64_t model_id, int64_t start_us, int64_t end_us,
-    const std::function<bool(const bandit::v1::DecisionRecord&)>& fn) {
+    const std::function<bool(const DecisionLogRecord&)>& fn) {
   std::string lo = Be64(model_id), hi = Be64(model_id);
   AppendBe64(&lo, TimeKey(start_us));
   AppendBe64(&hi, TimeKey(end_us));
@@ -370,7 +370,7 @@ absl::Status Store::ScanDecisions(
   ro.iterate_upper_bound = &upper;
   std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(ro, cf(kDecisions)));
   for (it->Seek(lo); it->Valid(); it->Next()) {
-    bandit::v1::DecisionRecord r;
+    DecisionLogRecord r;
     if (auto s = Decode(it->value().ToStringView(), &r, "decision record"); !s.ok()) return s;
     if (!fn(r)) break;
   }

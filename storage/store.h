@@ -25,7 +25,6 @@
 #include "bandit/posterior.h"
 #include "bandit/regret.h"
 #include "bandit/storage/v1/records.pb.h"
-#include "bandit/v1/bandit.pb.h"
 
 namespace rocksdb {
 class DB;
@@ -36,6 +35,7 @@ class WriteBatch;
 
 namespace storage {
 
+using bandit::storage::v1::DecisionLogRecord;
 using bandit::storage::v1::LogEvent;
 using bandit::storage::v1::ModelCounters;
 using bandit::storage::v1::OutcomeRecord;
@@ -71,7 +71,7 @@ class Batch {
   void PutOutcome(std::string_view event_id, const OutcomeRecord& outcome);
   void DeleteOutcome(std::string_view event_id);
   void PutDecisionRecord(uint64_t model_id, int64_t finalize_time_us,
-                         const bandit::v1::DecisionRecord& record);
+                         const DecisionLogRecord& record);
   void DeleteDecisionRecord(uint64_t model_id, int64_t finalize_time_us, std::string_view event_id);
   void PutCounters(uint64_t model_id, const ModelCounters& counters);
   void PutRegretSlot(uint64_t model_id, RegretPart part, int slot,
@@ -130,7 +130,7 @@ class Store {
   absl::Status ScanPending(const std::function<bool(const PendingDecision&)>& fn);
   // Decision records of a model with finalize time in [start_us, end_us), in time order.
   absl::Status ScanDecisions(uint64_t model_id, int64_t start_us, int64_t end_us,
-                             const std::function<bool(const bandit::v1::DecisionRecord&)>& fn);
+                             const std::function<bool(const DecisionLogRecord&)>& fn);
   // Regret samples of a model for `part`, in slot order.
   absl::Status ScanRegretSlots(uint64_t model_id, RegretPart part,
                                const std::function<bool(int, bandit::RegretSample)>& fn);

@@ -225,7 +225,7 @@ TEST(RegretEstimatorTest, EstimateIsExactWhenEveryDecisionIsKeptAndMeansAreExact
     const Eigen::VectorXd means = theta.transpose() * x.col(0);
     gaps.push_back(means.maxCoeff() - means(chosen));
     reward_sum += 0.5 * t;
-    est.Observe(MakeSample(t, 3, x, chosen, 0.5 * t));
+    ASSERT_TRUE(est.Observe(MakeSample(t, 3, x, chosen, 0.5 * t)).ok());
   }
   double total = 0.0;
   for (double g : gaps) total += g;
@@ -260,9 +260,9 @@ TEST(RegretEstimatorTest, UnknownArmsUseThePrior) {
   const Posterior prior(1, PosteriorOptions{});                         // mean 0
   RegretEstimator est(RegretOptions{});
   // Choosing arm1 (prior mean 0) at x = 1 when arm0 predicts 2: gap 2.
-  est.Observe(MakeSample(0, 2, Eigen::MatrixXd::Ones(1, 1), 1));
+  ASSERT_TRUE(est.Observe(MakeSample(0, 2, Eigen::MatrixXd::Ones(1, 1), 1)).ok());
   // Choosing arm0 at x = -1: arm1's prior mean 0 beats -2, gap 2.
-  est.Observe(MakeSample(1, 2, -Eigen::MatrixXd::Ones(1, 1), 0));
+  ASSERT_TRUE(est.Observe(MakeSample(1, 2, -Eigen::MatrixXd::Ones(1, 1), 0)).ok());
   EXPECT_NEAR(est.Estimate(LookupOf(posteriors), prior).cumulative, 4.0, 1e-6);
   // All arms at the prior N(0, 1 / lambda = 1) with no data (residual variance defaults to 1):
   // each decision's expected regret is E[max of two N(0, 1)] - 0 = 1 / sqrt(pi).
@@ -308,7 +308,7 @@ TEST(RegretEstimatorTest, SamplingIntervalCoversTheTotalAtTheNominalRate) {
         means.maxCoeff(&chosen);
       }
       total += means.maxCoeff() - means(chosen);
-      est.Observe(MakeSample(t, 4, x, chosen));
+      ASSERT_TRUE(est.Observe(MakeSample(t, 4, x, chosen)).ok());
     }
     const RegretEstimate e = est.Estimate(LookupOf(posteriors), prior);
     if (total < e.cumulative_lo || total > e.cumulative_hi) ++misses;
@@ -354,7 +354,7 @@ TEST(RegretEstimatorTest, ModelIntervalCoversTheTrueRegret) {
       const int chosen = static_cast<int>(rng.Below(kArms));
       const Eigen::VectorXd truth = theta.transpose() * x.col(0);
       target += truth.maxCoeff() - truth(chosen);
-      est.Observe(MakeSample(t, kArms, x, chosen));
+      ASSERT_TRUE(est.Observe(MakeSample(t, kArms, x, chosen)).ok());
     }
     const RegretEstimate e = est.Estimate(LookupOf(posteriors), Posterior(kDim, {}));
     width_sum += e.cumulative_hi - e.cumulative_lo;
@@ -370,11 +370,11 @@ TEST(RegretEstimatorTest, RecentIsTheLastWindowOldestFirst) {
   RegretOptions opts;
   opts.recent_window = 7;
   RegretEstimator est(opts);
-  for (int64_t t = 0; t < 5; ++t) est.Observe(MakeSample(t, 1, Eigen::MatrixXd::Ones(1, 1), 0));
+  for (int64_t t = 0; t < 5; ++t) ASSERT_TRUE(est.Observe(MakeSample(t, 1, Eigen::MatrixXd::Ones(1, 1), 0)).ok());
   std::vector<const RegretSample*> recent = est.Recent();
   ASSERT_EQ(recent.size(), 5u);
   for (int i = 0; i < 5; ++i) EXPECT_EQ(recent[i]->index, i);
-  for (int64_t t = 5; t < 23; ++t) est.Observe(MakeSample(t, 1, Eigen::MatrixXd::Ones(1, 1), 0));
+  for (int64_t t = 5; t < 23; ++t) ASSERT_TRUE(est.Observe(MakeSample(t, 1, Eigen::MatrixXd::Ones(1, 1), 0)).ok());
   recent = est.Recent();
   ASSERT_EQ(recent.size(), 7u);
   for (int i = 0; i < 7; ++i) EXPECT_EQ(recent[i]->index, 16 + i);
@@ -416,7 +416,7 @@ TEST(RegretEstimatorTest, RestoreGivesTheSameEstimate) {
   auto observe = [&](RegretEstimator& e, int64_t t, Rng& r) {
     Eigen::MatrixXd x(3, 3);
     for (int i = 0; i < x.size(); ++i) x(i) = r.Normal();
-    e.Observe(MakeSample(t, 3, x, static_cast<int>(r.Below(3)), r.Uniform()));
+    ASSERT_TRUE(e.Observe(MakeSample(t, 3, x, static_cast<int>(r.Below(3)), r.Uniform())).ok());
   };
   for (int64_t t = 0; t < 1000; ++t) observe(original, t, rng);
 

@@ -1,0 +1,36 @@
+// The parts every concept of the server core shares (model admin, decisions, rewards,
+// reports), wired once by BanditCore::Create. Owned by BanditCore; the concept classes hold a
+// pointer to it.
+//
+// Threading: the members are thread-safe objects (see each); the struct itself is immutable
+// after Create.
+#ifndef SERVER_CORE_CONTEXT_H_
+#define SERVER_CORE_CONTEXT_H_
+
+#include <memory>
+
+#include "bandit/server/v1/server_config.pb.h"
+#include "server/arm_cache.h"
+#include "server/clock.h"
+#include "server/counters.h"
+#include "server/event_log.h"
+#include "server/learner.h"
+#include "server/model_registry.h"
+#include "storage/store.h"
+
+namespace server {
+
+struct CoreContext {
+  bandit::server::v1::ServerConfig config;  // validated, defaults applied
+  Clock clock;
+  std::unique_ptr<storage::Store> store;
+  ModelRegistry models;
+  std::unique_ptr<ArmCache> cache;
+  std::unique_ptr<EventLog> log;
+  std::unique_ptr<Learner> learner;
+  ServerCounters counters;
+};
+
+}  // namespace server
+
+#endif  // SERVER_CORE_CONTEXT_H_

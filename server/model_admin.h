@@ -1,0 +1,50 @@
+// Model administration: create, read, update, delete and import (warm start) models.
+//
+// A model's spec is stored with its defaults applied (spec/model_spec.h); immutable fields
+// (name, dimensions, bias, ridge_lambda, forgetting_half_life) cannot change. Delete and import
+// run while the learner applies no batch, and drop the model's cached arms.
+//
+// Threading: thread-safe; create, update, delete and import serialise on one mutex.
+#ifndef SERVER_MODEL_ADMIN_H_
+#define SERVER_MODEL_ADMIN_H_
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "bandit/v1/bandit.pb.h"
+#include "server/core_context.h"
+
+namespace server {
+
+class ModelAdmin {
+ public:
+  explicit ModelAdmin(CoreContext* core) : core_(core) {}
+
+  // The stored model (version 1). INVALID_ARGUMENT naming the spec field; ALREADY_EXISTS when
+  // the name is taken; the store's error (UNAVAILABLE, DATA_LOSS), nothing stored.
+  absl::StatusOr<bandit::v1::Model> CreateModel(const bandit::v1::CreateModelRequest& req);
+  // With arm_count. INVALID_ARGUMENT (malformed name), NOT_FOUND, the store's error.
+  absl::StatusOr<bandit::v1::Model> GetModel(const bandit::v1::GetModelRequest& req);
+  // Every model by name, with arm counts (O(stored arms)). The store's error.
+  absl::StatusOr<bandit::v1::ListModelsResponse> ListModels();
+  // Replaces the mutable fields; version + 1. INVALID_ARGUMENT naming the field (also for an
+  // immutable field that differs); NOT_FOUND; the store's error, nothing changed.
+  absl::StatusOr<bandit::v1::Model> UpdateModel(const bandit::v1::UpdateModelRequest& req);
+  // Removes the model, its arms, logs and counters; its pending decisions are dropped when they
+  // expire. INVALID_ARGUMENT, NOT_FOUND, the store's error.
+  absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req);
+  // Replaces (or with req.create, creates) a model's spec and arm posteriors from a snapshot,
+  // validated whole before anything is written. INVALID_ARGUMENT naming the field
+  // ("snapshot.arms[3].posterior ..."); NOT_FOUND without create; the store's error.
+  absl::StatusOr<bandit::v1::ImportModelResponse> ImportModel(
+      const bandit::v1::ImportModelRequest& req);
+
+ private:
+  absl::StatusOr<bandit::v1::Model> WithArmCount(const ModelState& state);
+  CoreContext* const core_;
+  absl::Mutex mu_;  // serialises create / update / delete / import
+};
+
+}  // namespace server
+
+#endif  // SERVER_MODEL_ADMIN_H_

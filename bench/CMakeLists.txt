@@ -12,12 +12,8 @@ endif()
 # Closed-loop load against the real bandit-server over loopback: Health/Check (the empty RPC),
 # GetModel, Choose at K candidates and Reward, with throughput and p50/p90/p99 for each. Not a
 # test (not in ctest): run build-*/bench/server_load.
-if(TARGET bandit_proto)
-  add_executable(server_load server_load.cc)
-  target_link_libraries(server_load PRIVATE bandit_proto gRPC::grpc++ absl::flags absl::flags_parse
-    absl::flags_usage absl::strings Threads::Threads)
-  if(TARGET bandit-server)
-    target_compile_definitions(server_load PRIVATE BANDIT_SERVER_PATH="$<TARGET_FILE:bandit-server>")
-    add_dependencies(server_load bandit-server)
-  endif()
-endif()
+add_executable(server_load server_load.cc)
+target_link_libraries(server_load PRIVATE api_grpc absl::flags absl::flags_parse absl::flags_usage
+  absl::strings Threads::Threads)
+target_compile_definitions(server_load PRIVATE BANDIT_SERVER_PATH="$<TARGET_FILE:bandit-server>")
+add_dependencies(server_load bandit-server)

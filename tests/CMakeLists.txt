@@ -25,9 +25,8 @@ function(bandit_add_tests module)
 endfunction()
 
 bandit_add_tests(bandit bandit)
-if(TARGET storage)
-  bandit_add_tests(storage storage bandit)
-endif()
+bandit_add_tests(storage storage bandit)
+bandit_add_tests(server server_core server_grpc)
 if(TARGET replay_lib)
   bandit_add_tests(replay replay_lib bandit)
   # The warm-start test also round-trips ModelSnapshot files when the proto target exists.
@@ -46,10 +45,10 @@ endif()
 # Integration tests start the real bandit-server binary (tests/integration/server_harness.h) and
 # talk to it through the generated stub. They compile whenever the proto target exists; without a
 # bandit-server target they skip at run time.
-if(TARGET bandit_proto)
+if(TRUE)
   add_library(integration_harness STATIC ${CMAKE_CURRENT_SOURCE_DIR}/integration/server_harness.cc)
   target_include_directories(integration_harness PUBLIC ${PROJECT_SOURCE_DIR})
-  target_link_libraries(integration_harness PUBLIC bandit_proto gRPC::grpc++ absl::status
+  target_link_libraries(integration_harness PUBLIC api_grpc absl::status
     absl::statusor absl::strings)
   if(TARGET bandit-server)
     target_compile_definitions(integration_harness PRIVATE

@@ -74,7 +74,7 @@ class StoreTest : public ::testing::Test {
   std::vector<std::string> Decisions(uint64_t model_id, int64_t start_us, int64_t end_us) {
     std::vector<std::string> ids;
     EXPECT_THAT(store_->ScanDecisions(model_id, start_us, end_us,
-                                      [&](const bandit::v1::DecisionRecord& r) {
+                                      [&](const bandit::storage::v1::DecisionLogRecord& r) {
                                         ids.push_back(r.event_id());
                                         return true;
                                       }),
@@ -91,7 +91,7 @@ StoredModel MakeModel(const std::string& name, uint64_t id) {
   StoredModel m;
   m.set_model_id(id);
   m.mutable_model()->mutable_spec()->set_name(name);
-  m.mutable_model()->mutable_spec()->set_policy(bandit::v1::LINUCB);
+  m.mutable_model()->mutable_spec()->set_policy(bandit::storage::v1::LINUCB);
   m.mutable_model()->mutable_spec()->set_context_dim(7);
   m.mutable_model()->set_version(3);
   return m;
@@ -110,18 +110,18 @@ PendingDecision MakePending(const std::string& event_id, uint64_t model_id, int6
   p.add_candidate_arms("b");
   p.set_chosen_index(1);
   p.set_propensity(0.75);
-  p.set_policy(bandit::v1::LINEAR_TS);
+  p.set_policy(bandit::storage::v1::LINEAR_TS);
   return p;
 }
 
-bandit::v1::DecisionRecord MakeRecord(const std::string& event_id) {
-  bandit::v1::DecisionRecord r;
+bandit::storage::v1::DecisionLogRecord MakeRecord(const std::string& event_id) {
+  bandit::storage::v1::DecisionLogRecord r;
   r.set_model("m");
   r.set_event_id(event_id);
   r.add_context(1.5);
   r.set_chosen_arm("a");
   r.set_reward(1.0);
-  r.set_outcome(bandit::v1::REWARDED);
+  r.set_outcome(bandit::storage::v1::REWARDED);
   return r;
 }
 
@@ -373,7 +373,7 @@ TEST_F(StoreTest, EventsScanFromLimitStopEndAndTrim) {
 TEST_F(StoreTest, OutcomeCountersCursorRoundTrip) {
   OutcomeRecord o;
   o.set_model_id(3);
-  o.set_outcome(bandit::v1::DEFAULTED);
+  o.set_outcome(bandit::storage::v1::DEFAULTED);
   o.set_finalize_time_us(-77);
   o.set_decision_time_us(-99);
   ModelCounters c;
@@ -461,7 +461,7 @@ TEST_F(StoreTest, ScanDecisionsHalfOpenRangeInTimeOrder) {
   // The record itself round-trips, and a deleted one disappears.
   std::string bytes;
   ASSERT_THAT(store_->ScanDecisions(1, 200, 201,
-                                    [&](const bandit::v1::DecisionRecord& r) {
+                                    [&](const bandit::storage::v1::DecisionLogRecord& r) {
                                       bytes = r.SerializeAsString();
                                       return true;
                                     }),

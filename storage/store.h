@@ -1,8 +1,8 @@
 // RocksDB-backed state of the bandit server. The data directory is the only state.
 //
-// Column families, key layouts and value encodings are documented in storage/FORMAT.md. Every
-// value is one version byte followed by its encoding (a proto from records.proto, or a
-// bandit::Posterior / RegretSample encoding, which carry their own version bytes).
+// Column families, key layouts and value encodings are documented in storage/FORMAT.md: records
+// (records.proto, storage's own messages) behind a version byte, posteriors and regret samples in
+// their own versioned encodings, and fixed-layout meta and deadline values.
 //
 // Atomicity: each Batch commits as one RocksDB WriteBatch (all or nothing, also across a crash).
 // Durability: with sync_writes the WAL is fsynced per commit; without it a commit survives a

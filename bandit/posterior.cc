@@ -68,9 +68,8 @@ double Posterior::QuantiseTime(double t) const {
   return std::isfinite(quantised) ? quantised : t;
 }
 
-void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, double w,
-                       double time) {
-  bool rescaled = false;
+double Posterior::AgeToTime(double time, bool* rescaled) {
+  *rescaled = false;
   if (options_.forgetting_half_life > 0.0) {
     const double quantised = QuantiseTime(time);
     if (update_count_ == 0) {
@@ -81,17 +80,26 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
         // A new quantum: age the existing statistics to its start.
         Rescale(std::exp2(-(quantised - ref_time_) / options_.forgetting_half_life));
         ref_time_ = quantised;
-        rescaled = true;
+        *rescaled = true;
       }
       as_of_ = std::max(as_of_, time);
     }
     // Discount by the observation's age relative to T_ref; an observation in the current quantum
     // (time > T_ref) grows by less than 2^{1/64}, which saves the O(d^3) rescale.
-    if (time != ref_time_) w *= std::exp2(-(ref_time_ - time) / options_.forgetting_half_life);
-  } else if (time > as_of_ || update_count_ == 0) {
+    if (time != ref_time_) return std::exp2(-(ref_time_ - time) / options_.forgetting_half_life);
+    return 1.0;
+  }
+  if (time > as_of_ || update_count_ == 0) {
     as_of_ = time;
     ref_time_ = time;
   }
+  return 1.0;
+}
+
+void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, double w,
+                       double time) {
+  bool rescaled = false;
+  w *= AgeToTime(time, &rescaled);
 
   // A sparse x (at most dim / 4 nonzeros, e.g. one-hot features) touches only its nonzero
   // rows and columns of S, and A^-1 x is a combination of nonzero columns; dropped terms are
@@ -136,6 +144,22 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
   }
   const double denom = 1.0 + w * x_cov_x;
   cov_.noalias() -= (w / denom) * scratch_ * scratch_.transpose();
+  theta_.noalias() = cov_ * b_;
+}
+
+void Posterior::Correct(const Eigen::Ref<const Eigen::VectorXd>& x, double r_old, double r_new,
+                        double w, double time) {
+  // Same weight as the Update at `time` carries now: its discount to the current T_ref.
+  bool rescaled = false;
+  const double wg = w * (update_count_ == 0 ? 1.0 : AgeToTime(time, &rescaled));
+  const double delta = r_new - r_old;
+  b_.noalias() += (wg * delta) * x;
+  reward_sum_ += wg * delta;
+  reward_sq_sum_ += wg * (r_new * r_new - r_old * r_old);
+  if (rescaled) {
+    Refactor();
+    return;
+  }
   theta_.noalias() = cov_ * b_;
 }
 

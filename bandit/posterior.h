@@ -77,6 +77,16 @@ class Posterior {
   void Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, double w = 1.0,
               double time = 0.0);
 
+  // Replaces the reward r_old of an observation already added by Update(x, r_old, w, time) with
+  // r_new: b += w g (r_new - r_old) x with the same discount g the observation carries now, so
+  // the statistics equal those of Update(x, r_new, w, time) alone (exactly, up to rounding).
+  // S, A^-1, weight_sum and update_count are unchanged. The server learns each decision at once
+  // with an imputed reward and corrects it when the real one arrives. Cost: O(d^2).
+  // REQUIRES: that Update was applied to this posterior (or to one it was merged into); x, w
+  // and time as given to it; r_old, r_new finite.
+  void Correct(const Eigen::Ref<const Eigen::VectorXd>& x, double r_old, double r_new,
+               double w = 1.0, double time = 0.0);
+
   // Adds another posterior's statistics (same dim and options), e.g. merging replica shards.
   // With forgetting, the result is discounted to the later of the two reference times (for
   // posteriors built by Update, that of the merged newest event, as if one posterior had seen
@@ -133,6 +143,9 @@ class Posterior {
  private:
   void Refactor();
   void Rescale(double factor);
+  // Advances T_ref to `time`'s quantum when later (rescaling, *rescaled = true) and returns the
+  // weight factor of an observation at `time` relative to T_ref (1 without forgetting).
+  double AgeToTime(double time, bool* rescaled);
   // floor(t / q) * q (t itself if that overflows).
   double QuantiseTime(double t) const;
 

@@ -643,5 +643,46 @@ TEST(PosteriorValidateTest, RejectsBadFieldsByName) {
   }
 }
 
+// Learning at decision time with an imputed reward, then correcting it, must leave exactly the
+// statistics of learning the true reward once, also with forgetting and out-of-order times.
+TEST(PosteriorCorrectTest, ImputeThenCorrectEqualsLearningTheTrueRewardOnce) {
+  for (double half_life : {0.0, 50.0}) {
+    SCOPED_TRACE(half_life);
+    const PosteriorOptions o{.ridge_lambda = 0.5, .forgetting_half_life = half_life};
+    const int d = 6;
+    struct Obs {
+      Eigen::VectorXd x;
+      double r0, r, t;
+    };
+    Rng rng(11, "correct");
+    std::vector<Obs> stream;
+    for (int i = 0; i < 3000; ++i) {
+      Obs ob{Eigen::VectorXd(d), 0.1 * (i % 3), rng.Uniform() < 0.3 ? 1.0 : 0.0, i * 0.1};
+      for (int j = 0; j < d; ++j) ob.x(j) = rng.Normal();
+      stream.push_back(std::move(ob));
+    }
+    Posterior imputed(d, o), direct(d, o);
+    std::vector<const Obs*> pending;
+    for (const Obs& ob : stream) {
+      imputed.Update(ob.x, ob.r0, 1.0, ob.t);
+      pending.push_back(&ob);
+      // Corrections arrive late and out of order: correct a random pending one now and then.
+      while (!pending.empty() && rng.Uniform() < 0.6) {
+        const size_t k = static_cast<size_t>(rng.Below(pending.size()));
+        imputed.Correct(pending[k]->x, pending[k]->r0, pending[k]->r, 1.0, pending[k]->t);
+        pending[k] = pending.back();
+        pending.pop_back();
+      }
+    }
+    for (const Obs* ob : pending) imputed.Correct(ob->x, ob->r0, ob->r, 1.0, ob->t);
+    for (const Obs& ob : stream) direct.Update(ob.x, ob.r, 1.0, ob.t);
+    EXPECT_LE((imputed.stats_xx() - direct.stats_xx()).norm(), 1e-9 * direct.stats_xx().norm());
+    EXPECT_LE((imputed.theta() - direct.theta()).norm(), 1e-9 * direct.theta().norm());
+    EXPECT_NEAR(imputed.reward_sum(), direct.reward_sum(), 1e-9 * direct.reward_sum());
+    EXPECT_NEAR(imputed.reward_sq_sum(), direct.reward_sq_sum(), 1e-9 * direct.reward_sq_sum());
+    EXPECT_EQ(imputed.update_count(), direct.update_count());
+  }
+}
+
 }  // namespace
 }  // namespace bandit

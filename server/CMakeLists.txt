@@ -9,6 +9,7 @@ add_library(server_core STATIC
   decisions.cc
   event_log.cc
   learner.cc
+  learner_batch.cc
   model_admin.cc
   model_registry.cc
   reports.cc

@@ -5,6 +5,7 @@
 #include <random>
 
 #include "server/config.h"
+#include "server/learner_batch.h"
 #include "server/stored_records.h"
 #include "spec/model_spec.h"
 
@@ -88,7 +89,7 @@ absl::Status BanditCore::Restore() {
     std::sort(recent.begin(), recent.end(),
               [](const auto& a, const auto& b) { return a.index < b.index; });
     absl::MutexLock lock(&model->regret->mu);
-    model->regret->estimator.Restore(counters->rewarded() + counters->defaulted(),
+    model->regret->estimator.Restore(DecisionsLearned(*counters),
                                      counters->reward_sum(), std::move(reservoir),
                                      std::move(recent));
   }

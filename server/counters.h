@@ -6,6 +6,7 @@
 #define SERVER_COUNTERS_H_
 
 #include <atomic>
+#include <cmath>
 #include <cstdint>
 
 namespace server {
@@ -21,6 +22,42 @@ enum class ErrorKind : int {
 };
 const char* ErrorKindName(ErrorKind kind);
 
+// A histogram of durations with log-spaced buckets (4 per doubling, 10 us .. ~3 h): lock-free
+// Record, approximate quantiles (within one bucket, ~19%).
+class LatencyHistogram {
+ public:
+  static constexpr int kBuckets = 4 * 30;
+  void Record(int64_t us) {
+    int b = 0;
+    if (us > 10) {
+      b = static_cast<int>(4.0 * std::log2(static_cast<double>(us) / 10.0)) + 1;
+      if (b >= kBuckets) b = kBuckets - 1;
+    }
+    counts_[b].fetch_add(1, std::memory_order_relaxed);
+  }
+  // The q-quantile in microseconds (upper edge of its bucket); 0 when empty.
+  double QuantileMicros(double q) const {
+    int64_t total = 0;
+    for (const auto& c : counts_) total += c.load(std::memory_order_relaxed);
+    if (total == 0) return 0.0;
+    const double target = q * static_cast<double>(total);
+    int64_t seen = 0;
+    for (int b = 0; b < kBuckets; ++b) {
+      seen += counts_[b].load(std::memory_order_relaxed);
+      if (static_cast<double>(seen) >= target) return 10.0 * std::exp2(b / 4.0);
+    }
+    return 10.0 * std::exp2((kBuckets - 1) / 4.0);
+  }
+  int64_t count() const {
+    int64_t total = 0;
+    for (const auto& c : counts_) total += c.load(std::memory_order_relaxed);
+    return total;
+  }
+
+ private:
+  std::atomic<int64_t> counts_[kBuckets] = {};
+};
+
 struct ServerCounters {
   std::atomic<int64_t> choose{0};               // decisions.cc
   std::atomic<int64_t> rewards_accepted{0};     // rewards.cc, CountVerdict
@@ -28,9 +65,12 @@ struct ServerCounters {
   std::atomic<int64_t> rewards_unknown{0};      // rewards.cc
   std::atomic<int64_t> rewards_late{0};         // rewards.cc
   std::atomic<int64_t> rewards_invalid{0};      // rewards.cc
+  std::atomic<int64_t> activations{0};          // rewards.cc, Activate accepted
   std::atomic<int64_t> invalid_requests{0};     // grpc_service.cc (INVALID_ARGUMENT answers)
   std::atomic<int64_t> resource_exhausted{0};   // grpc_service.cc (RESOURCE_EXHAUSTED answers)
   std::atomic<int64_t> errors[static_cast<int>(ErrorKind::kNumKinds)] = {};  // CountError
+  // Choose to the posterior that includes the decision (learner_batch.cc, when learned).
+  LatencyHistogram learner_lag;
 
   void CountError(ErrorKind kind) { errors[static_cast<int>(kind)].fetch_add(1); }
   int64_t error_count(ErrorKind kind) const { return errors[static_cast<int>(kind)].load(); }

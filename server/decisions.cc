@@ -141,6 +141,15 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   pending.set_propensity(d.propensity);
   pending.set_policy(ToStoredPolicy(spec.policy()));
   pending.set_model_version(model.version());
+  // Learned at once with this reward (stored, so the correction is exact; see learner_batch.h).
+  double imputed = spec.default_reward();
+  if (spec.imputation() == bandit::v1::IMPUTE_PREDICTED_MEAN) {
+    const double mean =
+        scratch.posteriors[d.chosen]->Mean(x.col(bandit::FeatureColumn(layout, d.chosen)));
+    imputed = std::clamp(mean, spec.reward_min(), spec.reward_max());
+  }
+  pending.set_imputed_reward(imputed);
+  pending.set_deferred(req.defer_learning());
   if (absl::Status s = core_->log->AppendDecision(pending, client_id); !s.ok()) return s;
   model.runtime->decisions.fetch_add(1);
   core_->counters.choose.fetch_add(1);

@@ -24,6 +24,7 @@ absl::Status EventLog::Recover() {
       *cursor, std::numeric_limits<int>::max(), [&](uint64_t, const LogEvent& e) {
         if (e.type() == ::bandit::storage::v1::REWARD) rewarded_.insert(e.event_id());
         if (e.type() == ::bandit::storage::v1::EXPIRE) expired_.insert(e.event_id());
+        if (e.type() == ::bandit::storage::v1::ACTIVATE) activated_.insert(e.event_id());
         return true;
       });
   return n.status();
@@ -35,6 +36,14 @@ absl::Status EventLog::CheckLagLocked() const {
         "the learner is ", next_seq_ - applied_seq_, " events behind (limit ", max_lag_,
         "); retry with backoff"));
   }
+  return absl::OkStatus();
+}
+
+absl::Status EventLog::AppendLocked(const LogEvent& event) {
+  storage::Batch batch = store_->NewBatch();
+  batch.PutEvent(next_seq_, event);
+  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
+  ++next_seq_;
   return absl::OkStatus();
 }
 
@@ -101,8 +110,24 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
     }
     std::shared_ptr<const ModelState> model = models.ById((*outcome)->model_id());
     if (auto v = invalid((*outcome)->model_id(), model)) return *std::move(v);
-    if ((*outcome)->outcome() == ::bandit::storage::v1::REWARDED) {
+    const auto kind = (*outcome)->outcome();
+    if (kind == ::bandit::storage::v1::REWARDED || kind == ::bandit::storage::v1::LATE_REWARDED ||
+        rewarded_.contains(id)) {
       return verdict(RewardVerdictKind::kDuplicate, model, "");
+    }
+    if (kind == ::bandit::storage::v1::DEFAULTED && model != nullptr &&
+        model->spec().late_rewards() == bandit::v1::LEARN_LATE) {
+      if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+      LogEvent event;
+      event.set_type(::bandit::storage::v1::REWARD);
+      event.set_event_id(id);
+      event.set_model_id(model->id());
+      event.set_reward(reward);
+      event.set_time_us(now_us);
+      event.set_late(true);
+      if (absl::Status s = AppendLocked(event); !s.ok()) return s;
+      rewarded_.insert(id);
+      return verdict(RewardVerdictKind::kAccepted, model, "");
     }
     return verdict(RewardVerdictKind::kLate, model,
                    absl::StrCat("event_id \"", id,
@@ -116,7 +141,9 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
                    absl::StrCat("event_id \"", id, "\": its model was deleted"));
   }
   if (rewarded_.contains(id)) return verdict(RewardVerdictKind::kDuplicate, model, "");
-  if (now_us > p.deadline_us() || expired_.contains(id)) {
+  const bool late = now_us > p.deadline_us() || expired_.contains(id);
+  const bool learn_late = model->spec().late_rewards() == bandit::v1::LEARN_LATE;
+  if (late && !learn_late) {
     return verdict(RewardVerdictKind::kLate, model,
                    absl::StrCat("event_id \"", id, "\": the reward window expired ",
                                 (now_us - p.deadline_us()) / 1000,
@@ -129,11 +156,70 @@ absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, 
   event.set_model_id(p.model_id());
   event.set_reward(reward);
   event.set_time_us(now_us);
-  storage::Batch batch = store_->NewBatch();
-  batch.PutEvent(next_seq_, event);
-  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
-  ++next_seq_;
+  event.set_late(late);
+  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
   rewarded_.insert(id);
+  return verdict(RewardVerdictKind::kAccepted, model, "");
+}
+
+absl::StatusOr<RewardVerdict> EventLog::AppendActivate(std::string_view event_id, int64_t now_us,
+                                                       const ModelRegistry& models,
+                                                       const ModelState* expected_model) {
+  absl::MutexLock lock(&mu_);
+  const std::string id(event_id);
+  auto verdict = [](RewardVerdictKind kind, std::shared_ptr<const ModelState> model,
+                    std::string message) {
+    return RewardVerdict{kind, std::move(message), std::move(model)};
+  };
+  auto wrong_model = [&](uint64_t model_id) {
+    return expected_model != nullptr && model_id != expected_model->id();
+  };
+  auto other_model = [&]() {
+    return verdict(RewardVerdictKind::kInvalid, nullptr,
+                   absl::StrCat("model: event_id \"", id, "\" does not belong to model \"",
+                                expected_model->name(), "\""));
+  };
+  absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
+  if (!pending.ok()) return pending.status();
+  if (!pending->has_value()) {
+    absl::StatusOr<std::optional<storage::OutcomeRecord>> outcome = store_->GetOutcome(id);
+    if (!outcome.ok()) return outcome.status();
+    if (!outcome->has_value()) {
+      return verdict(RewardVerdictKind::kUnknown, nullptr,
+                     absl::StrCat("event_id \"", id, "\" is unknown"));
+    }
+    if (wrong_model((*outcome)->model_id())) return other_model();
+    std::shared_ptr<const ModelState> model = models.ById((*outcome)->model_id());
+    if ((*outcome)->outcome() == ::bandit::storage::v1::DROPPED) {
+      return verdict(RewardVerdictKind::kLate, model,
+                     absl::StrCat("event_id \"", id,
+                                  "\": the reward window ended before activation; dropped"));
+    }
+    return verdict(RewardVerdictKind::kDuplicate, model, "");
+  }
+  const storage::PendingDecision& p = **pending;
+  if (wrong_model(p.model_id())) return other_model();
+  std::shared_ptr<const ModelState> model = models.ById(p.model_id());
+  if (model == nullptr) {
+    return verdict(RewardVerdictKind::kUnknown, nullptr,
+                   absl::StrCat("event_id \"", id, "\": its model was deleted"));
+  }
+  if (!p.deferred() || p.activated() || activated_.contains(id) || rewarded_.contains(id)) {
+    return verdict(RewardVerdictKind::kDuplicate, model, "");
+  }
+  if (now_us > p.deadline_us() || expired_.contains(id)) {
+    return verdict(RewardVerdictKind::kLate, model,
+                   absl::StrCat("event_id \"", id, "\": the reward window ended ",
+                                (now_us - p.deadline_us()) / 1000, " ms ago; dropped"));
+  }
+  if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+  LogEvent event;
+  event.set_type(::bandit::storage::v1::ACTIVATE);
+  event.set_event_id(id);
+  event.set_model_id(p.model_id());
+  event.set_time_us(now_us);
+  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
+  activated_.insert(id);
   return verdict(RewardVerdictKind::kAccepted, model, "");
 }
 
@@ -147,10 +233,7 @@ absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t 
   event.set_event_id(id);
   event.set_model_id(model_id);
   event.set_time_us(now_us);
-  storage::Batch batch = store_->NewBatch();
-  batch.PutEvent(next_seq_, event);
-  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
-  ++next_seq_;
+  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
   expired_.insert(id);
   return true;
 }
@@ -161,6 +244,7 @@ void EventLog::MarkApplied(uint64_t end_seq, const std::vector<std::string>& fin
   for (const std::string& id : finalized_ids) {
     rewarded_.erase(id);
     expired_.erase(id);
+    activated_.erase(id);
   }
 }
 

@@ -64,7 +64,9 @@ class EventLog {
   // Decides a reward and logs it when accepted. Returns the verdict: kAccepted once logged
   // durably; kDuplicate when a reward was already accepted; kUnknown for an unknown event or
   // one whose model was deleted; kLate when the window ended (checked against now_us, under the
-  // same lock as expiry); kInvalid when the reward is outside the event's model's range or the
+  // same lock as expiry) and the model rejects late rewards (REJECT_LATE; under LEARN_LATE a
+  // late reward for a decision still in the decision log is accepted and logged with late set);
+  // kInvalid when the reward is outside the event's model's range or the
   // event belongs to another model than `expected_model` (may be null: not checked). The range
   // is checked first, so an invalid reward is never "duplicate". Counts nothing.
   // Errors (nothing logged): RESOURCE_EXHAUSTED when the learner lags; the store's
@@ -72,6 +74,15 @@ class EventLog {
   absl::StatusOr<RewardVerdict> AppendReward(std::string_view event_id, double reward,
                                              int64_t now_us, const ModelRegistry& models,
                                              const ModelState* expected_model);
+
+  // Decides and logs the activation of a deferred decision (the item was shown), with the
+  // verdict kinds of AppendReward: kAccepted once logged durably; kDuplicate when the decision
+  // is already active (not deferred, activated, rewarded, or finalised as learned); kUnknown;
+  // kLate when its window ended (a dropped decision stays dropped); kInvalid for another model
+  // than `expected_model`. Errors as AppendReward.
+  absl::StatusOr<RewardVerdict> AppendActivate(std::string_view event_id, int64_t now_us,
+                                               const ModelRegistry& models,
+                                               const ModelState* expected_model);
 
   // Logs the expiry of a pending decision whose deadline passed, unless it has a reward or an
   // expiry logged already. Returns whether it logged one. Errors as AppendDecision.
@@ -88,6 +99,8 @@ class EventLog {
 
  private:
   absl::Status CheckLagLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Appends one event at the next sequence number.
+  absl::Status AppendLocked(const storage::LogEvent& event) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   storage::Store* const store_;
   const int64_t max_lag_;
@@ -97,6 +110,8 @@ class EventLog {
   // Event ids whose reward (resp. expiry) is logged but not applied yet.
   std::unordered_set<std::string> rewarded_ ABSL_GUARDED_BY(mu_);
   std::unordered_set<std::string> expired_ ABSL_GUARDED_BY(mu_);
+  // Deferred decisions whose activation is logged (until they are finalised).
+  std::unordered_set<std::string> activated_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace server

@@ -121,6 +121,16 @@ grpc::ServerUnaryReactor* GrpcService::ImportModel(grpc::CallbackServerContext* 
                                                    bandit::v1::ImportModelResponse* resp) {
   return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().ImportModel(*req), resp); });
 }
+grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx,
+                                                const bandit::v1::ActivateRequest* req,
+                                                bandit::v1::ActivateResponse* resp) {
+  return Unary(core_, ctx, Authorize(ctx), [&]() -> absl::Status {
+    absl::StatusOr<RewardVerdict> v = core_->rewards().Activate(*req);
+    if (!v.ok()) return v.status();
+    resp->set_already_active(v->kind == RewardVerdictKind::kDuplicate);
+    return VerdictStatus(*v);
+  });
+}
 
 // Client-streaming rewards: each message goes through the same path as Reward; the summary
 // counts the outcomes.

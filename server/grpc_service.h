@@ -54,6 +54,9 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
   grpc::ServerUnaryReactor* ImportModel(grpc::CallbackServerContext* ctx,
                                         const bandit::v1::ImportModelRequest* req,
                                         bandit::v1::ImportModelResponse* resp) override;
+  grpc::ServerUnaryReactor* Activate(grpc::CallbackServerContext* ctx,
+                                     const bandit::v1::ActivateRequest* req,
+                                     bandit::v1::ActivateResponse* resp) override;
 
  private:
   // UNAUTHENTICATED unless the call carries an accepted bearer token (or none are configured).

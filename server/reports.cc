@@ -83,7 +83,11 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
   r.set_rewards_received(c->rewarded());
   r.set_defaulted(c->defaulted());
   r.set_finalized(finalized);
-  r.set_pending(decisions - finalized);
+  r.set_pending(decisions - finalized - c->dropped());
+  r.set_dropped(c->dropped());
+  r.set_late_learned(c->late_learned());
+  r.set_learner_lag_p50_ms(core_->counters.learner_lag.QuantileMicros(0.5) / 1000.0);
+  r.set_learner_lag_p99_ms(core_->counters.learner_lag.QuantileMicros(0.99) / 1000.0);
   r.set_duplicate_rewards(c->duplicate_rewards() + model.runtime->duplicate.load());
   r.set_unknown_rewards(c->unknown_rewards() + model.runtime->unknown.load());
   r.set_late_rewards(c->late_rewards() + model.runtime->late.load());

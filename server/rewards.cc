@@ -9,29 +9,36 @@
 
 namespace server {
 
+std::optional<RewardVerdict> Rewards::CheckRequest(std::string_view event_id,
+                                                   std::string_view model_name,
+                                                   std::shared_ptr<const ModelState>* model) {
+  model->reset();
+  if (absl::Status s = spec::ValidateId(event_id, "event_id"); !s.ok()) {
+    return RewardVerdict{RewardVerdictKind::kInvalid, std::string(s.message()), nullptr};
+  }
+  if (!model_name.empty()) {
+    absl::StatusOr<std::shared_ptr<const ModelState>> m = core_->models.Find(model_name, "model");
+    if (!m.ok()) {
+      return RewardVerdict{absl::IsNotFound(m.status()) ? RewardVerdictKind::kUnknown
+                                                         : RewardVerdictKind::kInvalid,
+                           std::string(m.status().message()), nullptr};
+    }
+    *model = *std::move(m);
+  }
+  return std::nullopt;
+}
+
 absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& req) {
-  auto reject = [&](RewardVerdictKind kind, std::string message,
-                    std::shared_ptr<const ModelState> model = nullptr) {
-    RewardVerdict v{kind, std::move(message), std::move(model)};
-    Count(v);
-    return v;
-  };
-  if (absl::Status s = spec::ValidateId(req.event_id(), "event_id"); !s.ok()) {
-    return reject(RewardVerdictKind::kInvalid, std::string(s.message()));
+  std::shared_ptr<const ModelState> named_model;
+  if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
+    Count(*bad);
+    return *std::move(bad);
   }
   if (!std::isfinite(req.reward())) {
-    return reject(RewardVerdictKind::kInvalid,
-                  absl::StrCat("reward is not finite (", req.reward(), ")"));
-  }
-  std::shared_ptr<const ModelState> named_model;
-  if (!req.model().empty()) {
-    absl::StatusOr<std::shared_ptr<const ModelState>> m = core_->models.Find(req.model(), "model");
-    if (!m.ok()) {
-      return reject(absl::IsNotFound(m.status()) ? RewardVerdictKind::kUnknown
-                                                 : RewardVerdictKind::kInvalid,
-                    std::string(m.status().message()));
-    }
-    named_model = *std::move(m);
+    RewardVerdict v{RewardVerdictKind::kInvalid,
+                    absl::StrCat("reward is not finite (", req.reward(), ")"), nullptr};
+    Count(v);
+    return v;
   }
   absl::StatusOr<RewardVerdict> v = core_->log->AppendReward(
       req.event_id(), req.reward(), core_->clock(), core_->models, named_model.get());
@@ -39,6 +46,17 @@ absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& r
   // An unknown event id cannot be attributed to a model except through the name given.
   if (v->kind == RewardVerdictKind::kUnknown && v->model == nullptr) v->model = named_model;
   Count(*v);
+  return v;
+}
+
+absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateRequest& req) {
+  std::shared_ptr<const ModelState> named_model;
+  if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
+    return *std::move(bad);
+  }
+  absl::StatusOr<RewardVerdict> v = core_->log->AppendActivate(req.event_id(), core_->clock(),
+                                                               core_->models, named_model.get());
+  if (v.ok() && v->kind == RewardVerdictKind::kAccepted) core_->counters.activations.fetch_add(1);
   return v;
 }
 

@@ -6,6 +6,10 @@
 #ifndef SERVER_REWARDS_H_
 #define SERVER_REWARDS_H_
 
+#include <memory>
+#include <optional>
+#include <string_view>
+
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "bandit/v1/bandit.pb.h"
@@ -23,9 +27,16 @@ class Rewards {
   // kUnknown for a model name that does not exist. Errors (nothing logged, nothing counted as a
   // verdict): RESOURCE_EXHAUSTED when the learner lags; the store's (UNAVAILABLE, DATA_LOSS).
   absl::StatusOr<RewardVerdict> Reward(const bandit::v1::RewardRequest& req);
+  // The verdict for an activation of a deferred decision (EventLog::AppendActivate), with the
+  // same request checks as Reward. Not counted as a reward. Errors as Reward.
+  absl::StatusOr<RewardVerdict> Activate(const bandit::v1::ActivateRequest& req);
 
  private:
   void Count(const RewardVerdict& v);
+  // Request checks shared by Reward and Activate: nullopt when they pass (and *model is the
+  // named model, or null when none was named), else the kInvalid / kUnknown verdict.
+  std::optional<RewardVerdict> CheckRequest(std::string_view event_id, std::string_view model_name,
+                                            std::shared_ptr<const ModelState>* model);
   CoreContext* const core_;
 };
 

@@ -53,8 +53,8 @@ int64_t TimestampMicros(const google::protobuf::Timestamp& ts) {
 }
 
 bandit::storage::v1::DecisionLogRecord MakeDecisionLogRecord(
-    const bandit::storage::v1::PendingDecision& p, double reward, bool rewarded,
-    int64_t finalize_us) {
+    const bandit::storage::v1::PendingDecision& p, double reward,
+    bandit::storage::v1::OutcomeKind outcome, int64_t finalize_us) {
   bandit::storage::v1::DecisionLogRecord r;
   r.set_model(p.model());
   r.set_event_id(p.event_id());
@@ -69,7 +69,7 @@ bandit::storage::v1::DecisionLogRecord MakeDecisionLogRecord(
   r.set_policy(p.policy());
   r.set_model_version(p.model_version());
   r.set_reward(reward);
-  r.set_outcome(rewarded ? bandit::storage::v1::REWARDED : bandit::storage::v1::DEFAULTED);
+  r.set_outcome(outcome);
   return r;
 }
 

@@ -29,8 +29,8 @@ bandit::storage::v1::PolicyKind ToStoredPolicy(bandit::v1::Policy policy);
 
 // The decision-log record of a finalised decision.
 bandit::storage::v1::DecisionLogRecord MakeDecisionLogRecord(
-    const bandit::storage::v1::PendingDecision& pending, double reward, bool rewarded,
-    int64_t finalize_us);
+    const bandit::storage::v1::PendingDecision& pending, double reward,
+    bandit::storage::v1::OutcomeKind outcome, int64_t finalize_us);
 
 void SetTimestampMicros(int64_t us, google::protobuf::Timestamp* ts);
 int64_t TimestampMicros(const google::protobuf::Timestamp& ts);

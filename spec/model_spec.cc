@@ -64,6 +64,12 @@ void ApplySpecDefaults(ModelSpec* spec) {
   if (!spec->has_epsilon_decay()) spec->set_epsilon_decay(100.0);
   if (!spec->has_ucb_c()) spec->set_ucb_c(2.0);
   if (!spec->has_temperature()) spec->set_temperature(0.1);
+  if (spec->imputation() == bandit::v1::IMPUTATION_UNSPECIFIED) {
+    spec->set_imputation(bandit::v1::IMPUTE_DEFAULT_REWARD);
+  }
+  if (spec->late_rewards() == bandit::v1::LATE_REWARDS_UNSPECIFIED) {
+    spec->set_late_rewards(bandit::v1::REJECT_LATE);
+  }
 }
 
 absl::Status ValidateModelName(std::string_view name, std::string_view field) {
@@ -123,6 +129,14 @@ absl::Status ValidateSpec(const ModelSpec& spec) {
   if (spec.max_candidates() < 1 || spec.max_candidates() > kMaxCandidatesLimit)
     return Bad("max_candidates", absl::StrCat("must be in [1, ", kMaxCandidatesLimit, "]"),
                spec.max_candidates());
+  if (!bandit::v1::Imputation_IsValid(spec.imputation()) ||
+      spec.imputation() == bandit::v1::IMPUTATION_UNSPECIFIED) {
+    return Bad("imputation", "must be a known imputation", spec.imputation());
+  }
+  if (!bandit::v1::LateRewards_IsValid(spec.late_rewards()) ||
+      spec.late_rewards() == bandit::v1::LATE_REWARDS_UNSPECIFIED) {
+    return Bad("late_rewards", "must be REJECT_LATE or LEARN_LATE", spec.late_rewards());
+  }
   if (absl::Status s = bandit::ValidatePolicyConfig(ToPolicyConfig(spec)); !s.ok()) {
     return absl::InvalidArgumentError(absl::StrCat("spec: ", s.message()));
   }

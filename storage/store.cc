@@ -277,6 +277,13 @@ absl::StatusOr<std::optional<PendingDecision>> Store::GetPending(std::string_vie
   return GetProto<PendingDecision>(db_.get(), cf(kPending), event_id, "pending decision");
 }
 
+absl::StatusOr<std::optional<DecisionLogRecord>> Store::GetDecisionRecord(
+    uint64_t model_id, int64_t finalize_time_us, std::string_view event_id) {
+  return GetProto<DecisionLogRecord>(db_.get(), cf(kDecisions),
+                                     DecisionKey(model_id, finalize_time_us, event_id),
+                                     "decision record");
+}
+
 absl::StatusOr<std::optional<OutcomeRecord>> Store::GetOutcome(std::string_view event_id) {
   return GetProto<OutcomeRecord>(db_.get(), cf(kOutcomes), event_id, "outcome");
 }

@@ -128,6 +128,10 @@ class Store {
                                     const std::function<bool(int64_t, std::string_view)>& fn);
   // Every pending decision (startup uses it to rebuild in-memory state).
   absl::Status ScanPending(const std::function<bool(const PendingDecision&)>& fn);
+  // One decision record; nullopt when absent (never finalised, or swept by retention).
+  absl::StatusOr<std::optional<DecisionLogRecord>> GetDecisionRecord(uint64_t model_id,
+                                                                     int64_t finalize_time_us,
+                                                                     std::string_view event_id);
   // Decision records of a model with finalize time in [start_us, end_us), in time order.
   absl::Status ScanDecisions(uint64_t model_id, int64_t start_us, int64_t end_us,
                              const std::function<bool(const DecisionLogRecord&)>& fn);

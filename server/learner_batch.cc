@@ -1,0 +1,282 @@
+#include "server/learner_batch.h"
+
+#include <cstdio>
+
+#include "absl/strings/str_cat.h"
+#include "absl/types/span.h"
+#include "bandit/features.h"
+#include "server/stored_records.h"
+
+namespace server {
+namespace {
+
+namespace records = ::bandit::storage::v1;
+
+// A stored pending decision the learner can apply: sizes match the model's layout. A row that
+// fails (a bug or a corrupt value) is dropped and counted rather than wedging the log.
+bool FitsModel(const storage::PendingDecision& p, const bandit::FeatureLayout& layout) {
+  const int k = p.candidate_arms_size();
+  return k >= 1 && p.chosen_index() >= 0 && p.chosen_index() < k &&
+         p.context_size() == layout.context_dim &&
+         static_cast<int64_t>(p.arm_features_size()) ==
+             static_cast<int64_t>(k) * layout.arm_feature_dim;
+}
+
+// Whether the decision is already in its arm's posterior (with p.imputed_reward()).
+bool LearnedAtOnce(const storage::PendingDecision& p) {
+  return p.has_imputed_reward() && (!p.deferred() || p.activated());
+}
+
+// x of the chosen candidate (decision and decision-log rows share these fields).
+template <typename Row>
+Eigen::VectorXd ChosenFeatures(const bandit::FeatureLayout& layout, const Row& row) {
+  const Eigen::MatrixXd x = bandit::BuildFeatures(
+      layout, absl::MakeConstSpan(row.context().data(), row.context_size()),
+      absl::MakeConstSpan(row.arm_features().data(), row.arm_features_size()),
+      row.candidate_arms_size());
+  return x.col(bandit::FeatureColumn(layout, row.chosen_index()));
+}
+
+}  // namespace
+
+LearnerBatch::LearnerBatch(storage::Store* store, const ModelRegistry* models,
+                           ServerCounters* counters, Clock clock)
+    : store_(store), models_(models), counters_(counters), clock_(std::move(clock)),
+      now_us_(clock_()), batch_(store->NewBatch()) {}
+
+absl::StatusOr<LearnerBatch::ModelWork*> LearnerBatch::WorkFor(
+    const std::shared_ptr<const ModelState>& model) {
+  auto it = work_.find(model->id());
+  if (it != work_.end()) return &it->second;
+  absl::StatusOr<storage::ModelCounters> c = store_->GetCounters(model->id());
+  if (!c.ok()) return c.status();
+  ModelWork& w = work_[model->id()];
+  w.model = model;
+  w.counters = *c;
+  w.counters.set_learned(DecisionsLearned(w.counters));
+  return &w;
+}
+
+absl::StatusOr<std::optional<storage::PendingDecision>> LearnerBatch::Pending(
+    const std::string& id) {
+  auto it = pending_.find(id);
+  if (it != pending_.end()) return it->second;
+  absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(id);
+  if (!p.ok()) return p.status();
+  pending_.emplace(id, *p);
+  return p;
+}
+
+absl::StatusOr<bandit::Posterior*> LearnerBatch::Arm(const ModelState& model,
+                                                     const std::string& arm) {
+  auto key = std::make_pair(model.id(), arm);
+  auto it = arms_.find(key);
+  if (it != arms_.end()) return &it->second;
+  // Base state from the store only; a read error fails the batch (nothing is written).
+  absl::StatusOr<std::optional<bandit::Posterior>> stored = store_->GetArm(model.id(), arm);
+  if (!stored.ok()) return stored.status();
+  if (stored->has_value() && (*stored)->dim() != model.layout.dim()) {
+    return absl::DataLossError(absl::StrCat("arm \"", arm, "\" of model \"", model.name(),
+                                            "\" has a stored posterior of dimension ",
+                                            (*stored)->dim()));
+  }
+  it = arms_.emplace(key, stored->has_value() ? **std::move(stored) : *model.prior).first;
+  return &it->second;
+}
+
+absl::Status LearnerBatch::Learn(ModelWork& w, const storage::PendingDecision& p, double r) {
+  const ModelState& model = *w.model;
+  absl::StatusOr<bandit::Posterior*> arm = Arm(model, p.candidate_arms(p.chosen_index()));
+  if (!arm.ok()) return arm.status();
+  Eigen::MatrixXd x = bandit::BuildFeatures(
+      model.layout, absl::MakeConstSpan(p.context().data(), p.context_size()),
+      absl::MakeConstSpan(p.arm_features().data(), p.arm_features_size()),
+      p.candidate_arms_size());
+  (*arm)->Update(x.col(bandit::FeatureColumn(model.layout, p.chosen_index())), r, 1.0,
+                 p.decision_time_us() * 1e-6);
+  counters_->learner_lag.Record(now_us_ - p.decision_time_us());
+
+  bandit::RegretSample sample;
+  sample.index = w.counters.learned();
+  sample.time = p.decision_time_us() * 1e-6;
+  sample.arms.assign(p.candidate_arms().begin(), p.candidate_arms().end());
+  sample.features = std::move(x);
+  sample.chosen = p.chosen_index();
+  sample.propensity = p.propensity();
+  sample.reward = r;
+  w.samples.push_back(std::move(sample));
+  w.counters.set_learned(w.counters.learned() + 1);
+  return absl::OkStatus();
+}
+
+absl::Status LearnerBatch::CorrectArm(ModelWork& w, const storage::PendingDecision& p,
+                                      double r_old, double r_new) {
+  if (r_old == r_new) return absl::OkStatus();
+  absl::StatusOr<bandit::Posterior*> arm = Arm(*w.model, p.candidate_arms(p.chosen_index()));
+  if (!arm.ok()) return arm.status();
+  (*arm)->Correct(ChosenFeatures(w.model->layout, p), r_old, r_new, 1.0,
+                  p.decision_time_us() * 1e-6);
+  return absl::OkStatus();
+}
+
+void LearnerBatch::Finalize(const ModelState& model, const storage::PendingDecision& p,
+                            double reward, records::OutcomeKind kind) {
+  batch_.DeletePending(p);
+  pending_[p.event_id()] = std::nullopt;
+  records::OutcomeRecord outcome;
+  outcome.set_model_id(model.id());
+  outcome.set_outcome(kind);
+  outcome.set_finalize_time_us(now_us_);
+  outcome.set_decision_time_us(p.decision_time_us());
+  records::DecisionLogRecord record = MakeDecisionLogRecord(p, reward, kind, now_us_);
+  batch_.PutOutcome(p.event_id(), outcome);
+  batch_.PutDecisionRecord(model.id(), now_us_, record);
+  finalized_[p.event_id()] = {outcome, std::move(record)};
+}
+
+absl::Status LearnerBatch::Apply(const storage::LogEvent& e) {
+  std::shared_ptr<const ModelState> model = models_->ById(e.model_id());
+  const bool finalizing = e.type() == records::REWARD || e.type() == records::EXPIRE;
+  if (finalizing) finalized_ids_.push_back(e.event_id());
+  absl::StatusOr<std::optional<storage::PendingDecision>> found = Pending(e.event_id());
+  if (!found.ok()) return found.status();
+  if (model == nullptr) {
+    // The model was deleted: nothing to learn; its rows leave with their finalisation.
+    if (finalizing && found->has_value()) {
+      batch_.DeletePending(**found);
+      pending_[e.event_id()] = std::nullopt;
+    }
+    return absl::OkStatus();
+  }
+  absl::StatusOr<ModelWork*> wp = WorkFor(model);
+  if (!wp.ok()) return wp.status();
+  ModelWork& w = **wp;
+  storage::ModelCounters& c = w.counters;
+  if (e.type() == records::DECISION) c.set_decisions(c.decisions() + 1);
+  if (!found->has_value()) {
+    if (e.type() == records::REWARD) return ApplyLateReward(w, e);
+    return absl::OkStatus();  // finalised earlier (e.g. an EXPIRE after its REWARD)
+  }
+  storage::PendingDecision& p = **found;
+  if (!FitsModel(p, model->layout)) {
+    counters_->CountError(ErrorKind::kCorruptPending);
+    std::fprintf(stderr, "learner: pending decision \"%s\" does not fit model \"%s\"; dropped\n",
+                 p.event_id().c_str(), model->name().c_str());
+    if (finalizing) {
+      batch_.DeletePending(p);
+      pending_[p.event_id()] = std::nullopt;
+    }
+    return absl::OkStatus();
+  }
+  const double default_reward = model->spec().default_reward();
+  switch (e.type()) {
+    case records::DECISION:
+      if (p.has_imputed_reward() && !p.deferred()) return Learn(w, p, p.imputed_reward());
+      return absl::OkStatus();
+    case records::ACTIVATE:
+      if (!p.deferred() || p.activated()) return absl::OkStatus();
+      if (absl::Status s = Learn(w, p, p.imputed_reward()); !s.ok()) return s;
+      p.set_activated(true);
+      batch_.PutPending(p);
+      pending_[p.event_id()] = p;
+      return absl::OkStatus();
+    case records::REWARD: {
+      const double r = e.reward();
+      absl::Status s = LearnedAtOnce(p) ? CorrectArm(w, p, p.imputed_reward(), r) : Learn(w, p, r);
+      if (!s.ok()) return s;
+      c.set_rewarded(c.rewarded() + 1);
+      c.set_reward_sum(c.reward_sum() + r);
+      Finalize(*model, p, r, records::REWARDED);
+      return absl::OkStatus();
+    }
+    case records::EXPIRE: {
+      if (p.deferred() && !p.activated()) {
+        c.set_dropped(c.dropped() + 1);
+        Finalize(*model, p, default_reward, records::DROPPED);
+        return absl::OkStatus();
+      }
+      absl::Status s = LearnedAtOnce(p) ? CorrectArm(w, p, p.imputed_reward(), default_reward)
+                                        : Learn(w, p, default_reward);
+      if (!s.ok()) return s;
+      c.set_defaulted(c.defaulted() + 1);
+      c.set_reward_sum(c.reward_sum() + default_reward);
+      Finalize(*model, p, default_reward, records::DEFAULTED);
+      return absl::OkStatus();
+    }
+    default: return absl::OkStatus();
+  }
+}
+
+absl::Status LearnerBatch::ApplyLateReward(ModelWork& w, const storage::LogEvent& e) {
+  const ModelState& model = *w.model;
+  std::optional<std::pair<records::OutcomeRecord, records::DecisionLogRecord>> row;
+  if (auto it = finalized_.find(e.event_id()); it != finalized_.end()) {
+    row = it->second;
+  } else {
+    absl::StatusOr<std::optional<records::OutcomeRecord>> o = store_->GetOutcome(e.event_id());
+    if (!o.ok()) return o.status();
+    if (!o->has_value()) return absl::OkStatus();  // swept by retention meanwhile
+    absl::StatusOr<std::optional<records::DecisionLogRecord>> r =
+        store_->GetDecisionRecord(model.id(), (*o)->finalize_time_us(), e.event_id());
+    if (!r.ok()) return r.status();
+    if (!r->has_value()) return absl::OkStatus();
+    row.emplace(**o, **r);
+  }
+  auto& [outcome, record] = *row;
+  if (outcome.outcome() != records::DEFAULTED) return absl::OkStatus();  // only defaulted ones
+  if (record.context_size() != model.layout.context_dim || record.chosen_index() < 0 ||
+      record.chosen_index() >= record.candidate_arms_size() ||
+      record.arm_features_size() != record.candidate_arms_size() * model.layout.arm_feature_dim) {
+    counters_->CountError(ErrorKind::kCorruptPending);
+    return absl::OkStatus();
+  }
+  absl::StatusOr<bandit::Posterior*> arm = Arm(model, record.chosen_arm());
+  if (!arm.ok()) return arm.status();
+  const double r = e.reward();
+  (*arm)->Correct(ChosenFeatures(model.layout, record), record.reward(), r, 1.0,
+                  TimestampMicros(record.decision_time()) * 1e-6);
+  storage::ModelCounters& c = w.counters;
+  c.set_late_learned(c.late_learned() + 1);
+  c.set_reward_sum(c.reward_sum() + (r - record.reward()));
+  record.set_reward(r);
+  record.set_outcome(records::LATE_REWARDED);
+  outcome.set_outcome(records::LATE_REWARDED);
+  batch_.PutOutcome(e.event_id(), outcome);
+  batch_.PutDecisionRecord(model.id(), outcome.finalize_time_us(), record);
+  finalized_[e.event_id()] = {outcome, record};
+  return absl::OkStatus();
+}
+
+absl::Status LearnerBatch::FoldRuntimeCounters() {
+  for (const auto& model : models_->All()) {
+    RuntimeCounters& rc = *model->runtime;
+    if (rc.duplicate.load() == 0 && rc.unknown.load() == 0 && rc.late.load() == 0) continue;
+    absl::StatusOr<ModelWork*> w = WorkFor(model);
+    if (!w.ok()) return w.status();
+    storage::ModelCounters& c = (*w)->counters;
+    c.set_duplicate_rewards(c.duplicate_rewards() + rc.duplicate.exchange(0));
+    c.set_unknown_rewards(c.unknown_rewards() + rc.unknown.exchange(0));
+    c.set_late_rewards(c.late_rewards() + rc.late.exchange(0));
+  }
+  return absl::OkStatus();
+}
+
+void LearnerBatch::Finish() {
+  for (auto& [id, w] : work_) {
+    batch_.PutCounters(id, w.counters);
+    // Regret slots: pure functions of (seed, index), so they can be written before Observe.
+    absl::MutexLock tracker_lock(&w.model->regret->mu);
+    const bandit::RegretOptions& ro = w.model->regret->estimator.options();
+    for (const bandit::RegretSample& s : w.samples) {
+      if (std::optional<int> slot =
+              bandit::RegretEstimator::ReservoirSlot(ro.seed, s.index, ro.reservoir_size)) {
+        batch_.PutRegretSlot(id, storage::RegretPart::kReservoir, *slot, s);
+      }
+      batch_.PutRegretSlot(id, storage::RegretPart::kRecent,
+                           static_cast<int>(s.index % ro.recent_window), s);
+    }
+  }
+  for (const auto& [key, posterior] : arms_) batch_.PutArm(key.first, key.second, posterior);
+}
+
+}  // namespace server

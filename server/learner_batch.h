@@ -1,0 +1,102 @@
+// One learner batch: the effects of a run of consecutive log events, computed against the
+// store and collected into one WriteBatch (committed by Learner with the cursor).
+//
+// Every decision enters its arm's posterior once, when it is learned from:
+//   - at its DECISION event, with the reward imputed at Choose (PendingDecision.imputed_reward);
+//   - for a deferred decision, at its ACTIVATE event, or at its REWARD if that comes first;
+//   - for a row written before imputation existed (no imputed_reward), at finalisation.
+// A REWARD then replaces the imputed reward by the real one (Posterior::Correct), an EXPIRE by
+// default_reward (nothing to do when they are equal), so after finalisation each arm's
+// statistics are exactly those of learning every finalised (x, r) once. A deferred decision
+// never activated is dropped at its EXPIRE: never learned, no regret sample. A late REWARD
+// (LEARN_LATE) corrects a defaulted decision from its decision-log record. Updates use decision
+// time, so forgetting stays order-independent. A regret sample is kept when a decision is
+// learned (so the estimate covers decisions still pending); its index is ModelCounters.learned.
+//
+// Threading: single use, on the learner's thread, under Learner's apply mutex.
+#ifndef SERVER_LEARNER_BATCH_H_
+#define SERVER_LEARNER_BATCH_H_
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <string>
+#include <unordered_map>
+#include <utility>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "bandit/posterior.h"
+#include "bandit/regret.h"
+#include "server/clock.h"
+#include "server/counters.h"
+#include "server/model_registry.h"
+#include "storage/store.h"
+
+namespace server {
+
+// Decisions learned from (the regret estimator's sample count). Counters written before
+// `learned` existed count every finalised decision, which had been learned at finalisation.
+inline int64_t DecisionsLearned(const storage::ModelCounters& c) {
+  return c.learned() != 0 ? c.learned() : c.rewarded() + c.defaulted();
+}
+
+class LearnerBatch {
+ public:
+  LearnerBatch(storage::Store* store, const ModelRegistry* models, ServerCounters* counters,
+               Clock clock);
+
+  // Adds one event's effects. Errors: the store's (the whole batch must then be discarded);
+  // DATA_LOSS for an arm stored with the wrong dimension.
+  absl::Status Apply(const storage::LogEvent& event);
+  // Folds the RPC path's rejection counts into the persisted counters (with no events too).
+  absl::Status FoldRuntimeCounters();
+  // Writes counters, arms and regret slots into the batch. Call once, after the last Apply.
+  void Finish();
+
+  bool empty() const { return work_.empty() && arms_.empty(); }
+  storage::Batch& batch() { return batch_; }
+  // After the commit: what to publish.
+  std::map<std::pair<uint64_t, std::string>, bandit::Posterior>& arms() { return arms_; }
+  struct ModelWork {
+    std::shared_ptr<const ModelState> model;
+    storage::ModelCounters counters;
+    std::vector<bandit::RegretSample> samples;
+  };
+  std::unordered_map<uint64_t, ModelWork>& work() { return work_; }
+  const std::vector<std::string>& finalized_ids() const { return finalized_ids_; }
+
+ private:
+  absl::StatusOr<ModelWork*> WorkFor(const std::shared_ptr<const ModelState>& model);
+  // The pending row as this batch sees it (its own deletes and rewrites first).
+  absl::StatusOr<std::optional<storage::PendingDecision>> Pending(const std::string& id);
+  absl::StatusOr<bandit::Posterior*> Arm(const ModelState& model, const std::string& arm);
+  // Enters the decision into its arm's posterior with reward r, and keeps a regret sample.
+  absl::Status Learn(ModelWork& w, const storage::PendingDecision& p, double r);
+  absl::Status CorrectArm(ModelWork& w, const storage::PendingDecision& p, double r_old,
+                          double r_new);
+  // Deletes the pending row and writes the outcome and the decision-log record.
+  void Finalize(const ModelState& model, const storage::PendingDecision& p, double reward,
+                bandit::storage::v1::OutcomeKind outcome);
+  absl::Status ApplyLateReward(ModelWork& w, const storage::LogEvent& e);
+
+  storage::Store* const store_;
+  const ModelRegistry* const models_;
+  ServerCounters* const counters_;
+  const Clock clock_;
+  const int64_t now_us_;
+  storage::Batch batch_;
+  std::unordered_map<uint64_t, ModelWork> work_;
+  std::map<std::pair<uint64_t, std::string>, bandit::Posterior> arms_;
+  std::unordered_map<std::string, std::optional<storage::PendingDecision>> pending_;
+  // Decisions finalised in this batch (a late reward right after its expiry reads them here).
+  std::unordered_map<std::string, std::pair<storage::OutcomeRecord, storage::DecisionLogRecord>>
+      finalized_;
+  std::vector<std::string> finalized_ids_;
+};
+
+}  // namespace server
+
+#endif  // SERVER_LEARNER_BATCH_H_

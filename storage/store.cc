@@ -186,6 +186,7 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
   db_options.create_if_missing = true;
   db_options.create_missing_column_families = true;
   db_options.IncreaseParallelism(2);
+  if (options.env != nullptr) db_options.env = options.env;
   rocksdb::ColumnFamilyOptions cf_options;
   rocksdb::BlockBasedTableOptions table;
   table.block_cache = rocksdb::NewLRUCache(static_cast<size_t>(options.block_cache_bytes));
@@ -199,7 +200,8 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
   rocksdb::Status s = rocksdb::DB::Open(rocksdb::DBOptions(db_options), options.path, cfs,
                                         &store->handles_, &db);
   if (!s.ok()) {
-    return absl::UnavailableError(absl::StrCat("open ", options.path, ": ", s.ToString()));
+    const absl::Status mapped = ToStatus(s);
+    return absl::Status(mapped.code(), absl::StrCat("open ", options.path, ": ", s.ToString()));
   }
   store->db_.reset(db);
   return store;

@@ -29,6 +29,7 @@
 
 namespace rocksdb {
 class DB;
+class Env;
 class ColumnFamilyHandle;
 class WriteBatch;
 }  // namespace rocksdb
@@ -45,6 +46,9 @@ struct StoreOptions {
   std::string path;          // data directory; created if missing. Required.
   bool sync_writes = false;  // fsync the WAL on every commit
   int64_t block_cache_bytes = 64 << 20;  // RocksDB block cache
+  // Environment (file system, clock) under the database; null = RocksDB's default. Tests pass
+  // a fault-injecting one. Not owned; must outlive the Store.
+  rocksdb::Env* env = nullptr;
 };
 
 // Which part of a model's regret state a slot belongs to.
@@ -90,8 +94,10 @@ class Batch {
 
 class Store {
  public:
-  // Opens (creating if needed) the database at options.path. Fails with the RocksDB error if the
-  // directory is unusable or locked by another process.
+  // Opens (creating if needed) the database at options.path. Errors: INVALID_ARGUMENT for an
+  // empty path; DATA_LOSS when RocksDB reports corruption (a damaged WAL, SST or MANIFEST: the
+  // directory is not served); UNAVAILABLE for I/O errors and a directory locked by another
+  // process; INTERNAL otherwise. The message names the path.
   static absl::StatusOr<std::unique_ptr<Store>> Open(const StoreOptions& options);
   ~Store();
 

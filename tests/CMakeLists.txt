@@ -1,16 +1,25 @@
 include(GoogleTest)
 
-# Test-only helpers (StatusIs matcher, data-directory lookup).
+# Test-only helpers (StatusIs matcher, data-directory lookup, FaultInjectionEnv for RocksDB).
 file(GLOB TESTUTIL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/testutil/*.cc)
+if(NOT TARGET RocksDB::rocksdb-shared)
+  list(FILTER TESTUTIL_SOURCES EXCLUDE REGEX "/fault_env\\.cc$")
+endif()
 if(TESTUTIL_SOURCES)
   add_library(testutil STATIC ${TESTUTIL_SOURCES})
+  set(testutil_scope PUBLIC)
 else()
   add_library(testutil INTERFACE)
+  set(testutil_scope INTERFACE)
 endif()
-target_include_directories(testutil INTERFACE ${PROJECT_SOURCE_DIR})
+target_include_directories(testutil ${testutil_scope} ${PROJECT_SOURCE_DIR})
 # The data directory defaults to ../shared/data beside the checkout (BANDIT_DATA_DIR overrides).
-target_compile_definitions(testutil INTERFACE BANDIT_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
-target_link_libraries(testutil INTERFACE GTest::gtest GTest::gmock absl::status absl::statusor)
+target_compile_definitions(testutil ${testutil_scope} BANDIT_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+target_link_libraries(testutil ${testutil_scope} GTest::gtest GTest::gmock absl::status
+  absl::statusor)
+if(TESTUTIL_SOURCES MATCHES "fault_env\\.cc")
+  target_link_libraries(testutil PUBLIC RocksDB::rocksdb-shared)
+endif()
 
 # One executable per test file: tests/<module>/<name>_test.cc -> <module>_<name>_test.
 function(bandit_add_tests module)

@@ -3,19 +3,16 @@
 // CRUD status codes, client event id reuse, and the health service.
 #include <algorithm>
 #include <cctype>
-#include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <functional>
-#include <future>
 #include <limits>
 #include <memory>
 #include <string>
-#include <thread>
 #include <vector>
 
 #include <gmock/gmock.h>
 #include <google/protobuf/util/message_differencer.h>
-#include <grpcpp/generic/generic_stub.h>
 #include <gtest/gtest.h>
 
 #include "tests/integration/server_harness.h"
@@ -195,15 +192,18 @@ class ApiErrorsTest : public ::testing::Test {
         << after.regret.DebugString();
   }
 
-  // Rewards reach the posterior through an asynchronous learner; waits (bounded) until `pred`
-  // holds. Returns false on timeout.
-  static bool WaitUntil(const std::function<bool()>& pred, int timeout_ms = 15000) {
-    const auto deadline = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);
-    while (!pred()) {
-      if (std::chrono::steady_clock::now() > deadline) return false;
-      std::this_thread::sleep_for(std::chrono::milliseconds(10));
-    }
-    return true;
+  // Rewards reach the posterior through an asynchronous learner: these wait (a bounded number of
+  // polls) until the server reports the condition, and fail naming the last counters otherwise.
+  absl::Status WaitForRegret(const std::string& model, const std::string& what,
+                             const std::function<bool(const v1::GetRegretResponse&)>& done) {
+    return integration::WaitForRegret(*server_, model, what, done).status();
+  }
+  absl::Status WaitForArmUpdates(const std::string& model, const std::string& arm, int64_t count) {
+    return WaitForArms(*server_, model, {arm}, arm + " update_count == " + std::to_string(count),
+                       [&](const std::vector<v1::GetArmResponse>& arms) {
+                         return arms[0].update_count() == count;
+                       })
+        .status();
   }
 
   // A model with one decision pending (`<name>-pending`, arms a and b) and one rewarded with 1
@@ -213,9 +213,11 @@ class ApiErrorsTest : public ::testing::Test {
     ASSERT_THAT(Choose(ChooseReq(name, name + "-pending", {0.1, 0.2, 0.3, 0.4}, {"a", "b"})), IsOk());
     ASSERT_THAT(Choose(ChooseReq(name, name + "-rewarded", {0.5, -0.5, 1.0, 0.0}, {"a"})), IsOk());
     ASSERT_THAT(Reward(name + "-rewarded", 1.0), IsOk());
-    ASSERT_TRUE(WaitUntil([&] { return Arm(name, "a").update_count() == 1; }))
+    ASSERT_THAT(WaitForArmUpdates(name, "a", 1), IsOk())
         << "the reward for " << name << "-rewarded never reached arm a's posterior";
-    ASSERT_TRUE(WaitUntil([&] { return Regret(name).rewards_received() == 1; }));
+    ASSERT_THAT(WaitForRegret(name, "rewards_received == 1",
+                              [](const v1::GetRegretResponse& r) { return r.rewards_received() == 1; }),
+                IsOk());
   }
 
   static ServerHarness* server_;
@@ -226,31 +228,11 @@ ServerHarness* ApiErrorsTest::server_ = nullptr;
 absl::Status* ApiErrorsTest::start_error_ = nullptr;
 
 TEST_F(ApiErrorsTest, HealthServiceReportsServing) {
-  grpc::GenericStub generic(server_->channel());
   for (const std::string& service : std::vector<std::string>{"", "bandit.v1.BanditService"}) {
-    // grpc.health.v1.HealthCheckRequest{service = 1}, encoded by hand: the health proto's
-    // generated code is not installed.
-    std::string request_bytes;
-    if (!service.empty()) {
-      request_bytes.push_back(0x0A);
-      request_bytes.push_back(static_cast<char>(service.size()));
-      request_bytes += service;
-    }
-    grpc::Slice slice(request_bytes);
-    grpc::ByteBuffer request(&slice, 1);
-    grpc::ByteBuffer response;
-    auto context = MakeContext();
-    std::promise<grpc::Status> done;
-    generic.UnaryCall(context.get(), "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request,
-                      &response, [&](grpc::Status s) { done.set_value(s); });
-    grpc::Status status = done.get_future().get();
-    ASSERT_THAT(ToAbsl(status), IsOk()) << "service '" << service << "'";
-    std::vector<grpc::Slice> slices;
-    ASSERT_TRUE(response.Dump(&slices).ok());
-    std::string bytes;
-    for (const grpc::Slice& s : slices) bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
-    // HealthCheckResponse{status = 1 (varint)}; SERVING = 1.
-    EXPECT_EQ(bytes, std::string("\x08\x01", 2)) << "service '" << service << "' is not SERVING";
+    // CheckHealth accepts only the exact HealthCheckResponse encoding.
+    absl::StatusOr<ServingStatus> status = CheckHealth(server_->channel(), service);
+    ASSERT_THAT(status, IsOk()) << "service '" << service << "'";
+    EXPECT_EQ(*status, ServingStatus::kServing) << "service '" << service << "'";
   }
 }
 
@@ -422,7 +404,9 @@ TEST_F(ApiErrorsTest, InvalidRewardNamesTheFieldAndChangesNothing) {
   bool duplicate = true;
   ASSERT_THAT(Reward(pending, 0.5, &duplicate), IsOk());
   EXPECT_FALSE(duplicate);
-  EXPECT_TRUE(WaitUntil([&] { return Regret(m).rewards_received() == 2; }));
+  EXPECT_THAT(WaitForRegret(m, "rewards_received == 2",
+                            [](const v1::GetRegretResponse& r) { return r.rewards_received() == 2; }),
+              IsOk());
 }
 
 TEST_F(ApiErrorsTest, RewardRangeFollowsTheModelSpec) {
@@ -476,11 +460,13 @@ TEST_F(ApiErrorsTest, LateRewardIsFailedPreconditionAndCounted) {
   spec.set_default_reward(0.25);
   ASSERT_THAT(CreateModel(spec), IsOk());
   ASSERT_THAT(Choose(ChooseReq("late", "late-1", {1, 0, 0, 0}, {"a"})), IsOk());
-  ASSERT_TRUE(WaitUntil([&] {
-    v1::GetRegretResponse r = Regret("late");
-    return r.defaulted() == 1 && r.pending() == 0;
-  })) << "the decision never defaulted: " << Regret("late").DebugString();
-  ASSERT_TRUE(WaitUntil([&] { return Arm("late", "a").update_count() == 1; }));
+  // The window is wall-clock time on the server; wait until it reports the expiry.
+  ASSERT_THAT(WaitForRegret("late", "the decision defaulted (defaulted == 1, pending == 0)",
+                            [](const v1::GetRegretResponse& r) {
+                              return r.defaulted() == 1 && r.pending() == 0;
+                            }),
+              IsOk());
+  ASSERT_THAT(WaitForArmUpdates("late", "a", 1), IsOk());
   const v1::GetArmResponse arm_before = Arm("late", "a");
   EXPECT_EQ(arm_before.reward_sum(), 0.25);
 

@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cstdlib>
@@ -17,6 +18,10 @@
 #include <thread>
 #include <utility>
 
+#include <grpcpp/generic/generic_stub.h>
+
+#include <future>
+
 #include "absl/strings/str_cat.h"
 #include "absl/strings/strip.h"
 
@@ -27,11 +32,9 @@ namespace {
 
 using Clock = std::chrono::system_clock;  // gRPC deadlines take system_clock time points
 
-// Process start-up is the one thing that has no completion signal but the port file, so the
-// harness polls for it; 20 s covers a cold RocksDB open on a loaded 2-core machine.
-constexpr int kStartupTimeoutMs = 20000;
-constexpr int kPollMs = 10;
-constexpr int kStopTimeoutMs = 20000;
+// Start-up signals completion through the port file and then the health service; both are
+// polled (PollPolicy's defaults cover a cold RocksDB open on a loaded 2-core machine).
+constexpr int kHealthRpcTimeoutMs = 2000;
 
 std::string ReadFile(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
@@ -88,7 +91,7 @@ absl::StatusOr<std::unique_ptr<ServerHarness>> ServerHarness::Start(const Server
 ServerHarness::~ServerHarness() {
   if (pid_ > 0) {
     kill(pid_, SIGKILL);
-    WaitForExit(kStopTimeoutMs);
+    Reap();
   }
   std::error_code ec;
   std::filesystem::remove_all(root_, ec);
@@ -118,11 +121,12 @@ absl::Status ServerHarness::Launch() {
   if (rc != 0) return absl::InternalError(absl::StrCat("posix_spawn: ", strerror(rc)));
   pid_ = pid;
 
-  const auto deadline = Clock::now() + std::chrono::milliseconds(kStartupTimeoutMs);
+  // The server writes the port file under a temporary name and renames it, so a complete line
+  // means the whole address.
+  const PollPolicy policy;
   std::string contents;
-  for (;;) {
-    // The server writes the file under a temporary name and renames it, so a complete line
-    // means the whole address.
+  for (int poll = 0;; ++poll) {
+    PauseBeforePoll(poll, policy);
     contents = ReadFile(port_file_);
     if (!contents.empty() && contents.back() == '\n') break;
     int status = 0;
@@ -131,41 +135,46 @@ absl::Status ServerHarness::Launch() {
       return absl::UnavailableError(absl::StrCat("bandit-server exited during start-up (status ",
                                                  status, "); log:\n", LogTail()));
     }
-    if (Clock::now() > deadline) {
-      return absl::UnavailableError(
-          absl::StrCat("bandit-server wrote no port file in ", kStartupTimeoutMs, " ms; log:\n",
-                       LogTail()));
+    if (poll + 1 >= policy.max_polls) {
+      return absl::UnavailableError(absl::StrCat("bandit-server wrote no port file in ",
+                                                 policy.max_polls, " polls; log:\n", LogTail()));
     }
-    std::this_thread::sleep_for(std::chrono::milliseconds(kPollMs));
   }
   address_ = std::string(absl::StripAsciiWhitespace(contents));
   channel_ = grpc::CreateChannel(address_, grpc::InsecureChannelCredentials());
-  if (!channel_->WaitForConnected(Clock::now() + std::chrono::seconds(10))) {
-    return absl::UnavailableError(
-        absl::StrCat("could not connect to ", address_, "; log:\n", LogTail()));
+  // Ready means the health service says so. Until the channel connects a Check fails fast with
+  // UNAVAILABLE, which is one more poll.
+  absl::StatusOr<ServingStatus> health = WaitFor<ServingStatus>(
+      "Health/Check answers SERVING",
+      [&]() -> absl::StatusOr<ServingStatus> {
+        absl::StatusOr<ServingStatus> s = CheckHealth(channel_);
+        if (s.ok() || absl::IsUnavailable(s.status()) || absl::IsDeadlineExceeded(s.status())) {
+          return s.ok() ? *s : ServingStatus::kUnknown;
+        }
+        return s;
+      },
+      [](ServingStatus s) { return s == ServingStatus::kServing; },
+      [](ServingStatus s) { return absl::StrCat("status ", static_cast<int>(s)); }, policy);
+  if (!health.ok()) {
+    return absl::UnavailableError(absl::StrCat("bandit-server at ", address_, " is not serving: ",
+                                               health.status().ToString(), "; log:\n", LogTail()));
   }
   stub_ = bandit::v1::BanditService::NewStub(channel_);
   return absl::OkStatus();
 }
 
-int ServerHarness::WaitForExit(int timeout_ms) {
-  const auto deadline = Clock::now() + std::chrono::milliseconds(timeout_ms);
-  for (;;) {
-    int status = 0;
-    const pid_t r = waitpid(pid_, &status, WNOHANG);
-    if (r == pid_ || (r < 0 && errno == ECHILD)) {
-      pid_ = -1;
-      return status;
-    }
-    if (Clock::now() > deadline) return -1;
-    std::this_thread::sleep_for(std::chrono::milliseconds(kPollMs));
+int ServerHarness::Reap() {
+  int status = 0;
+  while (waitpid(pid_, &status, 0) < 0 && errno == EINTR) {
   }
+  pid_ = -1;
+  return status;
 }
 
 absl::Status ServerHarness::Kill() {
   if (pid_ <= 0) return absl::FailedPreconditionError("server is not running");
   kill(pid_, SIGKILL);
-  WaitForExit(kStopTimeoutMs);
+  Reap();
   stub_.reset();
   channel_.reset();
   return absl::OkStatus();
@@ -174,15 +183,9 @@ absl::Status ServerHarness::Kill() {
 absl::Status ServerHarness::Stop() {
   if (pid_ <= 0) return absl::FailedPreconditionError("server is not running");
   kill(pid_, SIGTERM);
-  int status = WaitForExit(kStopTimeoutMs);
+  const int status = Reap();
   stub_.reset();
   channel_.reset();
-  if (status == -1) {
-    kill(pid_, SIGKILL);
-    WaitForExit(kStopTimeoutMs);
-    return absl::DeadlineExceededError(
-        absl::StrCat("bandit-server ignored SIGTERM for ", kStopTimeoutMs, " ms; log:\n", LogTail()));
-  }
   if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
     return absl::InternalError(absl::StrCat("bandit-server did not exit cleanly on SIGTERM (wait status ",
                                             status, "); log:\n", LogTail()));
@@ -199,6 +202,118 @@ std::string ServerHarness::LogTail(size_t max_bytes) const {
   std::string log = ReadFile(log_file_);
   if (log.size() > max_bytes) log = "..." + log.substr(log.size() - max_bytes);
   return log;
+}
+
+absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& channel,
+                                          const std::string& service) {
+  // grpc.health.v1.HealthCheckRequest{service = 1}, encoded by hand: the health proto's generated
+  // code is not installed.
+  std::string request_bytes;
+  if (!service.empty()) {
+    request_bytes.push_back(0x0A);
+    request_bytes.push_back(static_cast<char>(service.size()));
+    request_bytes += service;
+  }
+  grpc::Slice slice(request_bytes);
+  grpc::ByteBuffer request(&slice, 1);
+  grpc::ByteBuffer response;
+  grpc::GenericStub generic(channel);
+  auto context = MakeContext(kHealthRpcTimeoutMs);
+  std::promise<grpc::Status> done;
+  generic.UnaryCall(context.get(), "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request,
+                    &response, [&](grpc::Status s) { done.set_value(s); });
+  const grpc::Status status = done.get_future().get();
+  if (!status.ok()) return ToAbsl(status);
+  std::vector<grpc::Slice> slices;
+  if (!response.Dump(&slices).ok()) return absl::InternalError("unreadable health response");
+  std::string bytes;
+  for (const grpc::Slice& s : slices) bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
+  // HealthCheckResponse{status = 1 (varint)}; an empty message is status 0 (UNKNOWN).
+  if (bytes.empty()) return ServingStatus::kUnknown;
+  if (bytes.size() == 2 && bytes[0] == 0x08 && bytes[1] >= 0 && bytes[1] <= 3) {
+    return static_cast<ServingStatus>(bytes[1]);
+  }
+  return absl::InternalError("unexpected health response bytes");
+}
+
+void PauseBeforePoll(int poll, const PollPolicy& policy) {
+  if (poll == 0) return;
+  const int shift = std::min(poll - 1, 20);
+  const auto pause =
+      std::min(std::chrono::milliseconds(int64_t{1} << shift), policy.max_pause);
+  std::this_thread::sleep_for(pause);
+}
+
+absl::StatusOr<bandit::v1::GetRegretResponse> GetRegret(ServerHarness& server,
+                                                        const std::string& model) {
+  bandit::v1::GetRegretRequest req;
+  req.set_model(model);
+  bandit::v1::GetRegretResponse resp;
+  grpc::Status s = server.stub().GetRegret(MakeContext().get(), req, &resp);
+  if (!s.ok()) return ToAbsl(s);
+  return resp;
+}
+
+absl::StatusOr<bandit::v1::GetArmResponse> GetArm(ServerHarness& server, const std::string& model,
+                                                  const std::string& arm) {
+  bandit::v1::GetArmRequest req;
+  req.set_model(model);
+  req.set_arm_id(arm);
+  bandit::v1::GetArmResponse resp;
+  grpc::Status s = server.stub().GetArm(MakeContext().get(), req, &resp);
+  if (!s.ok()) return ToAbsl(s);
+  return resp;
+}
+
+std::string RegretCounters(const bandit::v1::GetRegretResponse& r) {
+  return absl::StrCat("decisions=", r.decisions(), " finalized=", r.finalized(),
+                      " pending=", r.pending(), " rewards_received=", r.rewards_received(),
+                      " defaulted=", r.defaulted(), " late_rewards=", r.late_rewards(),
+                      " duplicate_rewards=", r.duplicate_rewards(),
+                      " unknown_rewards=", r.unknown_rewards());
+}
+
+absl::StatusOr<bandit::v1::GetRegretResponse> WaitForRegret(
+    ServerHarness& server, const std::string& model, const std::string& what,
+    const std::function<bool(const bandit::v1::GetRegretResponse&)>& done,
+    const PollPolicy& policy) {
+  return WaitFor<bandit::v1::GetRegretResponse>(
+      absl::StrCat(model, ": ", what), [&] { return GetRegret(server, model); }, done,
+      RegretCounters, policy);
+}
+
+int64_t TotalUpdates(const std::vector<bandit::v1::GetArmResponse>& arms) {
+  int64_t total = 0;
+  for (const bandit::v1::GetArmResponse& arm : arms) total += arm.update_count();
+  return total;
+}
+
+absl::StatusOr<std::vector<bandit::v1::GetArmResponse>> WaitForArms(
+    ServerHarness& server, const std::string& model, const std::vector<std::string>& arms,
+    const std::string& what,
+    const std::function<bool(const std::vector<bandit::v1::GetArmResponse>&)>& done,
+    const PollPolicy& policy) {
+  using Arms = std::vector<bandit::v1::GetArmResponse>;
+  return WaitFor<Arms>(
+      absl::StrCat(model, ": ", what),
+      [&]() -> absl::StatusOr<Arms> {
+        Arms out;
+        for (const std::string& arm : arms) {
+          absl::StatusOr<bandit::v1::GetArmResponse> got = GetArm(server, model, arm);
+          if (!got.ok()) return got.status();
+          out.push_back(*std::move(got));
+        }
+        return out;
+      },
+      done,
+      [](const Arms& got) {
+        std::string s = "update_count";
+        for (const bandit::v1::GetArmResponse& arm : got) {
+          absl::StrAppend(&s, " ", arm.arm_id(), "=", arm.update_count());
+        }
+        return absl::StrCat(s, " (total ", TotalUpdates(got), ")");
+      },
+      policy);
 }
 
 }  // namespace integration

@@ -3,10 +3,15 @@
 // Each harness owns a fresh temporary root (mkdtemp under /tmp) holding the RocksDB directory
 // (root/data), the port file and the server's combined stdout/stderr (root/server.log). The
 // server binds a free loopback port (--port=0) and announces it through the port file; Start and
-// Restart wait for that file (bounded, ~20 s) and for the channel to connect. Kill (SIGKILL) and
-// Stop (SIGTERM) end the process; Restart starts it again on the same data directory, on a new
-// port, so callers must re-read stub() after a restart. The destructor kills a running server
-// and removes the root.
+// Restart wait (a bounded number of polls) for that file and then until grpc.health.v1.Health/Check
+// answers SERVING. Kill (SIGKILL) and Stop (SIGTERM) end the process and reap it with a blocking
+// waitpid; Restart starts it again on the same data directory, on a new port, so callers must
+// re-read stub() after a restart. The destructor kills a running server and removes the root.
+//
+// Waiting: tests never sleep for a fixed time and never assert how long something took. They
+// wait for a condition the server reports (GetRegret counters, GetArm update counts, health) with
+// WaitFor / WaitForRegret / WaitForArms below: a bounded number of polls with a short pause
+// between them, failing with the last observed values when the condition never holds.
 //
 // Threading: stub() and channel() may be used from several threads while the server runs; Start,
 // Kill, Stop and Restart must not race with each other or with stub() calls on other threads.
@@ -15,6 +20,8 @@
 
 #include <sys/types.h>
 
+#include <chrono>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -23,6 +30,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
 #include "bandit/v1/bandit.grpc.pb.h"
 
 namespace integration {
@@ -52,7 +60,8 @@ class ServerHarness {
 
   // SIGKILL and reap: no shutdown code runs, exactly like a crash.
   absl::Status Kill();
-  // SIGTERM and wait for exit (SIGKILL after 20 s). Internal if the exit is not clean (status 0).
+  // SIGTERM and wait for exit (blocking waitpid; a server that ignores SIGTERM hangs the test
+  // until ctest's TIMEOUT). Internal if the exit is not clean (status 0).
   absl::Status Stop();
   // Starts the server again on the same data directory (after Kill or Stop).
   absl::Status Restart();
@@ -70,8 +79,8 @@ class ServerHarness {
  private:
   ServerHarness(ServerOptions options, std::string root);
   absl::Status Launch();
-  // Waits for the child; returns its wait status, or -1 if `timeout_ms` passed first.
-  int WaitForExit(int timeout_ms);
+  // Blocks until the child exits; returns its wait status.
+  int Reap();
 
   ServerOptions options_;
   std::string root_;
@@ -90,6 +99,72 @@ std::unique_ptr<grpc::ClientContext> MakeContext(int timeout_ms = 10000);
 
 // The same code and message as an absl::Status, so testutil::StatusIs applies to RPC results.
 absl::Status ToAbsl(const grpc::Status& status);
+
+// grpc.health.v1.HealthCheckResponse.ServingStatus.
+enum class ServingStatus { kUnknown = 0, kServing = 1, kNotServing = 2, kServiceUnknown = 3 };
+
+// One grpc.health.v1.Health/Check call for `service` ("" = the whole server) over `channel`.
+absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& channel,
+                                          const std::string& service = "");
+
+// How WaitFor polls: at most `max_polls` probes; between two probes a pause that starts at
+// 1 ms and doubles up to `max_pause`, so a condition that holds soon is seen soon and a long wait
+// (a reward window of seconds) does not flood the server. The bound is a number of polls, not a
+// time; the defaults (4000 polls, up to ~80 s at the cap) are generous on purpose: a loaded
+// machine makes the wait longer, never the test fail.
+struct PollPolicy {
+  int max_polls = 4000;
+  std::chrono::milliseconds max_pause{20};
+};
+
+// The pause before poll number `poll` (0-based; no pause before the first).
+void PauseBeforePoll(int poll, const PollPolicy& policy);
+
+// Probes until `done(value)` holds and returns that value. Errors: the probe's own error (an RPC
+// that failed ends the wait); DeadlineExceeded after policy.max_polls probes, naming `what` and
+// describe(last value).
+template <typename T>
+absl::StatusOr<T> WaitFor(const std::string& what, const std::function<absl::StatusOr<T>()>& probe,
+                          const std::function<bool(const T&)>& done,
+                          const std::function<std::string(const T&)>& describe,
+                          const PollPolicy& policy = PollPolicy()) {
+  for (int poll = 0;; ++poll) {
+    PauseBeforePoll(poll, policy);
+    absl::StatusOr<T> value = probe();
+    if (!value.ok() || done(*value)) return value;
+    if (poll + 1 >= policy.max_polls) {
+      return absl::DeadlineExceededError(absl::StrCat("'", what, "' still false after ",
+                                                      policy.max_polls,
+                                                      " polls; last: ", describe(*value)));
+    }
+  }
+}
+
+// GetRegret / GetArm for a model on the running server (a 10 s RPC deadline).
+absl::StatusOr<bandit::v1::GetRegretResponse> GetRegret(ServerHarness& server,
+                                                        const std::string& model);
+absl::StatusOr<bandit::v1::GetArmResponse> GetArm(ServerHarness& server, const std::string& model,
+                                                  const std::string& arm);
+
+// The counters of a GetRegretResponse on one line, for failure messages.
+std::string RegretCounters(const bandit::v1::GetRegretResponse& regret);
+
+// Polls GetRegret(model) until `done` holds; the error names `what` and the last counters.
+absl::StatusOr<bandit::v1::GetRegretResponse> WaitForRegret(
+    ServerHarness& server, const std::string& model, const std::string& what,
+    const std::function<bool(const bandit::v1::GetRegretResponse&)>& done,
+    const PollPolicy& policy = PollPolicy());
+
+// Polls GetArm for each of `arms` until `done` holds for their responses (in `arms` order); the
+// error names `what` and the last update counts.
+absl::StatusOr<std::vector<bandit::v1::GetArmResponse>> WaitForArms(
+    ServerHarness& server, const std::string& model, const std::vector<std::string>& arms,
+    const std::string& what,
+    const std::function<bool(const std::vector<bandit::v1::GetArmResponse>&)>& done,
+    const PollPolicy& policy = PollPolicy());
+
+// The sum of update_count over `arms`: how many finalised decisions the posteriors learned from.
+int64_t TotalUpdates(const std::vector<bandit::v1::GetArmResponse>& arms);
 
 }  // namespace integration
 

@@ -133,8 +133,14 @@ class FakeBanditService final : public v1::BanditService::Service {
         it == metadata.end() ? "" : std::string(it->second.data(), it->second.size()));
     deadlines.push_back(absl::FromChrono(context->deadline()));
   }
-  // Waits until the test releases the fake. The bound only keeps a broken test from hanging.
-  void Block(grpc::ServerContext*) { release.WaitForNotificationWithTimeout(absl::Seconds(60)); }
+  // Waits until the test releases the fake or gRPC reports the call over (the client's deadline
+  // passed, or it cancelled), so no handler outlives its call. The poll bound only keeps a broken
+  // test from hanging.
+  void Block(grpc::ServerContext* context) {
+    for (int poll = 0; poll < 60000 && !context->IsCancelled(); ++poll) {
+      if (release.WaitForNotificationWithTimeout(absl::Milliseconds(1))) return;
+    }
+  }
 };
 
 class BanditClientTest : public ::testing::Test {

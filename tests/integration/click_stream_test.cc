@@ -189,21 +189,6 @@ v1::GetRegretResponse Regret(ServerHarness& server, const std::string& model) {
   return resp;
 }
 
-// Decisions the posteriors have learned from: the sum of the arms' update counts (GetArm is
-// cheap; GetRegret re-scores the reservoir on every call).
-int64_t LearnedCount(ServerHarness& server, const std::string& model) {
-  int64_t total = 0;
-  for (int a = 0; a < kArms; ++a) {
-    v1::GetArmRequest req;
-    req.set_model(model);
-    req.set_arm_id("arm-" + std::to_string(a));
-    v1::GetArmResponse resp;
-    EXPECT_THAT(ToAbsl(server.stub().GetArm(MakeContext().get(), req, &resp)), IsOk());
-    total += resp.update_count();
-  }
-  return total;
-}
-
 TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   const PolicyCase& pc = GetParam();
   ServerOptions options;
@@ -244,27 +229,32 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   int64_t finalized = 0;  // decisions learned from, as last polled
   const auto start = Clock::now();
   // Where the loop's time goes, for the printed figures.
-  Clock::duration choose_time{}, regret_time{}, throttle_time{};
-  int64_t regret_polls = 0;
+  Clock::duration choose_time{}, throttle_time{};
+  int64_t learned_polls = 0;
+  // Flow control polls the learned count (the sum of the arms' update counts: GetArm is cheap,
+  // GetRegret re-scores the reservoir on every call) with short pauses; the bound is generous
+  // because a loaded machine may make the learner slow, and only a stalled learner should fail.
+  PollPolicy flow_policy;
+  flow_policy.max_polls = 20000;
+  flow_policy.max_pause = std::chrono::milliseconds(2);
   Eigen::VectorXd x(kDim);
   v1::ChooseRequest req;
   req.set_model(model);
   for (const std::string& a : arm_ids) req.add_candidates()->set_arm_id(a);
   req.set_top_n(1);
   for (int t = 0; t < kDecisions; ++t) {
-    if (t % 25 == 0) {
+    if (t % 25 == 0 && t - finalized > kMaxFinalizationLag) {
       // Flow control: stay within kMaxFinalizationLag decisions of what the posteriors learned.
       const auto throttle_start = Clock::now();
-      const auto deadline = throttle_start + std::chrono::seconds(30);
-      while (t - finalized > kMaxFinalizationLag) {
-        const auto poll_start = Clock::now();
-        finalized = LearnedCount(server, model);
-        regret_time += Clock::now() - poll_start;
-        ++regret_polls;
-        if (t - finalized <= kMaxFinalizationLag) break;
-        ASSERT_LT(Clock::now(), deadline) << "decisions stopped finalising at " << finalized;
-        std::this_thread::sleep_for(std::chrono::milliseconds(2));
-      }
+      absl::StatusOr<std::vector<v1::GetArmResponse>> learned = WaitForArms(
+          server, model, arm_ids, "the posteriors learned within kMaxFinalizationLag decisions",
+          [&](const std::vector<v1::GetArmResponse>& arms) {
+            ++learned_polls;
+            return t - TotalUpdates(arms) <= kMaxFinalizationLag;
+          },
+          flow_policy);
+      ASSERT_THAT(learned.status(), IsOk()) << "decisions stopped finalising at decision " << t;
+      finalized = TotalUpdates(*learned);
       throttle_time += Clock::now() - throttle_start;
     }
     x(0) = 1.0;
@@ -298,15 +288,14 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   for (const std::string& err : sender.errors()) ADD_FAILURE() << err;
   EXPECT_EQ(sender.duplicate(), 0) << "each click is sent once";
 
-  // Wait (bounded) until every decision is finalised, then read the estimate.
-  v1::GetRegretResponse regret;
-  const auto deadline = Clock::now() + std::chrono::seconds(30);
-  for (;;) {
-    regret = Regret(server, model);
-    if (regret.pending() == 0 && regret.finalized() == kDecisions) break;
-    ASSERT_LT(Clock::now(), deadline) << "decisions still pending: " << regret.ShortDebugString();
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  // Wait until the server reports every decision finalised (the last non-clicks wait for their
+  // window), then read the estimate.
+  absl::StatusOr<v1::GetRegretResponse> finalised = WaitForRegret(
+      server, model, "every decision finalised", [](const v1::GetRegretResponse& r) {
+        return r.pending() == 0 && r.finalized() == kDecisions;
+      });
+  ASSERT_THAT(finalised.status(), IsOk());
+  const v1::GetRegretResponse regret = *finalised;
 
   const auto regret_start = Clock::now();
   Regret(server, model);
@@ -318,9 +307,8 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
             << sender.late() << ")\n"
             << "[clicks " << pc.name << "] loop time: Choose "
             << std::chrono::duration<double>(choose_time).count() << " s, flow control "
-            << std::chrono::duration<double>(throttle_time).count() << " s of which "
-            << regret_polls << " learned-count polls " << std::chrono::duration<double>(regret_time).count()
-            << " s\n"
+            << std::chrono::duration<double>(throttle_time).count() << " s in "
+            << learned_polls << " learned-count polls\n"
             << "[clicks " << pc.name << "] true regret: 10k " << true_regret_half << ", 20k "
             << true_regret << ", ratio " << true_regret / true_regret_half << "\n"
             << "[clicks " << pc.name << "] GetRegret estimate " << regret.cumulative_regret()

@@ -11,7 +11,6 @@
 // decision updates does not depend on the posterior at decision time, i.e. on learner timing.
 #include <algorithm>
 #include <atomic>
-#include <chrono>
 #include <cmath>
 #include <condition_variable>
 #include <iostream>
@@ -139,20 +138,27 @@ std::vector<v1::GetArmResponse> Arms(ServerHarness& server) {
   return arms;
 }
 
-// Waits (bounded) until every decision is finalised and every arm has learned from all of its
-// decisions (the learner may trail the finalisation counters).
-bool WaitUntilAllLearned(ServerHarness& server, int timeout_s) {
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(timeout_s);
-  for (;;) {
-    v1::GetRegretResponse r = Regret(server);
-    if (r.pending() == 0 && r.finalized() == kDecisions) {
-      int64_t updates = 0;
-      for (const v1::GetArmResponse& arm : Arms(server)) updates += arm.update_count();
-      if (updates >= kDecisions) return true;
-    }
-    if (std::chrono::steady_clock::now() > deadline) return false;
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
-  }
+std::vector<std::string> ArmIds() {
+  std::vector<std::string> ids;
+  for (int a = 0; a < kArms; ++a) ids.push_back(ArmId(a));
+  return ids;
+}
+
+// Waits (a bounded number of polls) until the server reports every decision finalised and every
+// arm has learned from all of its decisions (the learner may trail the finalisation counters).
+// The decisions still pending wait for their reward window, which is wall-clock time on the
+// server, so this can take up to kWindowSeconds.
+absl::Status WaitUntilAllLearned(ServerHarness& server) {
+  absl::StatusOr<v1::GetRegretResponse> regret =
+      WaitForRegret(server, "crash", "every decision finalised", [](const v1::GetRegretResponse& r) {
+        return r.pending() == 0 && r.finalized() == kDecisions;
+      });
+  if (!regret.ok()) return regret.status();
+  return WaitForArms(server, "crash", ArmIds(), "the arms learned from every decision",
+                     [](const std::vector<v1::GetArmResponse>& arms) {
+                       return TotalUpdates(arms) >= kDecisions;
+                     })
+      .status();
 }
 
 double MaxAbs(const google::protobuf::RepeatedField<double>& v) {
@@ -210,8 +216,6 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   const std::vector<Event> events = MakeEvents();
   ServerHarness& server = *crashed_;
   ASSERT_THAT(CreateModel(server), IsOk());
-  // The first decision's window closes first.
-  const auto first_window_end = std::chrono::steady_clock::now() + std::chrono::seconds(kWindowSeconds);
   for (const Event& e : events) ASSERT_THAT(Choose(server, e), IsOk()) << e.id;
 
   // Rewards in a shuffled order from four threads; kill the server once 40% are acknowledged.
@@ -304,13 +308,17 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   }
   std::cout << "[crash] after restart: " << unknown_applied << " of " << unknown
             << " in-flight rewards had been applied before the kill" << std::endl;
-  // Otherwise some rewards may have been late, and the reference below would be wrong.
-  ASSERT_LT(std::chrono::steady_clock::now(), first_window_end)
-      << "the restart took longer than the reward window; raise kWindowSeconds";
+  // Every reward reached its decision inside the window (as the server counts it); otherwise the
+  // reference below would be wrong.
+  const v1::GetRegretResponse after_resend = Regret(server);
+  ASSERT_EQ(after_resend.late_rewards(), 0)
+      << "rewards arrived after their window closed (the crash, the restart and the resends took "
+         "longer than the reward window; raise kWindowSeconds): "
+      << RegretCounters(after_resend);
 
   // The decisions without a reward were pending at the crash: they must expire after the
   // restart and learn the default.
-  ASSERT_TRUE(WaitUntilAllLearned(server, kWindowSeconds + 30)) << Regret(server).DebugString();
+  ASSERT_THAT(WaitUntilAllLearned(server), IsOk());
   const v1::GetRegretResponse regret = Regret(server);
   const int expected_rewarded = static_cast<int>(
       std::count_if(events.begin(), events.end(), [](const Event& e) { return e.rewarded; }));
@@ -360,7 +368,6 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   ASSERT_THAT(fresh.status(), IsOk());
   ServerHarness& clean = **fresh;
   ASSERT_THAT(CreateModel(clean), IsOk());
-  const auto clean_window_end = std::chrono::steady_clock::now() + std::chrono::seconds(kWindowSeconds);
   for (const Event& e : events) ASSERT_THAT(Choose(clean, e), IsOk()) << e.id;
   std::reverse(order.begin(), order.end());
   for (int i : order) {
@@ -368,9 +375,12 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
     ASSERT_THAT(Reward(clean, events[i].id, events[i].reward, &duplicate), IsOk()) << events[i].id;
     EXPECT_FALSE(duplicate);
   }
-  ASSERT_LT(std::chrono::steady_clock::now(), clean_window_end)
-      << "sending the rewards took longer than the reward window; raise kWindowSeconds";
-  ASSERT_TRUE(WaitUntilAllLearned(clean, kWindowSeconds + 30)) << Regret(clean).DebugString();
+  const v1::GetRegretResponse clean_after_send = Regret(clean);
+  ASSERT_EQ(clean_after_send.late_rewards(), 0)
+      << "rewards arrived after their window closed (sending them took longer than the reward "
+         "window; raise kWindowSeconds): "
+      << RegretCounters(clean_after_send);
+  ASSERT_THAT(WaitUntilAllLearned(clean), IsOk());
   const v1::GetRegretResponse clean_regret = Regret(clean);
   EXPECT_EQ(clean_regret.rewards_received(), regret.rewards_received());
   EXPECT_EQ(clean_regret.defaulted(), regret.defaulted());

@@ -1,6 +1,7 @@
 #include "tests/integration/server_harness.h"
 
 #include <fcntl.h>
+#include <grpcpp/generic/generic_stub.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/wait.h>
@@ -13,14 +14,11 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <future>
 #include <sstream>
 #include <system_error>
 #include <thread>
 #include <utility>
-
-#include <grpcpp/generic/generic_stub.h>
-
-#include <future>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/strip.h"
@@ -83,7 +81,8 @@ absl::StatusOr<std::unique_ptr<ServerHarness>> ServerHarness::Start(const Server
   std::unique_ptr<ServerHarness> harness(new ServerHarness(std::move(resolved), tmpl));
   std::error_code ec;
   std::filesystem::create_directory(harness->data_dir_, ec);
-  if (ec) return absl::InternalError(absl::StrCat("mkdir ", harness->data_dir_, ": ", ec.message()));
+  if (ec)
+    return absl::InternalError(absl::StrCat("mkdir ", harness->data_dir_, ": ", ec.message()));
   if (absl::Status s = harness->Launch(); !s.ok()) return s;
   return harness;
 }
@@ -116,7 +115,8 @@ absl::Status ServerHarness::Launch() {
                                    O_WRONLY | O_CREAT | O_APPEND, 0644);
   posix_spawn_file_actions_adddup2(&actions, STDOUT_FILENO, STDERR_FILENO);
   pid_t pid = -1;
-  const int rc = posix_spawn(&pid, options_.binary.c_str(), &actions, nullptr, argv.data(), environ);
+  const int rc =
+      posix_spawn(&pid, options_.binary.c_str(), &actions, nullptr, argv.data(), environ);
   posix_spawn_file_actions_destroy(&actions);
   if (rc != 0) return absl::InternalError(absl::StrCat("posix_spawn: ", strerror(rc)));
   pid_ = pid;
@@ -187,8 +187,9 @@ absl::Status ServerHarness::Stop() {
   stub_.reset();
   channel_.reset();
   if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
-    return absl::InternalError(absl::StrCat("bandit-server did not exit cleanly on SIGTERM (wait status ",
-                                            status, "); log:\n", LogTail()));
+    return absl::InternalError(
+        absl::StrCat("bandit-server did not exit cleanly on SIGTERM (wait status ", status,
+                     "); log:\n", LogTail()));
   }
   return absl::OkStatus();
 }
@@ -227,7 +228,8 @@ absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& 
   std::vector<grpc::Slice> slices;
   if (!response.Dump(&slices).ok()) return absl::InternalError("unreadable health response");
   std::string bytes;
-  for (const grpc::Slice& s : slices) bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
+  for (const grpc::Slice& s : slices)
+    bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
   // HealthCheckResponse{status = 1 (varint)}; an empty message is status 0 (UNKNOWN).
   if (bytes.empty()) return ServingStatus::kUnknown;
   if (bytes.size() == 2 && bytes[0] == 0x08 && bytes[1] >= 0 && bytes[1] <= 3) {
@@ -239,8 +241,7 @@ absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& 
 void PauseBeforePoll(int poll, const PollPolicy& policy) {
   if (poll == 0) return;
   const int shift = std::min(poll - 1, 20);
-  const auto pause =
-      std::min(std::chrono::milliseconds(int64_t{1} << shift), policy.max_pause);
+  const auto pause = std::min(std::chrono::milliseconds(int64_t{1} << shift), policy.max_pause);
   std::this_thread::sleep_for(pause);
 }
 

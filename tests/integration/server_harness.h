@@ -18,6 +18,7 @@
 #ifndef TESTS_INTEGRATION_SERVER_HARNESS_H_
 #define TESTS_INTEGRATION_SERVER_HARNESS_H_
 
+#include <grpcpp/grpcpp.h>
 #include <sys/types.h>
 
 #include <chrono>
@@ -25,8 +26,6 @@
 #include <memory>
 #include <string>
 #include <vector>
-
-#include <grpcpp/grpcpp.h>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -133,9 +132,8 @@ absl::StatusOr<T> WaitFor(const std::string& what, const std::function<absl::Sta
     absl::StatusOr<T> value = probe();
     if (!value.ok() || done(*value)) return value;
     if (poll + 1 >= policy.max_polls) {
-      return absl::DeadlineExceededError(absl::StrCat("'", what, "' still false after ",
-                                                      policy.max_polls,
-                                                      " polls; last: ", describe(*value)));
+      return absl::DeadlineExceededError(absl::StrCat(
+          "'", what, "' still false after ", policy.max_polls, " polls; last: ", describe(*value)));
     }
   }
 }

@@ -20,9 +20,12 @@
 //     kPointInTimeRecovery, which stops replay at the damage and opens OK without the later
 //     (acknowledged) commits. Pinned as today's behaviour; the DATA_LOSS contract is a disabled
 //     test until Store::Open chooses a recovery mode that reports it.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 #include <rocksdb/db.h>
 #include <rocksdb/options.h>
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <cstdlib>
 #include <filesystem>
@@ -33,10 +36,6 @@
 #include <string>
 #include <utility>
 #include <vector>
-
-#include <Eigen/Core>
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "storage/store.h"
 #include "tests/testutil/fault_env.h"
@@ -285,7 +284,8 @@ TEST_F(FaultInjectionTest, CorruptSstDataBlockIsDataLossOnRead) {
   Close();
   ASSERT_NO_FATAL_FAILURE(FlushToSst());
   // Every SST's first data block starts at offset 0; the arm's is among them.
-  for (const auto& sst : FilesEndingIn(path_, ".sst")) ASSERT_NO_FATAL_FAILURE(FlipBytes(sst, 8, 4));
+  for (const auto& sst : FilesEndingIn(path_, ".sst"))
+    ASSERT_NO_FATAL_FAILURE(FlipBytes(sst, 8, 4));
 
   // Open reads only the footer, index and properties; the damaged block is found when read.
   ASSERT_THAT(Open(), IsOk());
@@ -297,7 +297,8 @@ TEST_F(FaultInjectionTest, CorruptSstFooterIsDataLossOnOpen) {
   ASSERT_THAT(PutArm("flushed", MakePosterior(1.0)), IsOk());
   Close();
   ASSERT_NO_FATAL_FAILURE(FlushToSst());
-  for (const auto& sst : FilesEndingIn(path_, ".sst")) ASSERT_NO_FATAL_FAILURE(FlipBytes(sst, -8, 8));
+  for (const auto& sst : FilesEndingIn(path_, ".sst"))
+    ASSERT_NO_FATAL_FAILURE(FlipBytes(sst, -8, 8));
   EXPECT_THAT(Open(), StatusIs(absl::StatusCode::kDataLoss, _));
 }
 

@@ -24,7 +24,8 @@ struct FaultState {
 namespace {
 
 bool EndsWith(const std::string& s, const std::string& suffix) {
-  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+  return s.size() >= suffix.size() &&
+         s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
 }
 
 // Fails reads while FaultState::fail_sst_reads is on. Every read path (Read, MultiRead,
@@ -53,8 +54,8 @@ class FaultyRandomAccessFile : public rocksdb::FSRandomAccessFileOwnerWrapper {
                               rocksdb::IODebugContext* dbg) override {
     // As FSRandomAccessFile's default: one Read per request, the status in the request.
     for (size_t i = 0; i < num_reqs; ++i) {
-      reqs[i].status = Read(reqs[i].offset, reqs[i].len, options, &reqs[i].result,
-                            reqs[i].scratch, dbg);
+      reqs[i].status =
+          Read(reqs[i].offset, reqs[i].len, options, &reqs[i].result, reqs[i].scratch, dbg);
     }
     return rocksdb::IOStatus::OK();
   }
@@ -184,8 +185,7 @@ class FaultInjectionFileSystem : public rocksdb::FileSystemWrapper {
                                       const rocksdb::FileOptions& options,
                                       std::unique_ptr<rocksdb::FSWritableFile>* result,
                                       rocksdb::IODebugContext* dbg) override {
-    return Wrap(fname, target()->ReuseWritableFile(fname, old_fname, options, result, dbg),
-                result);
+    return Wrap(fname, target()->ReuseWritableFile(fname, old_fname, options, result, dbg), result);
   }
 
  private:

@@ -213,7 +213,14 @@ class ApiErrorsTest : public ::testing::Test {
     ASSERT_THAT(Choose(ChooseReq(name, name + "-pending", {0.1, 0.2, 0.3, 0.4}, {"a", "b"})), IsOk());
     ASSERT_THAT(Choose(ChooseReq(name, name + "-rewarded", {0.5, -0.5, 1.0, 0.0}, {"a"})), IsOk());
     ASSERT_THAT(Reward(name + "-rewarded", 1.0), IsOk());
-    ASSERT_THAT(WaitForArmUpdates(name, "a", 1), IsOk())
+    // Both decisions are learned at once (imputed default 0); the reward's correction is what
+    // brings arm a's reward_sum to 1.
+    ASSERT_THAT(WaitForArms(*server_, name, {"a"}, "a reward_sum == 1",
+                            [](const std::vector<v1::GetArmResponse>& arms) {
+                              return arms[0].reward_sum() == 1.0;
+                            })
+                    .status(),
+                IsOk())
         << "the reward for " << name << "-rewarded never reached arm a's posterior";
     ASSERT_THAT(WaitForRegret(name, "rewards_received == 1",
                               [](const v1::GetRegretResponse& r) { return r.rewards_received() == 1; }),

@@ -55,6 +55,7 @@ add_subdirectory(bandit)
 add_subdirectory(spec)
 add_subdirectory(storage)
 add_subdirectory(server)
+add_subdirectory(replay)
 add_subdirectory(client)
 
 if(BANDIT_BUILD_TESTS)

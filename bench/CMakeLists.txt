@@ -4,10 +4,8 @@ add_executable(bandit_bench bandit_bench.cc)
 target_link_libraries(bandit_bench PRIVATE bandit benchmark::benchmark)
 
 # Offline replay throughput (rows/s) on OBD-shaped rows: parsing alone and with one LinUCB target.
-if(TARGET replay_lib)
-  add_executable(replay_bench replay_bench.cc)
-  target_link_libraries(replay_bench PRIVATE replay_lib benchmark::benchmark)
-endif()
+add_executable(replay_bench replay_bench.cc)
+target_link_libraries(replay_bench PRIVATE replay benchmark::benchmark)
 
 # Closed-loop load against the real bandit-server over loopback: Health/Check (the empty RPC),
 # GetModel, Choose at K candidates and Reward, with throughput and p50/p90/p99 for each. Not a

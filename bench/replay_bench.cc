@@ -10,8 +10,8 @@
 #include <benchmark/benchmark.h>
 
 #include "bandit/random.h"
-#include "client/obd_reader.h"
-#include "client/replay.h"
+#include "replay/obd_reader.h"
+#include "replay/replay.h"
 
 namespace {
 
@@ -56,12 +56,12 @@ void BM_ObdParse(benchmark::State& state) {
   const std::string& path = SyntheticLog();
   int64_t rows = 0;
   for (auto _ : state) {
-    auto reader = bandit::client::ObdReader::Open(path, {});
+    auto reader = bandit::replay::ObdReader::Open(path, {});
     if (!reader.ok()) {
       state.SkipWithError(std::string(reader.status().message()).c_str());
       return;
     }
-    bandit::client::LoggedEvent e;
+    bandit::replay::LoggedEvent e;
     while (*(*reader)->Next(&e)) ++rows;
     benchmark::DoNotOptimize(e.context.data());
   }
@@ -71,13 +71,13 @@ BENCHMARK(BM_ObdParse)->Unit(benchmark::kMillisecond);
 
 void BM_ReplayLinUcb(benchmark::State& state) {
   const std::string& path = SyntheticLog();
-  bandit::client::ReplayOptions options;
-  options.targets.push_back(*bandit::client::ParseReplayTarget("linucb:alpha=1"));
+  bandit::replay::ReplayOptions options;
+  options.targets.push_back(*bandit::replay::ParseReplayTarget("linucb:alpha=1"));
   options.doubly_robust = state.range(0) != 0;
   int64_t rows = 0;
   for (auto _ : state) {
-    auto reader = bandit::client::ObdReader::Open(path, {});
-    auto result = bandit::client::Replay(**reader, options);
+    auto reader = bandit::replay::ObdReader::Open(path, {});
+    auto result = bandit::replay::Replay(**reader, options);
     if (!result.ok()) {
       state.SkipWithError(std::string(result.status().message()).c_str());
       return;

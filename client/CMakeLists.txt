@@ -1,23 +1,36 @@
-# Offline client tools: the simulation demo. bandit/ only, no gRPC.
-add_library(client_offline STATIC ${CMAKE_CURRENT_SOURCE_DIR}/simulate.cc
-  ${CMAKE_CURRENT_SOURCE_DIR}/simulate_multiclass.cc ${CMAKE_CURRENT_SOURCE_DIR}/svg_plot.cc)
-target_include_directories(client_offline PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(client_offline PUBLIC bandit absl::status absl::statusor absl::strings
-  absl::str_format absl::span)
+# client/: the C++ gRPC client library and the banditctl command-line tool.
+#   client_lib        BanditClient (client/bandit_client.h): gRPC stubs, no banditctl code
+#   cli               banditctl's flag parser and output (client/flags.h, client/output.h);
+#                     Abseil and protobuf (proto JSON), no gRPC
+#   offline_commands  `simulate` and `replay` (client/offline_commands.h) over replay/'s
+#                     libraries; no gRPC
+#   client_commands   the server subcommands (client/commands.h) over client_lib
+#   banditctl         main.cc only: a dispatcher over both command sets
+add_library(client_lib STATIC bandit_client.cc)
+bandit_module(client_lib client)
+target_link_libraries(client_lib PUBLIC api_grpc spec absl::status absl::statusor absl::strings
+  absl::time absl::span absl::function_ref)
 
-# banditctl: a dispatcher over subcommands (client/banditctl_main.cc).
-add_executable(banditctl ${CMAKE_CURRENT_SOURCE_DIR}/banditctl_main.cc)
-target_link_libraries(banditctl PRIVATE client_offline)
+add_library(cli STATIC flags.cc output.cc)
+bandit_module(cli client)
+target_link_libraries(cli PUBLIC protobuf::libprotobuf absl::status absl::strings absl::span)
 
-# gRPC client (client/bandit_client.h) and banditctl's RPC subcommands (client/commands.h).
-  add_library(client_lib STATIC ${CMAKE_CURRENT_SOURCE_DIR}/bandit_client.cc)
-  target_include_directories(client_lib PUBLIC ${PROJECT_SOURCE_DIR})
-  target_link_libraries(client_lib PUBLIC api_grpc spec absl::status absl::statusor
-    absl::strings absl::time absl::span absl::function_ref client_offline)
-  file(GLOB CLIENT_COMMAND_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_*.cc)
-  add_library(client_commands STATIC ${CMAKE_CURRENT_SOURCE_DIR}/commands.cc
-    ${CLIENT_COMMAND_SOURCES})
-  target_link_libraries(client_commands PUBLIC client_lib absl::str_format)
-  target_link_libraries(banditctl PRIVATE client_commands)
-  target_compile_definitions(banditctl PRIVATE BANDITCTL_WITH_RPC=1)
-include(${CMAKE_CURRENT_SOURCE_DIR}/replay.cmake)
+add_library(offline_commands STATIC cmd_simulate.cc cmd_replay.cc)
+target_link_libraries(offline_commands PUBLIC cli replay simulate model_snapshot
+  absl::str_format)
+
+add_library(client_commands STATIC
+  commands.cc
+  connection.cc
+  feature_args.cc
+  files.cc
+  cmd_arm.cc
+  cmd_choose.cc
+  cmd_export.cc
+  cmd_models.cc
+  cmd_regret.cc
+  cmd_reward.cc)
+target_link_libraries(client_commands PUBLIC cli client_lib absl::str_format absl::time)
+
+add_executable(banditctl banditctl_main.cc)
+target_link_libraries(banditctl PRIVATE offline_commands client_commands)

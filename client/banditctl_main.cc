@@ -1,5 +1,6 @@
 // banditctl: command-line client. A dispatcher only: each subcommand lives in its own file and
-// takes the arguments after its name, returning the exit code.
+// takes the arguments after its name, returning the exit code. `simulate` and `replay` need no
+// server (client/offline_commands.h); the others talk to one (client/commands.h).
 #include <cstdio>
 #include <iostream>
 #include <string>
@@ -7,11 +8,8 @@
 #include <vector>
 
 #include "absl/types/span.h"
-#include "client/simulate.h"
-#ifdef BANDITCTL_WITH_RPC
-#include "client/cmd_replay.h"
 #include "client/commands.h"
-#endif
+#include "client/offline_commands.h"
 
 namespace {
 
@@ -21,22 +19,17 @@ struct Subcommand {
   int (*run)(absl::Span<const std::string> args);
 };
 
+// The offline subcommands, listed before the server ones.
 constexpr Subcommand kSubcommands[] = {
     {"simulate", "run policies on a synthetic environment and print a regret table",
      bandit::client::RunSimulateCommand},
-#ifdef BANDITCTL_WITH_RPC
     {"replay", "evaluate policies off-policy on a log (OBD, DSJSON, export); --train: warm start",
      bandit::client::RunReplayCommand},
-#endif
 };
 
-// The gRPC subcommands (models, choose, reward, regret, arm, export) when built with them.
+// The server subcommands (models, choose, reward, regret, arm, export).
 absl::Span<const bandit::client::RpcCommand> RpcSubcommands() {
-#ifdef BANDITCTL_WITH_RPC
   return bandit::client::RpcCommands();
-#else
-  return {};
-#endif
 }
 
 void PrintUsage(std::ostream& out) {
@@ -49,10 +42,8 @@ void PrintUsage(std::ostream& out) {
     out << "  " << c.name << std::string(12 - std::string_view(c.name).size(), ' ') << c.summary
         << "\n";
   }
-  if (!RpcSubcommands().empty()) {
-    out << "\nserver commands take --server=host:port (default localhost:50051), --timeout=2s,\n"
-           "--token (default $BANDIT_TOKEN); errors print 'banditctl: <CODE>: <message>', exit 1\n";
-  }
+  out << "\nserver commands take --server=host:port (default localhost:50051), --timeout=2s,\n"
+         "--token (default $BANDIT_TOKEN); errors print 'banditctl: <CODE>: <message>', exit 1\n";
 }
 
 }  // namespace

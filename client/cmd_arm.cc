@@ -4,8 +4,10 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
-#include "client/cmd_common.h"
 #include "client/commands.h"
+#include "client/connection.h"
+#include "client/feature_args.h"
+#include "client/output.h"
 
 namespace bandit::client {
 

@@ -6,8 +6,10 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
-#include "client/cmd_common.h"
 #include "client/commands.h"
+#include "client/connection.h"
+#include "client/feature_args.h"
+#include "client/output.h"
 
 namespace bandit::client {
 namespace {

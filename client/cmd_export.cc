@@ -5,8 +5,9 @@
 #include <iostream>
 
 #include "absl/strings/str_cat.h"
-#include "client/cmd_common.h"
 #include "client/commands.h"
+#include "client/connection.h"
+#include "client/output.h"
 
 namespace bandit::client {
 namespace {

@@ -7,8 +7,10 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
-#include "client/cmd_common.h"
 #include "client/commands.h"
+#include "client/connection.h"
+#include "client/files.h"
+#include "client/output.h"
 
 namespace bandit::client {
 namespace {
@@ -39,8 +41,8 @@ struct SpecFlags {
   double alpha = 1;
   double ts_scale = 1;
   double ridge_lambda = 1;
-  double epsilon0 = 0;
-  double half_life_s = 0;
+  double exploration_floor = 0;
+  double forgetting_half_life = 0;  // seconds
   int64_t reward_window_ms = 3600000;
   double default_reward = 0;
   double reward_min = 0;
@@ -66,8 +68,8 @@ struct SpecFlags {
     flags.Double("alpha", &alpha, "LinUCB width");
     flags.Double("ts_scale", &ts_scale, "linear TS posterior scale v");
     flags.Double("ridge_lambda", &ridge_lambda, "ridge prior precision (immutable)");
-    flags.Double("epsilon0", &epsilon0, "exploration floor in [0, 1)");
-    flags.Double("half_life_s", &half_life_s,
+    flags.Double("exploration_floor", &exploration_floor, "exploration floor in [0, 1)");
+    flags.Double("forgetting_half_life", &forgetting_half_life,
                  "forgetting half-life in seconds, 0 = none (immutable)");
     flags.Int64("reward_window_ms", &reward_window_ms, "reward wait before default_reward applies");
     flags.Double("default_reward", &default_reward, "reward of a decision whose window expired");
@@ -132,13 +134,13 @@ struct SpecFlags {
     if (flags.IsSet("alpha")) spec.set_alpha(alpha);
     if (flags.IsSet("ts_scale")) spec.set_ts_scale(ts_scale);
     if (flags.IsSet("ridge_lambda")) spec.set_ridge_lambda(ridge_lambda);
-    if (flags.IsSet("epsilon0")) spec.set_exploration_floor(epsilon0);
-    if (flags.IsSet("half_life_s")) {
-      if (!(half_life_s >= 0) || !std::isfinite(half_life_s)) {
-        return absl::InvalidArgumentError("--half_life_s must be a finite number >= 0");
+    if (flags.IsSet("exploration_floor")) spec.set_exploration_floor(exploration_floor);
+    if (flags.IsSet("forgetting_half_life")) {
+      if (!(forgetting_half_life >= 0) || !std::isfinite(forgetting_half_life)) {
+        return absl::InvalidArgumentError("--forgetting_half_life must be a finite number >= 0");
       }
-      *spec.mutable_forgetting_half_life() =
-          TimeUtil::NanosecondsToDuration(static_cast<int64_t>(std::llround(half_life_s * 1e9)));
+      *spec.mutable_forgetting_half_life() = TimeUtil::NanosecondsToDuration(
+          static_cast<int64_t>(std::llround(forgetting_half_life * 1e9)));
     }
     if (flags.IsSet("reward_window_ms")) {
       if (reward_window_ms < 1)

@@ -1,30 +1,41 @@
 // banditctl replay: off-policy evaluation of a policy grid on a log, and warm-start training.
-#include "client/cmd_replay.h"
-
 #include <unistd.h>
 
 #include <cstdio>
+#include <functional>
 #include <iostream>
 #include <memory>
-#include <nlohmann/json.hpp>
 #include <set>
-#include <string_view>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
-#include "bandit/absl_compat.h"
-#include "client/cmd_common.h"
-#include "client/decision_log_reader.h"
-#include "client/dsjson_reader.h"
-#include "client/model_snapshot.h"
-#include "client/obd_reader.h"
-#include "client/replay.h"
+#include "client/flags.h"
+#include "client/offline_commands.h"
+#include "client/output.h"
+#include "replay/decision_log_reader.h"
+#include "replay/dsjson_reader.h"
+#include "replay/model_snapshot.h"
+#include "replay/obd_reader.h"
+#include "replay/replay.h"
 
 namespace bandit::client {
 namespace {
 
 using cli::FlagSet;
+using replay::DecisionLogReader;
+using replay::DecisionLogReaderOptions;
+using replay::DsjsonReader;
+using replay::DsjsonReaderOptions;
+using replay::LogReader;
+using replay::ObdReader;
+using replay::ObdReaderOptions;
+using replay::ReadOptions;
+using replay::ReplayEngine;
+using replay::ReplayOptions;
+using replay::ReplayProgress;
+using replay::ReplayResult;
+using replay::ReplayTarget;
 
 constexpr char kUsageLine[] =
     "banditctl replay --log=FILE [--format=obd|dsjson|export] [--policy=linucb,linear_ts,...]\n"
@@ -37,12 +48,14 @@ constexpr char kHelp[] =
   linucb            one target per --alpha          (score = mean + alpha * sd)
   linear_ts         one per --ts_scale              (Thompson sampling, posterior scaled by v)
   epsilon_greedy    one per --epsilon
-  decaying_epsilon  one per --epsilon (with --decay)
+  decaying_epsilon  one per --epsilon (with --epsilon_decay)
   ucb1              one per --ucb_c                 (context-free)
   softmax           one per --temperature
   beta_ts           one                             (context-free)
   greedy            linucb with alpha 0
-  KIND:key=v,...    exactly this target, e.g. linucb:alpha=0.5,floor=0.05
+  KIND:key=v,...    exactly this target, e.g. linucb:alpha=0.5,exploration_floor=0.05
+                    (keys: the ModelSpec field names alpha, ts_scale, epsilon, epsilon_decay,
+                    ucb_c, temperature, exploration_floor, optimistic_value, optimistic_count)
 The targets "logged" (the logging policy itself, a sanity row: every estimator is the observed
 mean reward) and "uniform" (uniform over the event's candidates) are always evaluated first.
 
@@ -97,10 +110,10 @@ struct ReplayFlags {
   std::string alpha = "1";
   std::string ts_scale = "1";
   std::string epsilon = "0.1";
-  double decay = 100;
+  double epsilon_decay = 100;
   std::string ucb_c = "2";
   std::string temperature = "0.1";
-  double floor = 0;
+  double exploration_floor = 0;
   std::string estimators = "all";
   double ridge_lambda = 1;
   double forgetting_half_life = 0;
@@ -131,13 +144,14 @@ struct ReplayFlags {
     f.String("alpha", &alpha, "LinUCB alpha grid");
     f.String("ts_scale", &ts_scale, "linear TS scale grid");
     f.String("epsilon", &epsilon, "epsilon grid (epsilon_greedy, decaying_epsilon)");
-    f.Double("decay", &decay, "decaying epsilon: rounds over which epsilon halves");
+    f.Double("epsilon_decay", &epsilon_decay, "decaying epsilon: rounds over which epsilon halves");
     f.String("ucb_c", &ucb_c, "UCB1 width grid");
     f.String("temperature", &temperature, "softmax temperature grid");
-    f.Double("floor", &floor, "exploration floor epsilon0 of every policy target");
+    f.Double("exploration_floor", &exploration_floor, "exploration floor of every policy target");
     f.String("estimators", &estimators, "all, or a subset of replay,ips,clipped_ips,snips,dr");
     f.Double("ridge_lambda", &ridge_lambda, "ridge prior precision of the policies' posteriors");
-    f.Double("forgetting_half_life", &forgetting_half_life, "forgetting half-life in seconds of event time; 0 = none");
+    f.Double("forgetting_half_life", &forgetting_half_life,
+             "forgetting half-life in seconds of event time; 0 = none");
     f.Bool("arm_features", &arm_features, "append the per-candidate features to x");
     f.Bool("bias", &bias, "constant 1 first in x");
     f.Bool("skip_bad", &skip_bad, "skip malformed rows (counted) instead of failing");
@@ -202,9 +216,10 @@ std::vector<std::string> SplitList(const std::string& text) {
 // The policy grid as target specs ParseReplayTarget understands.
 absl::StatusOr<std::vector<ReplayTarget>> ExpandTargets(const ReplayFlags& f) {
   std::vector<ReplayTarget> out;
-  const std::string floor = f.floor > 0 ? absl::StrCat(",floor=", f.floor) : "";
+  const std::string floor =
+      f.exploration_floor > 0 ? absl::StrCat(",exploration_floor=", f.exploration_floor) : "";
   auto add = [&](const std::string& spec, const std::string& name) -> absl::Status {
-    auto t = ParseReplayTarget(spec);
+    auto t = replay::ParseReplayTarget(spec);
     if (!t.ok()) return t.status();
     if (!name.empty()) t->name = name;
     out.push_back(*std::move(t));
@@ -243,7 +258,7 @@ absl::StatusOr<std::vector<ReplayTarget>> ExpandTargets(const ReplayFlags& f) {
     } else if (p == "epsilon_greedy") {
       s = grid("epsilon_greedy", "epsilon", f.epsilon, "");
     } else if (p == "decaying_epsilon") {
-      s = grid("decaying_epsilon", "epsilon", f.epsilon, absl::StrCat(",decay=", f.decay));
+      s = grid("decaying_epsilon", "epsilon", f.epsilon, absl::StrCat(",epsilon_decay=", f.epsilon_decay));
     } else if (p == "ucb1") {
       s = grid("ucb1", "ucb_c", f.ucb_c, "");
     } else if (p == "softmax") {
@@ -298,53 +313,6 @@ std::function<void(const ReplayProgress&)> ProgressPrinter(const std::string& wh
   };
 }
 
-std::string FormatTable(const ReplayResult& r, const std::vector<OffPolicyEstimator>& ests) {
-  size_t name_w = 6;
-  for (const auto& t : r.targets) name_w = std::max(name_w, t.name.size());
-  const int w = static_cast<int>(name_w);
-  std::string out =
-      absl::StrFormat("%-*s  %-11s  %9s  %23s  %9s  %9s  %7s  %7s  %s\n", w, "target", "estimator",
-                      "value", "95% interval (CLT)", "std_err", "ess", "n", "matched",
-                      "95% gamma (Fay-Feuer, IPS)");
-  for (const auto& t : r.targets) {
-    for (OffPolicyEstimator est : ests) {
-      const OffPolicyEstimate& e = t.estimate(est);
-      // "matched": events the replay learner learned from (policy targets only).
-      const bool baseline = t.name == "logged" || t.name == "uniform";
-      // The gamma interval exists for IPS and clipped IPS with non-negative terms.
-      const std::string gamma =
-          e.gamma_method == IntervalMethod::kGamma
-              ? absl::StrFormat("[%9.6f, %9.6f]", e.gamma_lo, e.gamma_hi)
-              : std::string("-");
-      absl::StrAppendFormat(&out, "%-*s  %-11s  %9.6f  [%10.6f, %10.6f]  %9.6f  %9.1f  %7d  %7s  %s\n",
-                            w, t.name, Sv(OffPolicyEstimatorName(est)), e.value, e.lo, e.hi,
-                            e.std_error, e.ess, e.events,
-                            baseline ? std::string("-") : absl::StrCat(t.replay_updates), gamma);
-    }
-  }
-  absl::StrAppendFormat(
-      &out, "%d events over %d arms, %d skipped, %d filtered, %d pass(es), %.2f s, %.0f rows/s\n",
-      r.events, r.arm_ids.size(), r.read.skipped, r.read.filtered, r.passes, r.seconds,
-      r.rows_per_second);
-  for (const std::string& m : r.read.messages) absl::StrAppend(&out, "skipped: ", m, "\n");
-  return out;
-}
-
-std::string FormatJson(const ReplayResult& r, const std::vector<OffPolicyEstimator>& ests) {
-  nlohmann::json j =
-      nlohmann::json::parse(FormatReplayJson(r), nullptr, /*allow_exceptions=*/false);
-  std::set<std::string> keep;
-  for (OffPolicyEstimator e : ests) keep.insert(std::string(OffPolicyEstimatorName(e)));
-  for (auto& t : j["targets"]) {
-    nlohmann::json filtered = nlohmann::json::object();
-    for (auto it = t["estimates"].begin(); it != t["estimates"].end(); ++it) {
-      if (keep.count(it.key())) filtered[it.key()] = it.value();
-    }
-    t["estimates"] = std::move(filtered);
-  }
-  return j.dump(2);
-}
-
 int Train(const ReplayFlags& f, const ReplayOptions& base, const std::vector<ReplayTarget>& grid) {
   if (grid.empty()) {
     return cli::PrintError(absl::InvalidArgumentError("--train needs a policy in --policy"));
@@ -362,16 +330,14 @@ int Train(const ReplayFlags& f, const ReplayOptions& base, const std::vector<Rep
   auto arms = (*engine)->LearnedPosteriors(0);
   if (!arms.ok()) return cli::PrintError(arms.status());
 
-  SnapshotSpec spec;
+  replay::SnapshotSpec spec;
   spec.name = f.name;
   spec.policy = grid.front().policy;
-  spec.bias = o.bias;
-  spec.context_dim = (*reader)->context_dim();
-  spec.arm_feature_dim = o.use_arm_features ? (*reader)->arm_feature_dim() : 0;
+  spec.layout = (*engine)->layout();
   spec.posterior = o.posterior;
-  auto snapshot = MakeModelSnapshot(spec, *arms);
+  auto snapshot = replay::MakeModelSnapshot(spec, *arms);
   if (!snapshot.ok()) return cli::PrintError(snapshot.status());
-  if (auto s = WriteModelSnapshot(*snapshot, f.out); !s.ok()) return cli::PrintError(s);
+  if (auto s = replay::WriteModelSnapshot(*snapshot, f.out); !s.ok()) return cli::PrintError(s);
   const ReplayResult r = (*engine)->Result();
   int64_t updates = 0;
   for (const auto& [id, p] : *arms) updates += p.update_count();
@@ -379,8 +345,8 @@ int Train(const ReplayFlags& f, const ReplayOptions& base, const std::vector<Rep
       "trained %s on %d events (%d skipped): %d arms, %d updates, dim %d; wrote %s (%s, "
       "context_dim %d, arm_feature_dim %d, bias %s, ridge_lambda %g)\n",
       grid.front().name, r.events, r.read.skipped, arms->size(), updates, (*engine)->dim(), f.out,
-      spec.name, spec.context_dim, spec.arm_feature_dim, spec.bias ? "true" : "false",
-      spec.posterior.ridge_lambda);
+      spec.name, spec.layout.context_dim, spec.layout.arm_feature_dim,
+      spec.layout.bias ? "true" : "false", spec.posterior.ridge_lambda);
   return cli::kExitOk;
 }
 
@@ -388,18 +354,11 @@ int Train(const ReplayFlags& f, const ReplayOptions& base, const std::vector<Rep
 
 int RunReplayCommand(absl::Span<const std::string> args) {
   ReplayFlags f;
-  FlagSet flags(kUsageLine);
+  FlagSet flags(kUsageLine, kHelp);
   f.Register(flags);
-  for (const std::string& a : args) {
-    if (a == "--help" || a == "-h" || a == "help") {
-      std::cout << flags.Usage() << "\n" << kHelp;
-      return cli::kExitOk;
-    }
-  }
   std::vector<std::string> positional;
-  if (auto s = flags.Parse(args, &positional); !s.ok()) {
-    return cli::PrintUsageError(std::string(s.message()), flags);
-  }
+  int exit_code = cli::kExitOk;
+  if (!cli::ParseCommandLine(flags, args, &positional, &exit_code)) return exit_code;
   if (f.log.empty() && positional.size() == 1) f.log = positional[0];
   if (positional.size() > (f.log.empty() || flags.IsSet("log") ? 0u : 1u)) {
     return cli::PrintUsageError("unexpected arguments", flags);
@@ -439,13 +398,13 @@ int RunReplayCommand(absl::Span<const std::string> args) {
   if (auto s = (*engine)->Run(**reader); !s.ok()) return cli::PrintError(s);
   const ReplayResult r = (*engine)->Result();
   if (f.json) {
-    std::cout << FormatJson(r, *ests) << "\n";
+    std::cout << replay::FormatReplayJson(r, *ests) << "\n";
   } else {
+    const FeatureLayout& layout = (*engine)->layout();
     std::cout << absl::StrFormat("%s log %s: x = %d features (bias %s, context %d, arm %d)\n",
-                                 f.format, f.log, (*engine)->dim(), f.bias ? "1" : "0",
-                                 (*reader)->context_dim(),
-                                 f.arm_features ? (*reader)->arm_feature_dim() : 0);
-    std::cout << FormatTable(r, *ests);
+                                 f.format, f.log, layout.dim(), layout.bias ? "1" : "0",
+                                 layout.context_dim, layout.arm_feature_dim);
+    std::cout << replay::FormatReplayTable(r, *ests);
   }
   return cli::kExitOk;
 }

@@ -5,8 +5,10 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
-#include "client/cmd_common.h"
 #include "client/commands.h"
+#include "client/connection.h"
+#include "client/files.h"
+#include "client/output.h"
 
 namespace bandit::client {
 namespace {

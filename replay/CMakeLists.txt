@@ -1,19 +1,27 @@
-# Offline replay: log readers (OBD CSV, VW DSJSON, the service's decision log) and the replay
-# engine that evaluates target policies off-policy. Needs only bandit/ and nlohmann-json
-# (Debian package nlohmann-json3-dev, header-only), not gRPC.
-add_library(replay_lib STATIC
-  ${CMAKE_CURRENT_LIST_DIR}/obd_reader.cc
-  ${CMAKE_CURRENT_LIST_DIR}/dsjson_reader.cc
-  ${CMAKE_CURRENT_LIST_DIR}/decision_log_reader.cc
-  ${CMAKE_CURRENT_LIST_DIR}/replay.cc)
-target_include_directories(replay_lib PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(replay_lib PUBLIC bandit absl::status absl::statusor absl::strings
-  absl::time absl::flat_hash_map nlohmann_json::nlohmann_json)
+# Offline evaluation: no server, no gRPC. Three libraries, each with the "replay/x.h" include root:
+#   replay          log readers (OBD CSV, VW DSJSON, the service's decision log) and the replay
+#                   engine that evaluates target policies off-policy; bandit/ and nlohmann-json
+#                   (Debian nlohmann-json3-dev, header-only) only
+#   simulate        the synthetic-environment and multiclass simulations and their SVG plot;
+#                   bandit/ only
+#   model_snapshot  ModelSnapshot files for warm starts (replay --train --out); spec/ and the
+#                   API messages (api_proto), not the gRPC stubs
+add_library(replay STATIC
+  line_reader.cc
+  obd_reader.cc
+  dsjson_reader.cc
+  decision_log_reader.cc
+  replay.cc)
+bandit_module(replay replay)
+target_link_libraries(replay PUBLIC bandit absl::status absl::statusor absl::strings absl::time
+  absl::flat_hash_map nlohmann_json::nlohmann_json)
 
-# ModelSnapshot files (client/model_snapshot.h): needs the generated proto, so only with it.
-# banditctl's replay subcommand (client/cmd_replay.cc, in client_commands) uses both libraries.
-add_library(replay_snapshot STATIC ${CMAKE_CURRENT_LIST_DIR}/model_snapshot.cc)
-  target_include_directories(replay_snapshot PUBLIC ${PROJECT_SOURCE_DIR})
-  target_link_libraries(replay_snapshot PUBLIC bandit spec api_proto absl::status absl::statusor
-    absl::strings)
-target_link_libraries(client_commands PUBLIC replay_lib replay_snapshot)
+add_library(simulate STATIC simulate.cc simulate_multiclass.cc svg_plot.cc)
+bandit_module(simulate replay)
+target_link_libraries(simulate PUBLIC bandit absl::status absl::statusor absl::strings
+  absl::str_format absl::span)
+
+add_library(model_snapshot STATIC model_snapshot.cc)
+bandit_module(model_snapshot replay)
+target_link_libraries(model_snapshot PUBLIC bandit spec api_proto absl::status absl::statusor
+  absl::strings)

@@ -1,4 +1,4 @@
-#include "client/decision_log_reader.h"
+#include "replay/decision_log_reader.h"
 
 #include <cmath>
 #include <filesystem>
@@ -6,7 +6,7 @@
 
 #include "absl/strings/str_cat.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 using Json = nlohmann::json;
@@ -44,11 +44,7 @@ absl::StatusOr<std::unique_ptr<DecisionLogReader>> DecisionLogReader::Open(
     const std::string& path, const DecisionLogReaderOptions& options) {
   auto lines = internal::LineReader::Open(path);
   if (!lines.ok()) return lines.status();
-  std::unique_ptr<DecisionLogReader> r(new DecisionLogReader());
-  r->options_ = options;
-  r->path_ = path;
-  r->file_name_ = std::filesystem::path(path).filename().string();
-  r->lines_ = std::move(*lines);
+  std::unique_ptr<DecisionLogReader> r(new DecisionLogReader(path, std::move(*lines), options));
   // Learn the dimensions from the first row Next accepts (an empty log has dimension 0).
   LoggedEvent first;
   auto got = r->Next(&first);
@@ -59,15 +55,17 @@ absl::StatusOr<std::unique_ptr<DecisionLogReader>> DecisionLogReader::Open(
   return r;
 }
 
-absl::Status DecisionLogReader::Rewind() {
-  stats_ = ReadStats();
-  return lines_->Rewind();
+absl::StatusOr<DecisionLogReader::Row> DecisionLogReader::ParseLine(std::string_view line,
+                                                                    LoggedEvent* event) {
+  if (absl::Status s = ParseRecord(line, event, &model_); !s.ok()) return s;
+  if (!options_.model.empty() && model_ != options_.model) return Row::kFiltered;
+  return Row::kEvent;
 }
 
-absl::Status DecisionLogReader::ParseLine(std::string_view line, LoggedEvent* e,
-                                          std::string* model) {
-  const int64_t ln = lines_->line();
-  auto err = [&](std::string_view what) { return internal::RowError(file_name_, ln, what); };
+absl::Status DecisionLogReader::ParseRecord(std::string_view line, LoggedEvent* e,
+                                            std::string* model) {
+  const int64_t ln = this->line();
+  auto err = [&](std::string_view what) { return internal::RowError(file_name(), ln, what); };
   const Json j = Json::parse(line.begin(), line.end(), nullptr, /*allow_exceptions=*/false);
   if (j.is_discarded()) return err("not valid JSON");
   if (!j.is_object()) return err("not a JSON object");
@@ -173,28 +171,4 @@ absl::Status DecisionLogReader::ParseLine(std::string_view line, LoggedEvent* e,
   return absl::OkStatus();
 }
 
-absl::StatusOr<bool> DecisionLogReader::Next(LoggedEvent* event) {
-  std::string model;
-  while (auto line = lines_->Next()) {
-    if (line->find_first_not_of(" \t") == std::string_view::npos) continue;
-    absl::Status s = ParseLine(*line, event, &model);
-    if (!s.ok()) {
-      if (!options_.read.skip_bad) return s;
-      ++stats_.skipped;
-      if (static_cast<int>(stats_.messages.size()) < options_.read.max_messages) {
-        stats_.messages.emplace_back(s.message());
-      }
-      continue;
-    }
-    if (!options_.model.empty() && model != options_.model) {
-      ++stats_.filtered;
-      continue;
-    }
-    ++stats_.rows;
-    return true;
-  }
-  if (lines_->read_error()) return absl::InternalError(absl::StrCat(path_, ": read error"));
-  return false;
-}
-
-}  // namespace bandit::client
+}  // namespace bandit::replay

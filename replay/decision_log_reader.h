@@ -12,18 +12,18 @@
 // must match.
 //
 // Threading: one thread at a time.
-#ifndef CLIENT_DECISION_LOG_READER_H_
-#define CLIENT_DECISION_LOG_READER_H_
+#ifndef REPLAY_DECISION_LOG_READER_H_
+#define REPLAY_DECISION_LOG_READER_H_
 
 #include <memory>
 #include <string>
 #include <string_view>
 
 #include "absl/status/statusor.h"
-#include "client/line_reader.h"
-#include "client/logged_event.h"
+#include "replay/line_reader.h"
+#include "replay/logged_event.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 
 struct DecisionLogReaderOptions {
   ReadOptions read;
@@ -31,33 +31,30 @@ struct DecisionLogReaderOptions {
   std::string model;
 };
 
-class DecisionLogReader : public LogReader {
+class DecisionLogReader : public internal::LineLogReader {
  public:
   // Reads ahead to the first well-formed row to learn the dimensions, then rewinds.
   static absl::StatusOr<std::unique_ptr<DecisionLogReader>> Open(
       const std::string& path, const DecisionLogReaderOptions& options);
 
-  absl::StatusOr<bool> Next(LoggedEvent* event) override;
-  absl::Status Rewind() override;
   int context_dim() const override { return context_dim_; }
   int arm_feature_dim() const override { return arm_feature_dim_; }
-  double progress() const override { return lines_->progress(); }
-  const ReadStats& stats() const override { return stats_; }
 
  private:
-  DecisionLogReader() = default;
-  // Parses one line; *model receives the record's model name.
-  absl::Status ParseLine(std::string_view line, LoggedEvent* event, std::string* model);
+  DecisionLogReader(std::string path, std::unique_ptr<internal::LineReader> lines,
+                    const DecisionLogReaderOptions& options)
+      : LineLogReader(std::move(path), std::move(lines), options.read), options_(options) {}
+  // Records of another model than options_.model are filtered.
+  absl::StatusOr<Row> ParseLine(std::string_view line, LoggedEvent* event) override;
+  // Parses one record; *model receives its model name.
+  absl::Status ParseRecord(std::string_view line, LoggedEvent* event, std::string* model);
 
   DecisionLogReaderOptions options_;
-  std::string path_;
-  std::string file_name_;
-  std::unique_ptr<internal::LineReader> lines_;
   int context_dim_ = -1;  // -1 until the first row fixes it
   int arm_feature_dim_ = -1;
-  ReadStats stats_;
+  std::string model_;     // the current record's model, reused per row
 };
 
-}  // namespace bandit::client
+}  // namespace bandit::replay
 
-#endif  // CLIENT_DECISION_LOG_READER_H_
+#endif  // REPLAY_DECISION_LOG_READER_H_

@@ -1,4 +1,4 @@
-#include "client/dsjson_reader.h"
+#include "replay/dsjson_reader.h"
 
 #include <cmath>
 #include <filesystem>
@@ -7,7 +7,7 @@
 #include "absl/strings/str_cat.h"
 #include "bandit/features.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 using Json = nlohmann::json;
@@ -58,22 +58,12 @@ absl::StatusOr<std::unique_ptr<DsjsonReader>> DsjsonReader::Open(
   }
   auto lines = internal::LineReader::Open(path);
   if (!lines.ok()) return lines.status();
-  std::unique_ptr<DsjsonReader> r(new DsjsonReader());
-  r->options_ = options;
-  r->path_ = path;
-  r->file_name_ = std::filesystem::path(path).filename().string();
-  r->lines_ = std::move(*lines);
-  return r;
+  return std::unique_ptr<DsjsonReader>(new DsjsonReader(path, std::move(*lines), options));
 }
 
-absl::Status DsjsonReader::Rewind() {
-  stats_ = ReadStats();
-  return lines_->Rewind();
-}
-
-absl::Status DsjsonReader::ParseLine(std::string_view line, LoggedEvent* e) {
-  const int64_t ln = lines_->line();
-  auto err = [&](std::string_view what) { return internal::RowError(file_name_, ln, what); };
+absl::StatusOr<DsjsonReader::Row> DsjsonReader::ParseLine(std::string_view line, LoggedEvent* e) {
+  const int64_t ln = this->line();
+  auto err = [&](std::string_view what) { return internal::RowError(file_name(), ln, what); };
   const Json j = Json::parse(line.begin(), line.end(), nullptr, /*allow_exceptions=*/false);
   if (j.is_discarded()) return err("not valid JSON");
   if (!j.is_object()) return err("not a JSON object");
@@ -167,26 +157,7 @@ absl::Status DsjsonReader::ParseLine(std::string_view line, LoggedEvent* e) {
   if (const Json* id = Field(j, "EventId"); id != nullptr && id->is_string()) {
     e->event_id = id->get<std::string>();
   }
-  return absl::OkStatus();
+  return Row::kEvent;
 }
 
-absl::StatusOr<bool> DsjsonReader::Next(LoggedEvent* event) {
-  while (auto line = lines_->Next()) {
-    if (line->find_first_not_of(" \t") == std::string_view::npos) continue;
-    absl::Status s = ParseLine(*line, event);
-    if (!s.ok()) {
-      if (!options_.read.skip_bad) return s;
-      ++stats_.skipped;
-      if (static_cast<int>(stats_.messages.size()) < options_.read.max_messages) {
-        stats_.messages.emplace_back(s.message());
-      }
-      continue;
-    }
-    ++stats_.rows;
-    return true;
-  }
-  if (lines_->read_error()) return absl::InternalError(absl::StrCat(path_, ": read error"));
-  return false;
-}
-
-}  // namespace bandit::client
+}  // namespace bandit::replay

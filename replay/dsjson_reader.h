@@ -19,18 +19,18 @@
 // Parsed with nlohmann::json (Debian nlohmann-json3-dev), without exceptions.
 //
 // Threading: one thread at a time.
-#ifndef CLIENT_DSJSON_READER_H_
-#define CLIENT_DSJSON_READER_H_
+#ifndef REPLAY_DSJSON_READER_H_
+#define REPLAY_DSJSON_READER_H_
 
 #include <memory>
 #include <string>
 #include <string_view>
 
 #include "absl/status/statusor.h"
-#include "client/line_reader.h"
-#include "client/logged_event.h"
+#include "replay/line_reader.h"
+#include "replay/logged_event.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 
 struct DsjsonReaderOptions {
   ReadOptions read;
@@ -38,29 +38,23 @@ struct DsjsonReaderOptions {
   int arm_feature_dim = 32;  // hash buckets for per-action features, >= 0. Default 32.
 };
 
-class DsjsonReader : public LogReader {
+class DsjsonReader : public internal::LineLogReader {
  public:
   static absl::StatusOr<std::unique_ptr<DsjsonReader>> Open(const std::string& path,
                                                            const DsjsonReaderOptions& options);
 
-  absl::StatusOr<bool> Next(LoggedEvent* event) override;
-  absl::Status Rewind() override;
   int context_dim() const override { return options_.context_dim; }
   int arm_feature_dim() const override { return options_.arm_feature_dim; }
-  double progress() const override { return lines_->progress(); }
-  const ReadStats& stats() const override { return stats_; }
 
  private:
-  DsjsonReader() = default;
-  absl::Status ParseLine(std::string_view line, LoggedEvent* event);
+  DsjsonReader(std::string path, std::unique_ptr<internal::LineReader> lines,
+               const DsjsonReaderOptions& options)
+      : LineLogReader(std::move(path), std::move(lines), options.read), options_(options) {}
+  absl::StatusOr<Row> ParseLine(std::string_view line, LoggedEvent* event) override;
 
   DsjsonReaderOptions options_;
-  std::string path_;
-  std::string file_name_;
-  std::unique_ptr<internal::LineReader> lines_;
-  ReadStats stats_;
 };
 
-}  // namespace bandit::client
+}  // namespace bandit::replay
 
-#endif  // CLIENT_DSJSON_READER_H_
+#endif  // REPLAY_DSJSON_READER_H_

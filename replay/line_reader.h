@@ -1,10 +1,11 @@
-// Internal to the log readers: a buffered line reader over a file and small parsing helpers.
-// Lines are returned as string_views into an internal buffer (valid until the next call), so
-// reading does not allocate once the buffer has grown to the longest line.
+// Internal to the log readers: a buffered line reader over a file, the LogReader base every
+// line-per-event format shares (LineLogReader), and small parsing helpers. Lines are returned as
+// string_views into an internal buffer (valid until the next call), so reading does not allocate
+// once the buffer has grown to the longest line.
 //
 // Threading: one thread at a time.
-#ifndef CLIENT_LINE_READER_H_
-#define CLIENT_LINE_READER_H_
+#ifndef REPLAY_LINE_READER_H_
+#define REPLAY_LINE_READER_H_
 
 #include <charconv>
 #include <cmath>
@@ -21,8 +22,9 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
+#include "replay/logged_event.h"
 
-namespace bandit::client::internal {
+namespace bandit::replay::internal {
 
 class LineReader {
  public:
@@ -108,6 +110,44 @@ class LineReader {
   bool eof_ = false;
   int64_t line_ = 0;
   int64_t consumed_ = 0;
+};
+
+// A LogReader over a file with one event per line (OBD CSV, DSJSON, the decision log): Next()
+// skips blank lines, turns each other line into an event with ParseLine, and handles what every
+// format shares: a malformed line ends reading with its "file:line: what" error, or with
+// ReadOptions::skip_bad is counted and skipped (its message kept); a well-formed line a filter
+// leaves out is counted as filtered; a read error is Internal.
+class LineLogReader : public LogReader {
+ public:
+  absl::StatusOr<bool> Next(LoggedEvent* event) final;
+  // Back to the first event after the header_lines(); stats are reset.
+  absl::Status Rewind() final;
+  double progress() const final { return lines_->progress(); }
+  const ReadStats& stats() const final { return stats_; }
+
+ protected:
+  // What ParseLine made of a well-formed line.
+  enum class Row { kEvent, kFiltered };
+
+  LineLogReader(std::string path, std::unique_ptr<LineReader> lines, ReadOptions read);
+
+  // Parses one non-blank line (number line()) into *event. An error means the line is
+  // malformed: InvalidArgument "file:line: what" (RowError).
+  virtual absl::StatusOr<Row> ParseLine(std::string_view line, LoggedEvent* event) = 0;
+  // Lines before the first event that Rewind skips (a CSV header). Default 0.
+  virtual int header_lines() const { return 0; }
+
+  LineReader& lines() { return *lines_; }
+  int64_t line() const { return lines_->line(); }
+  const std::string& path() const { return path_; }
+  const std::string& file_name() const { return file_name_; }  // for messages
+
+ private:
+  std::string path_;
+  std::string file_name_;
+  std::unique_ptr<LineReader> lines_;
+  ReadOptions read_;
+  ReadStats stats_;
 };
 
 // Splits `line` at `sep` into *fields (cleared first; keeps its capacity).
@@ -200,6 +240,6 @@ inline absl::Status RowError(std::string_view file, int64_t line, std::string_vi
   return absl::InvalidArgumentError(absl::StrCat(Av(file), ":", line, ": ", Av(what)));
 }
 
-}  // namespace bandit::client::internal
+}  // namespace bandit::replay::internal
 
-#endif  // CLIENT_LINE_READER_H_
+#endif  // REPLAY_LINE_READER_H_

@@ -2,8 +2,8 @@
 // implements (obd_reader.h, dsjson_reader.h, decision_log_reader.h).
 //
 // Threading: a LogReader is used by one thread at a time.
-#ifndef CLIENT_LOGGED_EVENT_H_
-#define CLIENT_LOGGED_EVENT_H_
+#ifndef REPLAY_LOGGED_EVENT_H_
+#define REPLAY_LOGGED_EVENT_H_
 
 #include <cstdint>
 #include <memory>
@@ -15,7 +15,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 
 struct LoggedEvent {
   // Shared context (no bias term): the reader's context_dim() values.
@@ -105,6 +105,6 @@ class VectorLogReader : public LogReader {
   ReadStats stats_;
 };
 
-}  // namespace bandit::client
+}  // namespace bandit::replay
 
-#endif  // CLIENT_LOGGED_EVENT_H_
+#endif  // REPLAY_LOGGED_EVENT_H_

@@ -1,4 +1,4 @@
-#include "client/obd_reader.h"
+#include "replay/obd_reader.h"
 
 #include <filesystem>
 #include <map>
@@ -7,7 +7,7 @@
 #include "absl/strings/str_cat.h"
 #include "bandit/features.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 
 using internal::Av;
 using internal::ParseDouble;
@@ -23,11 +23,7 @@ absl::StatusOr<std::unique_ptr<ObdReader>> ObdReader::Open(const std::string& pa
   }
   auto lines = internal::LineReader::Open(path);
   if (!lines.ok()) return lines.status();
-  std::unique_ptr<ObdReader> r(new ObdReader());
-  r->options_ = options;
-  r->path_ = path;
-  r->file_name_ = std::filesystem::path(path).filename().string();
-  r->lines_ = std::move(*lines);
+  std::unique_ptr<ObdReader> r(new ObdReader(path, std::move(*lines), options));
 
   std::string item_path = options.item_context_path;
   if (item_path.empty()) {
@@ -52,8 +48,8 @@ absl::StatusOr<std::unique_ptr<ObdReader>> ObdReader::Open(const std::string& pa
 }
 
 absl::Status ObdReader::ReadHeader() {
-  auto header = lines_->Next();
-  if (!header.has_value()) return RowError(file_name_, 1, "empty file: no header");
+  auto header = lines().Next();
+  if (!header.has_value()) return RowError(file_name(), 1, "empty file: no header");
   std::vector<std::string_view> names;
   internal::SplitFields(*header, ',', &names);
   num_columns_ = names.size();
@@ -86,7 +82,7 @@ absl::Status ObdReader::ReadHeader() {
         std::pair{col_click_, "click"}, std::pair{col_propensity_, "propensity_score"},
         std::pair{col_timestamp_, "timestamp"}}) {
     if (col < 0) {
-      return RowError(file_name_, 1, absl::StrCat("header has no column \"", name, "\""));
+      return RowError(file_name(), 1, absl::StrCat("header has no column \"", name, "\""));
     }
   }
   if (!options_.affinity) col_affinity_.clear();
@@ -165,13 +161,6 @@ absl::Status ObdReader::LoadItemContext(const std::string& path) {
   return absl::OkStatus();
 }
 
-absl::Status ObdReader::Rewind() {
-  if (auto s = lines_->Rewind(); !s.ok()) return s;
-  stats_ = ReadStats();
-  lines_->Next();  // header
-  return absl::OkStatus();
-}
-
 void ObdReader::AddCategorical(std::string_view column, std::string_view value,
                                Eigen::Ref<Eigen::VectorXd> out) {
   // name_buf_ keeps its capacity, so building "column=value" does not allocate per row.
@@ -181,44 +170,45 @@ void ObdReader::AddCategorical(std::string_view column, std::string_view value,
   AddHashedFeature(name_buf_, 1.0, out);
 }
 
-absl::Status ObdReader::ParseRow(std::string_view line, LoggedEvent* e) {
-  internal::SplitFields(line, ',', &fields_);
-  const int64_t ln = lines_->line();
+absl::StatusOr<ObdReader::Row> ObdReader::ParseLine(std::string_view text, LoggedEvent* e) {
+  internal::SplitFields(text, ',', &fields_);
+  const int64_t ln = line();
+  const std::string& file = file_name();
   if (fields_.size() != num_columns_) {
-    return RowError(file_name_, ln,
+    return RowError(file, ln,
                     absl::StrCat("expected ", num_columns_, " fields, got ", fields_.size()));
   }
   int64_t item, position;
   double click, p;
   if (!ParseInt(fields_[col_item_], &item)) {
-    return RowError(file_name_, ln,
+    return RowError(file, ln,
                     absl::StrCat("item_id \"", Av(fields_[col_item_]), "\" is not an integer"));
   }
   if (item < 0 || item >= static_cast<int64_t>(item_to_index_.size()) || item_to_index_[item] < 0) {
-    return RowError(file_name_, ln, absl::StrCat("unknown item_id ", item));
+    return RowError(file, ln, absl::StrCat("unknown item_id ", item));
   }
   if (!ParseInt(fields_[col_position_], &position) || position < 1) {
     return RowError(
-        file_name_, ln,
+        file, ln,
         absl::StrCat("position \"", Av(fields_[col_position_]), "\" is not a position >= 1"));
   }
   if (!ParseDouble(fields_[col_click_], &click) || (click != 0.0 && click != 1.0)) {
-    return RowError(file_name_, ln,
+    return RowError(file, ln,
                     absl::StrCat("click \"", Av(fields_[col_click_]), "\" is not 0 or 1"));
   }
   if (!ParseDouble(fields_[col_propensity_], &p)) {
     return RowError(
-        file_name_, ln,
+        file, ln,
         absl::StrCat("propensity_score \"", Av(fields_[col_propensity_]), "\" is not a number"));
   }
   if (!(p > 0.0 && p <= 1.0)) {
     return RowError(
-        file_name_, ln,
+        file, ln,
         absl::StrCat("propensity_score ", Av(fields_[col_propensity_]), " outside (0, 1]"));
   }
   double ts;
   if (!internal::ParseTimestamp(fields_[col_timestamp_], &ts)) {
-    return RowError(file_name_, ln,
+    return RowError(file, ln,
                     absl::StrCat("timestamp \"", Av(fields_[col_timestamp_]), "\" is not a time"));
   }
   e->context.resize(context_dim_);
@@ -232,7 +222,7 @@ absl::Status ObdReader::ParseRow(std::string_view line, LoggedEvent* e) {
   for (size_t j = 0; j < col_affinity_.size(); ++j) {
     double v;
     if (!ParseDouble(fields_[col_affinity_[j]], &v)) {
-      return RowError(file_name_, ln,
+      return RowError(file, ln,
                       absl::StrCat(affinity_names_[j], " \"",
                                    Av(fields_[col_affinity_[j]]), "\" is not a number"));
     }
@@ -247,30 +237,8 @@ absl::Status ObdReader::ParseRow(std::string_view line, LoggedEvent* e) {
   e->position = static_cast<int>(position);
   e->line = ln;
   e->event_id.clear();
-  return absl::OkStatus();
+  if (options_.position > 0 && e->position != options_.position) return Row::kFiltered;
+  return Row::kEvent;
 }
 
-absl::StatusOr<bool> ObdReader::Next(LoggedEvent* event) {
-  while (auto line = lines_->Next()) {
-    if (line->empty()) continue;
-    absl::Status s = ParseRow(*line, event);
-    if (!s.ok()) {
-      if (!options_.read.skip_bad) return s;
-      ++stats_.skipped;
-      if (static_cast<int>(stats_.messages.size()) < options_.read.max_messages) {
-        stats_.messages.emplace_back(s.message());
-      }
-      continue;
-    }
-    if (options_.position > 0 && event->position != options_.position) {
-      ++stats_.filtered;
-      continue;
-    }
-    ++stats_.rows;
-    return true;
-  }
-  if (lines_->read_error()) return absl::InternalError(absl::StrCat(path_, ": read error"));
-  return false;
-}
-
-}  // namespace bandit::client
+}  // namespace bandit::replay

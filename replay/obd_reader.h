@@ -22,8 +22,8 @@
 // the first row nothing is allocated per row.
 //
 // Threading: one thread at a time.
-#ifndef CLIENT_OBD_READER_H_
-#define CLIENT_OBD_READER_H_
+#ifndef REPLAY_OBD_READER_H_
+#define REPLAY_OBD_READER_H_
 
 #include <memory>
 #include <string>
@@ -31,10 +31,10 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "client/line_reader.h"
-#include "client/logged_event.h"
+#include "replay/line_reader.h"
+#include "replay/logged_event.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 
 struct ObdReaderOptions {
   ReadOptions read;
@@ -55,35 +55,31 @@ struct ObdReaderOptions {
   int item_category_dim = 7;
 };
 
-class ObdReader : public LogReader {
+class ObdReader : public internal::LineLogReader {
  public:
   // Reads the header (and item_context.csv); InvalidArgument "file:1: ..." when a required
   // column is missing, NotFound when a file cannot be opened.
   static absl::StatusOr<std::unique_ptr<ObdReader>> Open(const std::string& path,
                                                         const ObdReaderOptions& options);
 
-  absl::StatusOr<bool> Next(LoggedEvent* event) override;
-  absl::Status Rewind() override;
   int context_dim() const override { return context_dim_; }
   int arm_feature_dim() const override { return arm_feature_dim_; }
-  double progress() const override { return lines_->progress(); }
-  const ReadStats& stats() const override { return stats_; }
 
   const std::vector<std::string>& actions() const { return *actions_; }
 
  private:
-  ObdReader() = default;
+  ObdReader(std::string path, std::unique_ptr<internal::LineReader> lines,
+            const ObdReaderOptions& options)
+      : LineLogReader(std::move(path), std::move(lines), options.read), options_(options) {}
   absl::Status ReadHeader();
   absl::Status LoadItemContext(const std::string& path);
-  // Parses one data row into *event; a returned error is a malformed row.
-  absl::Status ParseRow(std::string_view line, LoggedEvent* event);
+  // One data row; rows at another position than options_.position are filtered.
+  absl::StatusOr<Row> ParseLine(std::string_view line, LoggedEvent* event) override;
+  int header_lines() const override { return 1; }
   void AddCategorical(std::string_view column, std::string_view value,
                       Eigen::Ref<Eigen::VectorXd> out);
 
   ObdReaderOptions options_;
-  std::string path_;
-  std::string file_name_;  // for messages
-  std::unique_ptr<internal::LineReader> lines_;
   size_t num_columns_ = 0;
   int col_timestamp_ = -1, col_item_ = -1, col_position_ = -1, col_click_ = -1,
       col_propensity_ = -1;
@@ -96,11 +92,10 @@ class ObdReader : public LogReader {
   std::shared_ptr<const Eigen::MatrixXd> arm_features_;
   int context_dim_ = 0;
   int arm_feature_dim_ = 0;
-  ReadStats stats_;
   std::vector<std::string_view> fields_;  // reused per row
   std::string name_buf_;                  // reused per row for hashed feature names
 };
 
-}  // namespace bandit::client
+}  // namespace bandit::replay
 
-#endif  // CLIENT_OBD_READER_H_
+#endif  // REPLAY_OBD_READER_H_

@@ -1,4 +1,4 @@
-#include "client/replay.h"
+#include "replay/replay.h"
 
 #include <algorithm>
 #include <chrono>
@@ -10,7 +10,7 @@
 #include "absl/strings/str_split.h"
 #include "bandit/random.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 double NowSeconds() {
@@ -39,7 +39,7 @@ std::string DefaultName(const ReplayTarget& t) {
       absl::StrAppend(&name, ":epsilon=", c.epsilon);
       break;
     case PolicyKind::kDecayingEpsilon:
-      absl::StrAppend(&name, ":epsilon=", c.epsilon, ",decay=", c.decay);
+      absl::StrAppend(&name, ":epsilon=", c.epsilon, ",epsilon_decay=", c.decay);
       break;
     case PolicyKind::kUcb1:
       absl::StrAppend(&name, ":ucb_c=", c.ucb_c);
@@ -50,7 +50,7 @@ std::string DefaultName(const ReplayTarget& t) {
       absl::StrAppend(&name, ":temperature=", c.temperature);
       break;
   }
-  if (c.exploration_floor > 0) absl::StrAppend(&name, ",floor=", c.exploration_floor);
+  if (c.exploration_floor > 0) absl::StrAppend(&name, ",exploration_floor=", c.exploration_floor);
   return name;
 }
 
@@ -91,13 +91,13 @@ absl::StatusOr<ReplayTarget> ParseReplayTarget(std::string_view spec_view) {
         c.ts_scale = v;
       else if (key == "epsilon")
         c.epsilon = v;
-      else if (key == "decay")
+      else if (key == "epsilon_decay")
         c.decay = v;
       else if (key == "ucb_c")
         c.ucb_c = v;
       else if (key == "temperature")
         c.temperature = v;
-      else if (key == "floor" || key == "exploration_floor")
+      else if (key == "exploration_floor")
         c.exploration_floor = v;
       else if (key == "optimistic_value")
         c.optimistic_value = v;
@@ -130,8 +130,6 @@ struct ReplayEngine::Target {
 
 ReplayEngine::~ReplayEngine() = default;
 
-int ReplayEngine::dim() const { return dim_; }
-
 absl::StatusOr<std::unique_ptr<ReplayEngine>> ReplayEngine::Create(const ReplayOptions& options,
                                                                    int context_dim,
                                                                    int arm_feature_dim) {
@@ -140,12 +138,13 @@ absl::StatusOr<std::unique_ptr<ReplayEngine>> ReplayEngine::Create(const ReplayO
   }
   std::unique_ptr<ReplayEngine> e(new ReplayEngine());
   e->options_ = options;
-  e->context_dim_ = context_dim;
-  e->arm_feature_dim_ = options.use_arm_features ? arm_feature_dim : 0;
-  e->dim_ = (options.bias ? 1 : 0) + context_dim + e->arm_feature_dim_;
-  if (e->dim_ < 1) return absl::InvalidArgumentError("feature dimension is 0: enable bias");
-  if (auto s = Posterior::Validate(e->dim_, options.posterior); !s.ok()) return s;
-  if (auto s = Posterior::Validate(e->dim_, options.reward_model); !s.ok()) return s;
+  e->layout_ = FeatureLayout{.bias = options.bias,
+                             .context_dim = context_dim,
+                             .arm_feature_dim = options.use_arm_features ? arm_feature_dim : 0};
+  const int dim = e->layout_.dim();
+  if (dim < 1) return absl::InvalidArgumentError("feature dimension is 0: enable bias");
+  if (auto s = Posterior::Validate(dim, options.posterior); !s.ok()) return s;
+  if (auto s = Posterior::Validate(dim, options.reward_model); !s.ok()) return s;
   if (auto s = ValidateOffPolicyOptions(options.estimators); !s.ok()) return s;
   std::vector<ReplayTarget> all;
   if (options.include_baselines) {
@@ -167,7 +166,7 @@ absl::StatusOr<std::unique_ptr<ReplayEngine>> ReplayEngine::Create(const ReplayO
     e->targets_.push_back(std::move(target));
   }
   if (options.doubly_robust) {
-    e->dm_ = std::make_unique<CrossFitRewardModel>(e->dim_, options.reward_model);
+    e->dm_ = std::make_unique<CrossFitRewardModel>(dim, options.reward_model);
   }
   return e;
 }
@@ -178,8 +177,8 @@ int ReplayEngine::AddArm(const std::string& id) {
   arm_ids_.push_back(id);
   for (auto& t : targets_) {
     if (!t->policy) continue;
-    t->full.emplace_back(dim_, options_.posterior);
-    t->replay.emplace_back(dim_, options_.posterior);
+    t->full.emplace_back(layout_.dim(), options_.posterior);
+    t->replay.emplace_back(layout_.dim(), options_.posterior);
   }
   return index;
 }
@@ -206,16 +205,15 @@ absl::Status ReplayEngine::MapArms(const LoggedEvent& e) {
 
 void ReplayEngine::BuildFeatures(const LoggedEvent& e) {
   const int k = e.num_actions();
-  const int cols = arm_feature_dim_ > 0 ? k : 1;
-  x_.resize(dim_, cols);
-  const int off = options_.bias ? 1 : 0;
-  for (int c = 0; c < cols; ++c) {
-    if (options_.bias) x_(0, c) = 1.0;
-    x_.col(c).segment(off, context_dim_) = e.context;
-    if (arm_feature_dim_ > 0) {
-      x_.col(c).tail(arm_feature_dim_) = e.arm_features->col(c);
-    }
-  }
+  x_.resize(layout_.dim(), bandit::FeatureColumns(layout_, k));  // no-op while K is unchanged
+  // Pass() checked the sizes; the arm features are arm_feature_dim x K column-major, i.e.
+  // candidate-major as BuildFeatures takes them.
+  const absl::Span<const double> context(e.context.data(), e.context.size());
+  const absl::Span<const double> arm_features =
+      layout_.arm_feature_dim > 0
+          ? absl::Span<const double>(e.arm_features->data(), e.arm_features->size())
+          : absl::Span<const double>();
+  bandit::BuildFeatures(layout_, context, arm_features, k, x_);
 }
 
 absl::Status ReplayEngine::Pass(LogReader& reader, int pass, int passes, double start) {
@@ -242,26 +240,28 @@ absl::Status ReplayEngine::Pass(LogReader& reader, int pass, int passes, double 
     auto got = reader.Next(&e);
     if (!got.ok()) return got.status();
     if (!*got) break;
-    if (e.context.size() != context_dim_) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "line ", e.line, ": context has ", e.context.size(), " values, expected ", context_dim_));
+    if (e.context.size() != layout_.context_dim) {
+      return absl::InvalidArgumentError(absl::StrCat("line ", e.line, ": context has ",
+                                                     e.context.size(), " values, expected ",
+                                                     layout_.context_dim));
     }
-    if (arm_feature_dim_ > 0 && (!e.arm_features || e.arm_features->rows() != arm_feature_dim_ ||
-                                 e.arm_features->cols() != e.num_actions())) {
+    const int arm_dim = layout_.arm_feature_dim;
+    if (arm_dim > 0 && (!e.arm_features || e.arm_features->rows() != arm_dim ||
+                        e.arm_features->cols() != e.num_actions())) {
       return absl::InvalidArgumentError(absl::StrCat("line ", e.line, ": arm features are not ",
-                                                     arm_feature_dim_, " x ", e.num_actions()));
+                                                     arm_dim, " x ", e.num_actions()));
     }
     if (auto s = MapArms(e); !s.ok()) return s;
     BuildFeatures(e);
     const int k = e.num_actions();
     const int logged = e.logged_index;
-    const auto x_logged = x_.col(x_.cols() == 1 ? 0 : logged);
+    const auto x_logged = x_.col(bandit::FeatureColumn(layout_, logged));
     if (fit_dm) dm_->Fit(index, arms_[logged], x_logged, e.reward);
     if (evaluate) {
       if (dm_ != nullptr) {
         rhat_.resize(k);
         for (int c = 0; c < k; ++c) {
-          rhat_[c] = dm_->Predict(index, arms_[c], x_.col(x_.cols() == 1 ? 0 : c));
+          rhat_[c] = dm_->Predict(index, arms_[c], x_.col(bandit::FeatureColumn(layout_, c)));
         }
       }
       ptrs_.resize(k);
@@ -392,32 +392,40 @@ absl::StatusOr<ReplayResult> Replay(LogReader& reader, const ReplayOptions& opti
   return (*engine)->Result();
 }
 
-std::string FormatReplayTable(const ReplayResult& r) {
+std::string FormatReplayTable(const ReplayResult& r,
+                              absl::Span<const OffPolicyEstimator> estimators) {
   size_t name_w = 6;
   for (const auto& t : r.targets) name_w = std::max(name_w, t.name.size());
-  std::string out = absl::StrFormat(
-      "%-*s  %-11s  %10s  %22s  %22s  %10s  %10s  %8s\n", static_cast<int>(name_w), "target",
-      "estimator", "value", "95% interval (CLT)", "gamma (Fay-Feuer)", "std_err", "ess", "n");
+  const int w = static_cast<int>(name_w);
+  std::string out =
+      absl::StrFormat("%-*s  %-11s  %9s  %23s  %9s  %9s  %7s  %7s  %s\n", w, "target", "estimator",
+                      "value", "95% interval (CLT)", "std_err", "ess", "n", "matched",
+                      "95% gamma (Fay-Feuer, IPS)");
   for (const auto& t : r.targets) {
-    for (OffPolicyEstimator est : kAllOffPolicyEstimators) {
+    // "matched": events the replay learner learned from (policy targets only).
+    const bool baseline = t.name == "logged" || t.name == "uniform";
+    for (OffPolicyEstimator est : estimators) {
       const OffPolicyEstimate& e = t.estimate(est);
       // The gamma interval exists for IPS and clipped IPS with non-negative terms only.
       const std::string gamma = e.gamma_method == IntervalMethod::kGamma
                                     ? absl::StrFormat("[%9.6f, %9.6f]", e.gamma_lo, e.gamma_hi)
                                     : std::string("-");
       absl::StrAppendFormat(
-          &out, "%-*s  %-11s  %10.6f  [%9.6f, %9.6f]  %22s  %10.6f  %10.1f  %8d\n",
-          static_cast<int>(name_w), t.name, std::string(OffPolicyEstimatorName(est)), e.value, e.lo,
-          e.hi, gamma, e.std_error, e.ess, e.events);
+          &out, "%-*s  %-11s  %9.6f  [%10.6f, %10.6f]  %9.6f  %9.1f  %7d  %7s  %s\n", w, t.name,
+          std::string(OffPolicyEstimatorName(est)), e.value, e.lo, e.hi, e.std_error, e.ess,
+          e.events, baseline ? std::string("-") : absl::StrCat(t.replay_updates), gamma);
     }
   }
   absl::StrAppendFormat(
-      &out, "%d events, %d skipped, %d filtered, %d pass(es), %.2f s, %.0f rows/s\n", r.events,
-      r.read.skipped, r.read.filtered, r.passes, r.seconds, r.rows_per_second);
+      &out, "%d events over %d arms, %d skipped, %d filtered, %d pass(es), %.2f s, %.0f rows/s\n",
+      r.events, r.arm_ids.size(), r.read.skipped, r.read.filtered, r.passes, r.seconds,
+      r.rows_per_second);
+  for (const std::string& m : r.read.messages) absl::StrAppend(&out, "skipped: ", m, "\n");
   return out;
 }
 
-std::string FormatReplayJson(const ReplayResult& r) {
+std::string FormatReplayJson(const ReplayResult& r,
+                             absl::Span<const OffPolicyEstimator> estimators) {
   nlohmann::json j;
   j["events"] = r.events;
   j["skipped"] = r.read.skipped;
@@ -431,20 +439,20 @@ std::string FormatReplayJson(const ReplayResult& r) {
     nlohmann::json tj;
     tj["name"] = t.name;
     tj["replay_updates"] = t.replay_updates;
-    for (OffPolicyEstimator est : kAllOffPolicyEstimators) {
+    tj["estimates"] = nlohmann::json::object();
+    for (OffPolicyEstimator est : estimators) {
       const OffPolicyEstimate& e = t.estimate(est);
-      tj["estimates"][std::string(OffPolicyEstimatorName(est))] = {
-          {"value", e.value},         {"lo", e.lo},   {"hi", e.hi},
-          {"std_error", e.std_error}, {"ess", e.ess}, {"events", e.events}};
+      nlohmann::json ej = {{"value", e.value},         {"lo", e.lo},   {"hi", e.hi},
+                           {"std_error", e.std_error}, {"ess", e.ess}, {"events", e.events}};
       if (e.gamma_method == IntervalMethod::kGamma) {
-        auto& ej = tj["estimates"][std::string(OffPolicyEstimatorName(est))];
         ej["gamma_lo"] = e.gamma_lo;
         ej["gamma_hi"] = e.gamma_hi;
       }
+      tj["estimates"][std::string(OffPolicyEstimatorName(est))] = std::move(ej);
     }
     j["targets"].push_back(std::move(tj));
   }
   return j.dump(2);
 }
 
-}  // namespace bandit::client
+}  // namespace bandit::replay

@@ -32,8 +32,8 @@
 // reproducible for a given log and seed.
 //
 // Threading: a ReplayEngine is used by one thread; the progress callback runs on that thread.
-#ifndef CLIENT_REPLAY_H_
-#define CLIENT_REPLAY_H_
+#ifndef REPLAY_REPLAY_H_
+#define REPLAY_REPLAY_H_
 
 #include <array>
 #include <cstdint>
@@ -47,12 +47,14 @@
 #include "absl/container/flat_hash_map.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/types/span.h"
+#include "bandit/features.h"
 #include "bandit/off_policy.h"
 #include "bandit/policy.h"
 #include "bandit/posterior.h"
-#include "client/logged_event.h"
+#include "replay/logged_event.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 
 struct ReplayTarget {
   enum class Kind { kLogged, kUniform, kPolicy };
@@ -62,8 +64,9 @@ struct ReplayTarget {
 };
 
 // Parses "logged", "uniform", or "KIND[:key=value,...]" with KIND a PolicyKindName and keys
-// alpha, ts_scale, epsilon, decay, ucb_c, temperature, floor (exploration_floor),
-// optimistic_value, optimistic_count; e.g. "linucb:alpha=0.5,floor=0.05". The name is the spec.
+// the ModelSpec field names alpha, ts_scale, epsilon, epsilon_decay, ucb_c, temperature,
+// exploration_floor, optimistic_value, optimistic_count; e.g.
+// "linucb:alpha=0.5,exploration_floor=0.05". The name is the spec.
 absl::StatusOr<ReplayTarget> ParseReplayTarget(std::string_view spec);
 
 struct ReplayProgress {
@@ -116,10 +119,16 @@ struct ReplayResult {
   std::vector<TargetResult> targets;
 };
 
-// Aligned text table: one line per (target, estimator) with value, 95% interval, se, ESS, n.
-std::string FormatReplayTable(const ReplayResult& result);
-// The same as a JSON document.
-std::string FormatReplayJson(const ReplayResult& result);
+// Aligned text table: one line per (target, estimator in `estimators`) with value, 95% CLT
+// interval, std error, ESS, n, matched events (policy targets) and the gamma interval (IPS,
+// clipped IPS); then the event counts and the first skipped-row messages.
+std::string FormatReplayTable(
+    const ReplayResult& result,
+    absl::Span<const OffPolicyEstimator> estimators = kAllOffPolicyEstimators);
+// The same as a JSON document (estimates keyed by OffPolicyEstimatorName).
+std::string FormatReplayJson(
+    const ReplayResult& result,
+    absl::Span<const OffPolicyEstimator> estimators = kAllOffPolicyEstimators);
 
 class ReplayEngine {
  public:
@@ -141,20 +150,23 @@ class ReplayEngine {
   absl::StatusOr<std::vector<std::pair<std::string, Posterior>>> LearnedPosteriors(
       int target) const;
 
-  int dim() const;
+  // The layout of every target's x: bias, the reader's context_dim, and its arm_feature_dim when
+  // use_arm_features (else 0).
+  const FeatureLayout& layout() const { return layout_; }
+  int dim() const { return layout_.dim(); }
 
  private:
   struct Target;
   ReplayEngine() = default;
   absl::Status Pass(LogReader& reader, int pass, int passes, double start);
   absl::Status MapArms(const LoggedEvent& event);
+  // x_ = bandit::BuildFeatures of the event, into the member matrix (no allocation while K stays).
   void BuildFeatures(const LoggedEvent& event);
   int AddArm(const std::string& id);
 
   ReplayOptions options_;
-  int context_dim_ = 0;
-  int arm_feature_dim_ = 0;
-  int dim_ = 0;
+  // x = [1 | context | arm features]; arm_feature_dim 0 unless options_.use_arm_features.
+  FeatureLayout layout_;
   std::vector<std::unique_ptr<Target>> targets_;
   std::unique_ptr<CrossFitRewardModel> dm_;
   absl::flat_hash_map<std::string, int> arm_index_;
@@ -178,6 +190,6 @@ class ReplayEngine {
 // Convenience: Create with the reader's dimensions, Run, Result.
 absl::StatusOr<ReplayResult> Replay(LogReader& reader, const ReplayOptions& options);
 
-}  // namespace bandit::client
+}  // namespace bandit::replay
 
-#endif  // CLIENT_REPLAY_H_
+#endif  // REPLAY_REPLAY_H_

@@ -1,118 +1,31 @@
-#include "client/simulate.h"
+#include "replay/simulate.h"
 
 #include <algorithm>
-#include <charconv>
 #include <cstdio>
 #include <fstream>
-#include <iostream>
-#include <string_view>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "bandit/absl_compat.h"
-#include "client/simulate_multiclass.h"
-#include "client/svg_plot.h"
+#include "replay/svg_plot.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
-
-constexpr char kUsage[] =
-    "usage: banditctl simulate [--env=linear|logistic] [--arms=10] [--dim=16] [--rounds=20000]\n"
-    "                          [--seed=7] [--checkpoints=4] [--plot=regret.svg]\n"
-    "                          [--policies=linucb,linear_ts,epsilon_greedy,decaying_epsilon,"
-    "ucb1,beta_ts,softmax]\n"
-    "       banditctl simulate --data=FILE.csv ...   (multiclass bake-off; --data --help)\n";
 
 // Linear-Gaussian reward noise of the demo environment; the policies' scale v matches it.
 constexpr double kNoiseSd = 0.5;
 
-template <typename T>
-absl::Status ParseNumber(std::string_view name, std::string_view text, T* out) {
-  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), *out);
-  if (ec != std::errc() || end != text.data() + text.size()) {
-    return absl::InvalidArgumentError(absl::StrCat("--", Sv(name), ": not a number: ", Sv(text)));
-  }
-  return absl::OkStatus();
-}
-
-absl::StatusOr<std::vector<PolicyKind>> ParsePolicies(std::string_view text) {
-  std::vector<PolicyKind> out;
-  while (!text.empty()) {
-    const size_t comma = text.find(',');
-    const std::string_view name = text.substr(0, comma);
-    absl::StatusOr<PolicyKind> kind = ParsePolicyKind(name);
-    if (!kind.ok()) return kind.status();
-    out.push_back(*kind);
-    if (comma == std::string_view::npos) break;
-    text.remove_prefix(comma + 1);
-  }
-  if (out.empty()) return absl::InvalidArgumentError("--policies: empty list");
-  return out;
-}
-
 }  // namespace
 
-absl::StatusOr<SimulateOptions> ParseSimulateFlags(absl::Span<const std::string> args) {
-  SimulateOptions o;
-  for (size_t i = 0; i < args.size(); ++i) {
-    std::string_view arg = args[i];
-    if (arg.substr(0, 2) != "--") {
-      return absl::InvalidArgumentError(absl::StrCat("unexpected argument: ", Sv(arg)));
-    }
-    arg.remove_prefix(2);
-    std::string_view name = arg, value;
-    if (const size_t eq = arg.find('='); eq != std::string_view::npos) {
-      name = arg.substr(0, eq);
-      value = arg.substr(eq + 1);
-    } else if (i + 1 < args.size()) {
-      value = args[++i];
-    } else {
-      return absl::InvalidArgumentError(absl::StrCat("--", Sv(name), " needs a value"));
-    }
-    absl::Status s;
-    if (name == "env") {
-      if (value == "linear") {
-        o.env = EnvironmentKind::kLinearGaussian;
-      } else if (value == "logistic") {
-        o.env = EnvironmentKind::kLogisticBernoulli;
-      } else {
-        s = absl::InvalidArgumentError(
-            absl::StrCat("--env must be linear or logistic, got ", Sv(value)));
-      }
-    } else if (name == "arms") {
-      s = ParseNumber(name, value, &o.arms);
-      if (s.ok() && o.arms < 1) s = absl::InvalidArgumentError("--arms must be >= 1");
-    } else if (name == "dim") {
-      s = ParseNumber(name, value, &o.dim);
-      if (s.ok() && (o.dim < 1 || o.dim > 4096)) {
-        s = absl::InvalidArgumentError("--dim must be in [1, 4096]");
-      }
-    } else if (name == "rounds") {
-      s = ParseNumber(name, value, &o.rounds);
-      if (s.ok() && o.rounds < 1) s = absl::InvalidArgumentError("--rounds must be >= 1");
-    } else if (name == "seed") {
-      s = ParseNumber(name, value, &o.seed);
-    } else if (name == "checkpoints") {
-      s = ParseNumber(name, value, &o.checkpoints);
-      if (s.ok() && (o.checkpoints < 1 || o.checkpoints > 20)) {
-        s = absl::InvalidArgumentError("--checkpoints must be in [1, 20]");
-      }
-    } else if (name == "plot") {
-      o.plot_path = std::string(value);
-      if (o.plot_path.empty()) s = absl::InvalidArgumentError("--plot needs a file name");
-    } else if (name == "policies") {
-      absl::StatusOr<std::vector<PolicyKind>> p = ParsePolicies(value);
-      if (p.ok()) {
-        o.policies = *std::move(p);
-      } else {
-        s = p.status();
-      }
-    } else {
-      s = absl::InvalidArgumentError(absl::StrCat("unknown flag --", Sv(name)));
-    }
-    if (!s.ok()) return s;
+absl::Status ValidateSimulateOptions(const SimulateOptions& o) {
+  if (o.arms < 1) return absl::InvalidArgumentError("arms must be >= 1");
+  if (o.dim < 1 || o.dim > 4096) return absl::InvalidArgumentError("dim must be in [1, 4096]");
+  if (o.rounds < 1) return absl::InvalidArgumentError("rounds must be >= 1");
+  if (o.checkpoints < 1 || o.checkpoints > 20) {
+    return absl::InvalidArgumentError("checkpoints must be in [1, 20]");
   }
-  return o;
+  if (o.policies.empty()) return absl::InvalidArgumentError("policies: empty list");
+  return absl::OkStatus();
 }
 
 // The scale v of the reward noise is 0.5 in both environments (the linear noise sd; for 0/1
@@ -136,6 +49,7 @@ PolicyConfig DemoPolicyConfig(PolicyKind kind, EnvironmentKind env) {
 }
 
 absl::Status RunSimulation(const SimulateOptions& options, std::ostream& out) {
+  if (absl::Status s = ValidateSimulateOptions(options); !s.ok()) return s;
   EnvironmentOptions eopts;
   eopts.kind = options.env;
   eopts.arms = options.arms;
@@ -226,27 +140,4 @@ absl::Status RunSimulation(const SimulateOptions& options, std::ostream& out) {
   return absl::OkStatus();
 }
 
-int RunSimulateCommand(absl::Span<const std::string> args) {
-  // --data switches to the multiclass (bake-off) protocol, which has its own flags.
-  for (const std::string& a : args) {
-    if (a == "--data" || a.rfind("--data=", 0) == 0) return RunMulticlassCommand(args);
-  }
-  for (const std::string& a : args) {
-    if (a == "--help" || a == "-h") {
-      std::cout << kUsage;
-      return 0;
-    }
-  }
-  absl::StatusOr<SimulateOptions> options = ParseSimulateFlags(args);
-  if (!options.ok()) {
-    std::cerr << "banditctl simulate: " << options.status().message() << "\n" << kUsage;
-    return 2;
-  }
-  if (absl::Status s = RunSimulation(*options, std::cout); !s.ok()) {
-    std::cerr << "banditctl simulate: " << s.message() << "\n";
-    return 1;
-  }
-  return 0;
-}
-
-}  // namespace bandit::client
+}  // namespace bandit::replay

@@ -1,4 +1,5 @@
-// `banditctl simulate --data FILE.csv`: the supervised-to-bandit conversion of the contextual
+// The simulation behind `banditctl simulate --data FILE.csv` (flags in client/cmd_simulate.cc):
+// the supervised-to-bandit conversion of the contextual
 // bandit bake-off (Bietti, Agarwal, Langford, JMLR 2021) on a multiclass CSV.
 //
 // Protocol: one pass over the rows in file order. Row t is the context, every class is an arm,
@@ -13,9 +14,9 @@
 // with whole-file statistics peeks at the data's scale, not at labels; MABWiser's published
 // bake-off numbers use the same StandardScaler preprocessing.
 //
-// Threading: pure functions; called from banditctl's main thread.
-#ifndef CLIENT_SIMULATE_MULTICLASS_H_
-#define CLIENT_SIMULATE_MULTICLASS_H_
+// Threading: pure functions.
+#ifndef REPLAY_SIMULATE_MULTICLASS_H_
+#define REPLAY_SIMULATE_MULTICLASS_H_
 
 #include <Eigen/Core>
 #include <cstdint>
@@ -28,7 +29,7 @@
 #include "absl/types/span.h"
 #include "bandit/policy.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 
 struct MulticlassData {
   Eigen::MatrixXd features;  // d x n, column t is row t's features (no bias)
@@ -41,25 +42,27 @@ struct MulticlassData {
 // not a number, negative or non-integer label), NotFound when the file cannot be opened.
 absl::StatusOr<MulticlassData> ReadMulticlassCsv(const std::string& path);
 
+// Each field is the banditctl flag of the same name.
 struct MulticlassOptions {
-  std::string data;          // --data, the CSV
-  bool standardize = false;  // --standardize: z-score each feature with the file's mean / sd
-  double scale = 1.0;        // --scale: divide every feature by this (> 0); after standardize
-  double alpha = 1.0;        // --alpha: LinUCB width (greedy is alpha 0)
-  double ts_scale = 0.25;    // --ts_scale: LinTS v
-  double ridge_lambda = 1.0;      // --lambda: ridge prior precision of every arm's posterior
-  double epsilon = 0.1;      // --epsilon: epsilon-greedy rate; decaying: initial value 1
-  double decay = 100.0;      // --decay: decaying epsilon half-life in rounds
-  double temperature = 0.1;  // --temperature: softmax
-  double ucb_c = 1.0;        // --ucb_c: UCB1
-  uint64_t seed = 7;         // --seed: decision streams Rng(seed, round)
-  int checkpoints = 4;       // --checkpoints: accuracy columns over the pass
-  // --policies: names of PolicyKindName() plus "greedy" (LinUCB with alpha 0).
+  std::string data;             // the CSV; required
+  bool standardize = false;     // z-score each feature with the file's mean / sd
+  double scale = 1.0;           // divide every feature by this (> 0); after standardize
+  double alpha = 1.0;           // LinUCB width (>= 0; greedy is alpha 0)
+  double ts_scale = 0.25;       // LinTS v (> 0)
+  double ridge_lambda = 1.0;    // ridge prior precision of every arm's posterior (> 0)
+  double epsilon = 0.1;         // epsilon-greedy rate in [0, 1]; decaying: initial value 1
+  double epsilon_decay = 100.0; // decaying epsilon half-life in rounds (> 0)
+  double temperature = 0.1;     // softmax (> 0)
+  double ucb_c = 1.0;           // UCB1 (>= 0)
+  uint64_t seed = 7;            // decision streams Rng(seed, round)
+  int checkpoints = 4;          // accuracy columns over the pass, in [1, 20]
+  // Names of PolicyKindName() plus "greedy" (LinUCB with alpha 0); not empty.
   std::vector<std::string> policies = {"linucb", "linear_ts", "epsilon_greedy", "decaying_epsilon",
                                        "ucb1",   "beta_ts",   "softmax",        "greedy"};
 };
 
-absl::StatusOr<MulticlassOptions> ParseMulticlassFlags(absl::Span<const std::string> args);
+// InvalidArgument naming the first option out of its range above, or an unknown policy name.
+absl::Status ValidateMulticlassOptions(const MulticlassOptions& options);
 
 struct MulticlassResult {
   std::string policy;              // table label
@@ -80,12 +83,10 @@ MulticlassResult RunMulticlassPass(const MulticlassData& data, const PolicyConfi
 // Standardize / scale in place, as the options say.
 void PreprocessMulticlass(const MulticlassOptions& options, MulticlassData* data);
 
-// Reads, preprocesses, runs every policy and writes the table.
+// Validates, reads, preprocesses, runs every policy and writes the table. InvalidArgument for
+// invalid options or a malformed CSV, NotFound when it cannot be opened.
 absl::Status RunMulticlass(const MulticlassOptions& options, std::ostream& out);
 
-// `banditctl simulate --data ...`: exit code 0, 1 (file error), 2 (usage).
-int RunMulticlassCommand(absl::Span<const std::string> args);
+}  // namespace bandit::replay
 
-}  // namespace bandit::client
-
-#endif  // CLIENT_SIMULATE_MULTICLASS_H_
+#endif  // REPLAY_SIMULATE_MULTICLASS_H_

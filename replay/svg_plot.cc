@@ -1,4 +1,4 @@
-#include "client/svg_plot.h"
+#include "replay/svg_plot.h"
 
 #include <algorithm>
 #include <cmath>
@@ -6,7 +6,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 // Okabe-Ito palette (distinguishable with the common colour-vision deficiencies), then extras.
@@ -158,4 +158,4 @@ std::string LineChartSvg(const std::vector<PlotSeries>& series, const PlotOption
   return svg;
 }
 
-}  // namespace bandit::client
+}  // namespace bandit::replay

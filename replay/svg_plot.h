@@ -1,13 +1,13 @@
 // A minimal line-chart writer: SVG text by hand (no library), for `banditctl simulate --plot`.
 //
 // Threading: pure function.
-#ifndef CLIENT_SVG_PLOT_H_
-#define CLIENT_SVG_PLOT_H_
+#ifndef REPLAY_SVG_PLOT_H_
+#define REPLAY_SVG_PLOT_H_
 
 #include <string>
 #include <vector>
 
-namespace bandit::client {
+namespace bandit::replay {
 
 struct PlotSeries {
   std::string name;       // legend label
@@ -33,6 +33,6 @@ std::vector<double> NiceTicks(double lo, double hi, int target);
 // the legend only. Names are XML-escaped.
 std::string LineChartSvg(const std::vector<PlotSeries>& series, const PlotOptions& options);
 
-}  // namespace bandit::client
+}  // namespace bandit::replay
 
-#endif  // CLIENT_SVG_PLOT_H_
+#endif  // REPLAY_SVG_PLOT_H_

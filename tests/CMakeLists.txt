@@ -28,21 +28,15 @@ bandit_add_tests(bandit bandit)
 if(TARGET storage)
   bandit_add_tests(storage storage bandit)
 endif()
-if(TARGET replay_lib)
-  bandit_add_tests(replay replay_lib bandit)
-  # The warm-start test also round-trips ModelSnapshot files when the proto target exists.
-  if(TARGET replay_snapshot AND TARGET replay_warm_start_test)
-    target_link_libraries(replay_warm_start_test PRIVATE replay_snapshot)
-    target_compile_definitions(replay_warm_start_test PRIVATE BANDIT_HAVE_SNAPSHOT=1)
-  endif()
-  # The digits acceptance test builds its log and its online run with the simulator's code.
-  if(TARGET replay_digits_replay_test)
-    target_link_libraries(replay_digits_replay_test PRIVATE client_offline)
-  endif()
-endif()
-if(TARGET client_lib)
-  bandit_add_tests(client client_lib bandit)
-endif()
+# Offline evaluation (replay/): readers and engine, the simulations, ModelSnapshot files.
+bandit_add_tests(replay replay bandit)
+target_link_libraries(replay_warm_start_test PRIVATE model_snapshot)
+# The simulations' own test, and the digits acceptance test that builds its log and its online
+# run with the simulator's code.
+target_link_libraries(replay_simulate_test PRIVATE simulate)
+target_link_libraries(replay_digits_replay_test PRIVATE simulate)
+# The gRPC client library.
+bandit_add_tests(client client_lib bandit)
 # Integration tests start the real bandit-server binary (tests/integration/server_harness.h) and
 # talk to it through the generated stub. They compile whenever the proto target exists; without a
 # bandit-server target they skip at run time.

@@ -1,6 +1,6 @@
 // Acceptance test of the replay method's guarantee (Li, Chu, Langford, Wang, WSDM 2011) on a real
 // data set: digits (1797 rows, 64 pixel features, 10 classes) turned into a bandit problem the
-// bake-off way (arm = class, reward = 1 when the arm is the label; client/simulate_multiclass.h).
+// bake-off way (arm = class, reward = 1 when the arm is the label; replay/simulate_multiclass.h).
 //
 // The guarantee: with a uniformly random log, the events where the target's own draw matches the
 // logged action are distributed like rounds of the target run online on the log's rows. Here
@@ -45,12 +45,12 @@
 #include <vector>
 
 #include "bandit/random.h"
-#include "client/replay.h"
-#include "client/simulate_multiclass.h"
+#include "replay/replay.h"
+#include "replay/simulate_multiclass.h"
 #include "tests/testutil/data_dir.h"
 #include "tests/testutil/status_matchers.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 using testutil::IsOk;
@@ -289,4 +289,4 @@ TEST(DigitsReplayTest, DISABLED_Calibration) {
 }
 
 }  // namespace
-}  // namespace bandit::client
+}  // namespace bandit::replay

@@ -8,12 +8,12 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
-#include "client/decision_log_reader.h"
-#include "client/dsjson_reader.h"
-#include "client/obd_reader.h"
+#include "replay/decision_log_reader.h"
+#include "replay/dsjson_reader.h"
+#include "replay/obd_reader.h"
 #include "tests/testutil/status_matchers.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 using testing::HasSubstr;
@@ -324,4 +324,4 @@ INSTANTIATE_TEST_SUITE_P(
     [](const auto& info) { return std::string(info.param.name); });
 
 }  // namespace
-}  // namespace bandit::client
+}  // namespace bandit::replay

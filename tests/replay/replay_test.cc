@@ -1,5 +1,5 @@
 // The replay engine over synthetic logs and over the Open Bandit Dataset sample.
-#include "client/replay.h"
+#include "replay/replay.h"
 
 #include <cmath>
 #include <cstdio>
@@ -9,11 +9,11 @@
 #include <gtest/gtest.h>
 
 #include "bandit/random.h"
-#include "client/obd_reader.h"
+#include "replay/obd_reader.h"
 #include "tests/testutil/data_dir.h"
 #include "tests/testutil/status_matchers.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 using testing::HasSubstr;
@@ -127,12 +127,15 @@ TEST(ReplayEngineTest, RejectsADimensionMismatch) {
 }
 
 TEST(ParseReplayTargetTest, ParsesAndRejects) {
-  auto t = ParseReplayTarget("epsilon_greedy:epsilon=0.2,floor=0.05");
+  auto t = ParseReplayTarget("epsilon_greedy:epsilon=0.2,exploration_floor=0.05");
   ASSERT_THAT(t.status(), IsOk());
   EXPECT_EQ(t->policy.kind, PolicyKind::kEpsilonGreedy);
   EXPECT_DOUBLE_EQ(t->policy.epsilon, 0.2);
   EXPECT_DOUBLE_EQ(t->policy.exploration_floor, 0.05);
   EXPECT_EQ(ParseReplayTarget("uniform")->kind, ReplayTarget::Kind::kUniform);
+  // Keys are the ModelSpec field names, as banditctl's flags.
+  EXPECT_THAT(ParseReplayTarget("linucb:floor=0.05").status(),
+              StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("unknown key \"floor\"")));
   EXPECT_THAT(ParseReplayTarget("linucb:beta=1").status(),
               StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("unknown key \"beta\"")));
   EXPECT_THAT(ParseReplayTarget("linucb:alpha=-1").status(),
@@ -192,4 +195,4 @@ TEST(ObdReplayTest, UniformPolicyFromBtsLogAgreesWithRandomLog) {
 }
 
 }  // namespace
-}  // namespace bandit::client
+}  // namespace bandit::replay

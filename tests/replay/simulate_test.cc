@@ -10,11 +10,11 @@
 #include <string>
 
 #include "bandit/random.h"
-#include "client/simulate_multiclass.h"
-#include "client/svg_plot.h"
+#include "replay/simulate_multiclass.h"
+#include "replay/svg_plot.h"
 #include "tests/testutil/status_matchers.h"
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 std::string TempPath(const std::string& name) {
@@ -137,4 +137,4 @@ TEST(SvgPlotTest, OnePolylineAndLegendEntryPerSeries) {
 }
 
 }  // namespace
-}  // namespace bandit::client
+}  // namespace bandit::replay

@@ -1,6 +1,6 @@
 // Warm start: posteriors learned along a logged stream (ReplayEngine::LearnedPosteriors) make a
 // live policy continued on the same traffic regret less than a cold start, and the ModelSnapshot
-// built from them (client/model_snapshot.h) parses and decodes back to the same posteriors.
+// built from them (replay/model_snapshot.h) parses and decodes back to the same posteriors.
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -17,14 +17,12 @@
 #include "bandit/posterior.h"
 #include "bandit/random.h"
 #include "bandit/simulator.h"
-#include "client/logged_event.h"
-#include "client/replay.h"
+#include "replay/logged_event.h"
+#include "replay/model_snapshot.h"
+#include "replay/replay.h"
 #include "tests/testutil/status_matchers.h"
-#ifdef BANDIT_HAVE_SNAPSHOT
-#include "client/model_snapshot.h"
-#endif
 
-namespace bandit::client {
+namespace bandit::replay {
 namespace {
 
 constexpr int kArms = 5;
@@ -150,7 +148,6 @@ TEST(WarmStartTest, WarmStartedLinUcbRegretsLessThanColdOnTheSameTraffic) {
   }
 }
 
-#ifdef BANDIT_HAVE_SNAPSHOT
 TEST(WarmStartTest, SnapshotRoundTripsThroughTheWireFormat) {
   const Environment env = MakeEnv(3);
   std::vector<std::pair<std::string, Posterior>> named;
@@ -159,9 +156,7 @@ TEST(WarmStartTest, SnapshotRoundTripsThroughTheWireFormat) {
   spec.name = "warm-start";
   spec.policy.kind = PolicyKind::kLinUcb;
   spec.policy.alpha = 0.5;
-  spec.bias = false;
-  spec.context_dim = kDim;
-  spec.arm_feature_dim = 0;
+  spec.layout = {.bias = false, .context_dim = kDim, .arm_feature_dim = 0};
   spec.posterior.ridge_lambda = kLambda;
   auto snap = MakeModelSnapshot(spec, named);
   ASSERT_THAT(snap.status(), testutil::IsOk());
@@ -207,13 +202,12 @@ TEST(WarmStartTest, SnapshotRejectsPosteriorsThatDoNotMatchTheSpec) {
   std::vector<std::pair<std::string, Posterior>> named;
   Learn(env, 200, 21, &named);
   SnapshotSpec spec;
-  spec.bias = true;  // implies dim 9, the posteriors have 8
-  spec.context_dim = kDim;
+  spec.layout = {.bias = true, .context_dim = kDim};  // dim 9, the posteriors have 8
   spec.posterior.ridge_lambda = kLambda;
   EXPECT_THAT(
       MakeModelSnapshot(spec, named).status(),
       testutil::StatusIs(absl::StatusCode::kInvalidArgument, testing::HasSubstr("dimension")));
-  spec.bias = false;
+  spec.layout.bias = false;
   spec.posterior.ridge_lambda = 1.0;  // the posteriors were learned with 0.25
   EXPECT_THAT(MakeModelSnapshot(spec, named).status(),
               testutil::StatusIs(absl::StatusCode::kInvalidArgument, testing::HasSubstr("lambda")));
@@ -222,7 +216,6 @@ TEST(WarmStartTest, SnapshotRejectsPosteriorsThatDoNotMatchTheSpec) {
   EXPECT_THAT(MakeModelSnapshot(spec, named).status(),
               testutil::StatusIs(absl::StatusCode::kInvalidArgument, testing::HasSubstr("name")));
 }
-#endif  // BANDIT_HAVE_SNAPSHOT
 
 }  // namespace
-}  // namespace bandit::client
+}  // namespace bandit::replay

@@ -9,7 +9,6 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "absl/strings/str_split.h"
 #include "client/flags.h"
 #include "client/offline_commands.h"
 #include "client/output.h"
@@ -23,6 +22,7 @@ namespace bandit::client {
 namespace {
 
 using cli::FlagSet;
+using cli::SplitList;
 using replay::DecisionLogReader;
 using replay::DecisionLogReaderOptions;
 using replay::DsjsonReader;
@@ -207,10 +207,6 @@ absl::StatusOr<std::unique_ptr<LogReader>> OpenReader(const ReplayFlags& f,
   }
   return absl::InvalidArgumentError(
       absl::StrCat("--format must be obd, dsjson or export, got ", f.format));
-}
-
-std::vector<std::string> SplitList(const std::string& text) {
-  return absl::StrSplit(text, ',', absl::SkipWhitespace());
 }
 
 // The policy grid as target specs ParseReplayTarget understands.

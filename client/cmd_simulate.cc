@@ -4,7 +4,7 @@
 #include <string_view>
 
 #include "absl/strings/str_cat.h"
-#include "absl/strings/str_split.h"
+#include "absl/strings/str_join.h"
 #include "bandit/absl_compat.h"
 #include "client/flags.h"
 #include "client/offline_commands.h"
@@ -26,13 +26,9 @@ constexpr char kMulticlassHelp[] =
     "digits.csv and wine.csv, --standardize --ridge_lambda=5 --alpha=0.1 --ts_scale=0.05 (0.02\n"
     "for wine) gives LinUCB 0.87 / 0.96 and LinTS 0.86 / 0.95 (seed 7).\n";
 
-std::vector<std::string> SplitList(const std::string& text) {
-  return absl::StrSplit(text, ',', absl::SkipWhitespace());
-}
-
 absl::StatusOr<std::vector<PolicyKind>> ParsePolicies(const std::string& text) {
   std::vector<PolicyKind> out;
-  for (const std::string& name : SplitList(text)) {
+  for (const std::string& name : cli::SplitList(text)) {
     absl::StatusOr<PolicyKind> kind = ParsePolicyKind(name);
     if (!kind.ok()) return kind.status();
     out.push_back(*kind);
@@ -59,7 +55,7 @@ int RunMulticlass(absl::Span<const std::string> args) {
   flags.String("policies", &policies, "policy names, and greedy (linucb with alpha 0)");
   int exit_code = cli::kExitOk;
   if (!cli::ParseCommandLine(flags, args, nullptr, &exit_code)) return exit_code;
-  o.policies = SplitList(policies);
+  o.policies = cli::SplitList(policies);
   if (absl::Status s = replay::ValidateMulticlassOptions(o); !s.ok()) {
     return cli::PrintUsageError(std::string(s.message()), flags);
   }

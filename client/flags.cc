@@ -6,6 +6,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "client/output.h"
 
 namespace bandit::client::cli {
@@ -130,6 +131,10 @@ std::string FlagSet::Usage() const {
   }
   if (!help_.empty()) absl::StrAppend(&out, "\n", help_);
   return out;
+}
+
+std::vector<std::string> SplitList(const std::string& text) {
+  return absl::StrSplit(text, ',', absl::SkipWhitespace());
 }
 
 bool ParseCommandLine(FlagSet& flags, absl::Span<const std::string> args,

@@ -61,6 +61,9 @@ class FlagSet {
   std::map<std::string, bool> set_;
 };
 
+// A comma-separated flag value as its items, blank items dropped ("a, b,,c" -> {a, b, c}).
+std::vector<std::string> SplitList(const std::string& text);
+
 // The common start of every subcommand: registers --help on `flags` and parses `args`.
 // Returns true when the command should go on. Otherwise sets *exit_code: kExitOk after printing
 // the usage to stdout for --help, kExitUsage after printing the error and the usage to stderr.

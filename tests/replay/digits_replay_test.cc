@@ -65,7 +65,7 @@ constexpr uint64_t kShuffleSeed = 17;
 constexpr uint64_t kThinSeed = 23;
 
 // The simulator's tuned digits settings (banditctl simulate usage text: --standardize
-// --lambda=5 --alpha=0.1 gives LinUCB 0.87 over one pass, seed 7).
+// --ridge_lambda=5 --alpha=0.1 gives LinUCB 0.87 over one pass, seed 7).
 MulticlassOptions DigitsOptions() {
   MulticlassOptions o;
   o.standardize = true;

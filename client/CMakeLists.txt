@@ -13,7 +13,8 @@ target_link_libraries(client_lib PUBLIC api_grpc spec absl::status absl::statuso
 
 add_library(cli STATIC flags.cc output.cc)
 bandit_module(cli client)
-target_link_libraries(cli PUBLIC protobuf::libprotobuf absl::status absl::strings absl::span)
+target_link_libraries(cli PUBLIC protobuf::libprotobuf absl::status absl::statusor absl::strings
+  absl::time absl::span)
 
 add_library(offline_commands STATIC cmd_simulate.cc cmd_replay.cc)
 target_link_libraries(offline_commands PUBLIC cli replay simulate model_snapshot

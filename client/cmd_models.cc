@@ -5,12 +5,13 @@
 #include <cmath>
 #include <iostream>
 
-#include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
+#include "bandit/policy.h"
 #include "client/commands.h"
 #include "client/connection.h"
 #include "client/files.h"
 #include "client/output.h"
+#include "spec/model_spec.h"
 
 namespace bandit::client {
 namespace {
@@ -43,7 +44,7 @@ struct SpecFlags {
   double ridge_lambda = 1;
   double exploration_floor = 0;
   double forgetting_half_life = 0;  // seconds
-  int64_t reward_window_ms = 3600000;
+  std::string reward_window = "1h";  // absl duration or seconds
   double default_reward = 0;
   double reward_min = 0;
   double reward_max = 1;
@@ -71,7 +72,8 @@ struct SpecFlags {
     flags.Double("exploration_floor", &exploration_floor, "exploration floor in [0, 1)");
     flags.Double("forgetting_half_life", &forgetting_half_life,
                  "forgetting half-life in seconds, 0 = none (immutable)");
-    flags.Int64("reward_window_ms", &reward_window_ms, "reward wait before default_reward applies");
+    flags.String("reward_window", &reward_window,
+                 "reward wait before default_reward applies, e.g. 60s, 1h, or seconds");
     flags.Double("default_reward", &default_reward, "reward of a decision whose window expired");
     flags.Double("reward_min", &reward_min, "smallest valid reward");
     flags.Double("reward_max", &reward_max, "largest valid reward");
@@ -103,12 +105,12 @@ struct SpecFlags {
     }
     if (flags.IsSet("name")) spec.set_name(name);
     if (flags.IsSet("policy")) {
-      bandit::v1::Policy value;
-      if (!bandit::v1::Policy_Parse(absl::AsciiStrToUpper(policy), &value) ||
-          value == bandit::v1::POLICY_UNSPECIFIED) {
+      // The library's policy names, mapped to the proto enum by spec/ (the one mapping).
+      absl::StatusOr<bandit::PolicyKind> kind = bandit::ParsePolicyKind(policy);
+      if (!kind.ok()) {
         return absl::InvalidArgumentError(absl::StrCat("unknown --policy '", policy, "'"));
       }
-      spec.set_policy(value);
+      spec.set_policy(spec::ToProtoPolicy(*kind));
     }
     auto int32_flag = [&](const char* flag, int64_t value, auto setter) -> absl::Status {
       if (!flags.IsSet(flag)) return absl::OkStatus();
@@ -142,10 +144,11 @@ struct SpecFlags {
       *spec.mutable_forgetting_half_life() = TimeUtil::NanosecondsToDuration(
           static_cast<int64_t>(std::llround(forgetting_half_life * 1e9)));
     }
-    if (flags.IsSet("reward_window_ms")) {
-      if (reward_window_ms < 1)
-        return absl::InvalidArgumentError("--reward_window_ms must be >= 1");
-      *spec.mutable_reward_window() = TimeUtil::MillisecondsToDuration(reward_window_ms);
+    if (flags.IsSet("reward_window")) {
+      absl::StatusOr<absl::Duration> window = cli::ParseDurationFlag("reward_window", reward_window);
+      if (!window.ok()) return window.status();
+      *spec.mutable_reward_window() =
+          TimeUtil::NanosecondsToDuration(absl::ToInt64Nanoseconds(*window));
     }
     if (flags.IsSet("default_reward")) spec.set_default_reward(default_reward);
     if (flags.IsSet("reward_min")) spec.set_reward_min(reward_min);
@@ -285,7 +288,7 @@ int List(absl::Span<const std::string> args) {
       {"NAME", "POLICY", "CONTEXT_DIM", "ARM_DIM", "VERSION", "ARMS", "UPDATED"}};
   for (const bandit::v1::Model& m : list->models()) {
     rows.push_back(
-        {m.spec().name(), absl::AsciiStrToLower(bandit::v1::Policy_Name(m.spec().policy())),
+        {m.spec().name(), std::string(PolicyKindName(spec::ToPolicyKind(m.spec().policy()))),
          absl::StrCat(m.spec().context_dim()), absl::StrCat(m.spec().arm_feature_dim()),
          absl::StrCat(m.version()), absl::StrCat(m.arm_count()), Timestamp(m.update_time())});
   }

@@ -2,30 +2,10 @@
 
 #include <cstdlib>
 
-#include "absl/strings/numbers.h"
-#include "absl/strings/str_cat.h"
 #include "absl/time/time.h"
 #include "client/output.h"
 
 namespace bandit::client::cli {
-namespace {
-
-// "500ms", "2s", "10m" (absl::ParseDuration) or a plain number of seconds; must be > 0.
-absl::StatusOr<absl::Duration> ParseTimeout(const std::string& flag, const std::string& text) {
-  absl::Duration value;
-  double seconds = 0;
-  if (absl::SimpleAtod(text, &seconds)) {
-    value = absl::Seconds(seconds);
-  } else if (!absl::ParseDuration(text, &value)) {
-    return absl::InvalidArgumentError(absl::StrCat("bad --", flag, " '", text, "'"));
-  }
-  if (value <= absl::ZeroDuration()) {
-    return absl::InvalidArgumentError(absl::StrCat("--", flag, " must be > 0, got '", text, "'"));
-  }
-  return value;
-}
-
-}  // namespace
 
 void ConnectionFlags::Register(FlagSet& flags) {
   flags.String("server", &server, "server address host:port");
@@ -38,10 +18,10 @@ void ConnectionFlags::Register(FlagSet& flags) {
 absl::StatusOr<ClientOptions> ConnectionFlags::ToOptions() const {
   ClientOptions options;
   options.target = server;
-  absl::StatusOr<absl::Duration> deadline = ParseTimeout("timeout", timeout);
+  absl::StatusOr<absl::Duration> deadline = ParseDurationFlag("timeout", timeout);
   if (!deadline.ok()) return deadline.status();
   options.deadline = *deadline;
-  absl::StatusOr<absl::Duration> stream_deadline = ParseTimeout("stream_timeout", stream_timeout);
+  absl::StatusOr<absl::Duration> stream_deadline = ParseDurationFlag("stream_timeout", stream_timeout);
   if (!stream_deadline.ok()) return stream_deadline.status();
   options.stream_deadline = *stream_deadline;
   options.bearer_token = token;

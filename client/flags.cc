@@ -133,6 +133,21 @@ std::string FlagSet::Usage() const {
   return out;
 }
 
+absl::StatusOr<absl::Duration> ParseDurationFlag(const std::string& flag,
+                                                 const std::string& text) {
+  absl::Duration value;
+  double seconds = 0;
+  if (absl::SimpleAtod(text, &seconds)) {
+    value = absl::Seconds(seconds);
+  } else if (!absl::ParseDuration(text, &value)) {
+    return absl::InvalidArgumentError(absl::StrCat("bad --", flag, " '", text, "'"));
+  }
+  if (value <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError(absl::StrCat("--", flag, " must be > 0, got '", text, "'"));
+  }
+  return value;
+}
+
 std::vector<std::string> SplitList(const std::string& text) {
   return absl::StrSplit(text, ',', absl::SkipWhitespace());
 }

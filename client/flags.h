@@ -13,6 +13,8 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/time/time.h"
 #include "absl/types/span.h"
 
 namespace bandit::client::cli {
@@ -63,6 +65,10 @@ class FlagSet {
 
 // A comma-separated flag value as its items, blank items dropped ("a, b,,c" -> {a, b, c}).
 std::vector<std::string> SplitList(const std::string& text);
+
+// A duration flag's value: "500ms", "2s", "10m" (absl::ParseDuration) or a plain number of
+// seconds. InvalidArgument naming --flag when it is neither or not > 0.
+absl::StatusOr<absl::Duration> ParseDurationFlag(const std::string& flag, const std::string& text);
 
 // The common start of every subcommand: registers --help on `flags` and parses `args`.
 // Returns true when the command should go on. Otherwise sets *exit_code: kExitOk after printing

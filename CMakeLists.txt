@@ -49,7 +49,8 @@ endfunction()
 
 # The dependency graph (README, "Layout"):
 #   bandit <- spec <- storage <- server <- bandit-server
-#   bandit <- replay <- client <- banditctl;  proto targets beside them
+#   bandit <- replay, simulate; spec <- model_snapshot   (replay/: offline, no gRPC)
+#   replay/ + client_lib (gRPC) <- banditctl;  proto targets beside them
 add_subdirectory(proto)
 add_subdirectory(bandit)
 add_subdirectory(spec)

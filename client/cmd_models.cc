@@ -184,51 +184,55 @@ int PrintModel(const bandit::v1::Model& model, bool json) {
   return cli::kExitOk;
 }
 
-int Create(absl::Span<const std::string> args) {
-  FlagSet flags("banditctl models create --name=NAME --policy=POLICY --context_dim=N [flags]");
+// The flags of create and update: the spec fields, --json and the connection.
+struct SpecCommandFlags {
+  FlagSet flags;
   ConnectionFlags connection;
   SpecFlags spec_flags;
   bool json = false;
-  spec_flags.Register(flags, /*with_json=*/true);
-  flags.Bool("json", &json, "print the model as one line of JSON");
+  explicit SpecCommandFlags(std::string usage_line) : flags(std::move(usage_line)) {
+    spec_flags.Register(flags, /*with_json=*/true);
+    flags.Bool("json", &json, "print the model as one line of JSON");
+  }
+};
+
+int Create(absl::Span<const std::string> args) {
+  SpecCommandFlags f("banditctl models create --name=NAME --policy=POLICY --context_dim=N [flags]");
+  FlagSet& flags = f.flags;
   int exit_code = 0;
-  auto client = cli::ParseAndConnect(flags, connection, args, nullptr, &exit_code);
+  auto client = cli::ParseAndConnect(flags, f.connection, args, nullptr, &exit_code);
   if (client == nullptr) return exit_code;
   bandit::v1::ModelSpec spec;
-  if (absl::Status s = spec_flags.Apply(flags, spec); !s.ok()) {
+  if (absl::Status s = f.spec_flags.Apply(flags, spec); !s.ok()) {
     return cli::PrintUsageError(std::string(s.message()), flags);
   }
   if (spec.name().empty()) return cli::PrintUsageError("missing --name", flags);
   absl::StatusOr<bandit::v1::Model> model = client->CreateModel(spec);
   if (!model.ok()) return cli::PrintError(model.status());
-  return PrintModel(*model, json);
+  return PrintModel(*model, f.json);
 }
 
 int Update(absl::Span<const std::string> args) {
-  FlagSet flags("banditctl models update --name=NAME [--alpha=... --policy=... ...]");
-  ConnectionFlags connection;
-  SpecFlags spec_flags;
-  bool json = false;
-  spec_flags.Register(flags, /*with_json=*/true);
-  flags.Bool("json", &json, "print the model as one line of JSON");
+  SpecCommandFlags f("banditctl models update --name=NAME [--alpha=... --policy=... ...]");
+  FlagSet& flags = f.flags;
   int exit_code = 0;
   std::vector<std::string> positional;
-  auto client = cli::ParseAndConnect(flags, connection, args, &positional, &exit_code);
+  auto client = cli::ParseAndConnect(flags, f.connection, args, &positional, &exit_code);
   if (client == nullptr) return exit_code;
-  absl::StatusOr<std::string> name = NameArgument(flags, spec_flags.name, positional);
+  absl::StatusOr<std::string> name = NameArgument(flags, f.spec_flags.name, positional);
   if (!name.ok()) return cli::PrintUsageError(std::string(name.status().message()), flags);
   // UpdateModel replaces all mutable fields, so start from the current spec: fields not named
   // on the command line keep their values instead of resetting to defaults.
   absl::StatusOr<bandit::v1::Model> current = client->GetModel(*name);
   if (!current.ok()) return cli::PrintError(current.status());
   bandit::v1::ModelSpec spec = current->spec();
-  if (absl::Status s = spec_flags.Apply(flags, spec); !s.ok()) {
+  if (absl::Status s = f.spec_flags.Apply(flags, spec); !s.ok()) {
     return cli::PrintUsageError(std::string(s.message()), flags);
   }
   spec.set_name(*name);
   absl::StatusOr<bandit::v1::Model> model = client->UpdateModel(spec);
   if (!model.ok()) return cli::PrintError(model.status());
-  return PrintModel(*model, json);
+  return PrintModel(*model, f.json);
 }
 
 int Get(absl::Span<const std::string> args) {

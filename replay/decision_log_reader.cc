@@ -1,7 +1,6 @@
 #include "replay/decision_log_reader.h"
 
 #include <cmath>
-#include <filesystem>
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"

@@ -5,10 +5,13 @@
 #include <cmath>
 #include <iostream>
 
-#include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
-#include "client/cmd_common.h"
+#include "bandit/policy.h"
 #include "client/commands.h"
+#include "client/connection.h"
+#include "client/files.h"
+#include "client/output.h"
+#include "spec/model_spec.h"
 
 namespace bandit::client {
 namespace {
@@ -39,9 +42,9 @@ struct SpecFlags {
   double alpha = 1;
   double ts_scale = 1;
   double ridge_lambda = 1;
-  double epsilon0 = 0;
-  double half_life_s = 0;
-  int64_t reward_window_ms = 3600000;
+  double exploration_floor = 0;
+  double forgetting_half_life = 0;  // seconds
+  std::string reward_window = "1h";  // absl duration or seconds
   double default_reward = 0;
   double reward_min = 0;
   double reward_max = 1;
@@ -66,10 +69,11 @@ struct SpecFlags {
     flags.Double("alpha", &alpha, "LinUCB width");
     flags.Double("ts_scale", &ts_scale, "linear TS posterior scale v");
     flags.Double("ridge_lambda", &ridge_lambda, "ridge prior precision (immutable)");
-    flags.Double("epsilon0", &epsilon0, "exploration floor in [0, 1)");
-    flags.Double("half_life_s", &half_life_s,
+    flags.Double("exploration_floor", &exploration_floor, "exploration floor in [0, 1)");
+    flags.Double("forgetting_half_life", &forgetting_half_life,
                  "forgetting half-life in seconds, 0 = none (immutable)");
-    flags.Int64("reward_window_ms", &reward_window_ms, "reward wait before default_reward applies");
+    flags.String("reward_window", &reward_window,
+                 "reward wait before default_reward applies, e.g. 60s, 1h, or seconds");
     flags.Double("default_reward", &default_reward, "reward of a decision whose window expired");
     flags.Double("reward_min", &reward_min, "smallest valid reward");
     flags.Double("reward_max", &reward_max, "largest valid reward");
@@ -101,12 +105,12 @@ struct SpecFlags {
     }
     if (flags.IsSet("name")) spec.set_name(name);
     if (flags.IsSet("policy")) {
-      bandit::v1::Policy value;
-      if (!bandit::v1::Policy_Parse(absl::AsciiStrToUpper(policy), &value) ||
-          value == bandit::v1::POLICY_UNSPECIFIED) {
+      // The library's policy names, mapped to the proto enum by spec/ (the one mapping).
+      absl::StatusOr<bandit::PolicyKind> kind = bandit::ParsePolicyKind(policy);
+      if (!kind.ok()) {
         return absl::InvalidArgumentError(absl::StrCat("unknown --policy '", policy, "'"));
       }
-      spec.set_policy(value);
+      spec.set_policy(spec::ToProtoPolicy(*kind));
     }
     auto int32_flag = [&](const char* flag, int64_t value, auto setter) -> absl::Status {
       if (!flags.IsSet(flag)) return absl::OkStatus();
@@ -132,18 +136,19 @@ struct SpecFlags {
     if (flags.IsSet("alpha")) spec.set_alpha(alpha);
     if (flags.IsSet("ts_scale")) spec.set_ts_scale(ts_scale);
     if (flags.IsSet("ridge_lambda")) spec.set_ridge_lambda(ridge_lambda);
-    if (flags.IsSet("epsilon0")) spec.set_exploration_floor(epsilon0);
-    if (flags.IsSet("half_life_s")) {
-      if (!(half_life_s >= 0) || !std::isfinite(half_life_s)) {
-        return absl::InvalidArgumentError("--half_life_s must be a finite number >= 0");
+    if (flags.IsSet("exploration_floor")) spec.set_exploration_floor(exploration_floor);
+    if (flags.IsSet("forgetting_half_life")) {
+      if (!(forgetting_half_life >= 0) || !std::isfinite(forgetting_half_life)) {
+        return absl::InvalidArgumentError("--forgetting_half_life must be a finite number >= 0");
       }
-      *spec.mutable_forgetting_half_life() =
-          TimeUtil::NanosecondsToDuration(static_cast<int64_t>(std::llround(half_life_s * 1e9)));
+      *spec.mutable_forgetting_half_life() = TimeUtil::NanosecondsToDuration(
+          static_cast<int64_t>(std::llround(forgetting_half_life * 1e9)));
     }
-    if (flags.IsSet("reward_window_ms")) {
-      if (reward_window_ms < 1)
-        return absl::InvalidArgumentError("--reward_window_ms must be >= 1");
-      *spec.mutable_reward_window() = TimeUtil::MillisecondsToDuration(reward_window_ms);
+    if (flags.IsSet("reward_window")) {
+      absl::StatusOr<absl::Duration> window = cli::ParseDurationFlag("reward_window", reward_window);
+      if (!window.ok()) return window.status();
+      *spec.mutable_reward_window() =
+          TimeUtil::NanosecondsToDuration(absl::ToInt64Nanoseconds(*window));
     }
     if (flags.IsSet("default_reward")) spec.set_default_reward(default_reward);
     if (flags.IsSet("reward_min")) spec.set_reward_min(reward_min);
@@ -179,51 +184,55 @@ int PrintModel(const bandit::v1::Model& model, bool json) {
   return cli::kExitOk;
 }
 
-int Create(absl::Span<const std::string> args) {
-  FlagSet flags("banditctl models create --name=NAME --policy=POLICY --context_dim=N [flags]");
+// The flags of create and update: the spec fields, --json and the connection.
+struct SpecCommandFlags {
+  FlagSet flags;
   ConnectionFlags connection;
   SpecFlags spec_flags;
   bool json = false;
-  spec_flags.Register(flags, /*with_json=*/true);
-  flags.Bool("json", &json, "print the model as one line of JSON");
+  explicit SpecCommandFlags(std::string usage_line) : flags(std::move(usage_line)) {
+    spec_flags.Register(flags, /*with_json=*/true);
+    flags.Bool("json", &json, "print the model as one line of JSON");
+  }
+};
+
+int Create(absl::Span<const std::string> args) {
+  SpecCommandFlags f("banditctl models create --name=NAME --policy=POLICY --context_dim=N [flags]");
+  FlagSet& flags = f.flags;
   int exit_code = 0;
-  auto client = cli::ParseAndConnect(flags, connection, args, nullptr, &exit_code);
+  auto client = cli::ParseAndConnect(flags, f.connection, args, nullptr, &exit_code);
   if (client == nullptr) return exit_code;
   bandit::v1::ModelSpec spec;
-  if (absl::Status s = spec_flags.Apply(flags, spec); !s.ok()) {
+  if (absl::Status s = f.spec_flags.Apply(flags, spec); !s.ok()) {
     return cli::PrintUsageError(std::string(s.message()), flags);
   }
   if (spec.name().empty()) return cli::PrintUsageError("missing --name", flags);
   absl::StatusOr<bandit::v1::Model> model = client->CreateModel(spec);
   if (!model.ok()) return cli::PrintError(model.status());
-  return PrintModel(*model, json);
+  return PrintModel(*model, f.json);
 }
 
 int Update(absl::Span<const std::string> args) {
-  FlagSet flags("banditctl models update --name=NAME [--alpha=... --policy=... ...]");
-  ConnectionFlags connection;
-  SpecFlags spec_flags;
-  bool json = false;
-  spec_flags.Register(flags, /*with_json=*/true);
-  flags.Bool("json", &json, "print the model as one line of JSON");
+  SpecCommandFlags f("banditctl models update --name=NAME [--alpha=... --policy=... ...]");
+  FlagSet& flags = f.flags;
   int exit_code = 0;
   std::vector<std::string> positional;
-  auto client = cli::ParseAndConnect(flags, connection, args, &positional, &exit_code);
+  auto client = cli::ParseAndConnect(flags, f.connection, args, &positional, &exit_code);
   if (client == nullptr) return exit_code;
-  absl::StatusOr<std::string> name = NameArgument(flags, spec_flags.name, positional);
+  absl::StatusOr<std::string> name = NameArgument(flags, f.spec_flags.name, positional);
   if (!name.ok()) return cli::PrintUsageError(std::string(name.status().message()), flags);
   // UpdateModel replaces all mutable fields, so start from the current spec: fields not named
   // on the command line keep their values instead of resetting to defaults.
   absl::StatusOr<bandit::v1::Model> current = client->GetModel(*name);
   if (!current.ok()) return cli::PrintError(current.status());
   bandit::v1::ModelSpec spec = current->spec();
-  if (absl::Status s = spec_flags.Apply(flags, spec); !s.ok()) {
+  if (absl::Status s = f.spec_flags.Apply(flags, spec); !s.ok()) {
     return cli::PrintUsageError(std::string(s.message()), flags);
   }
   spec.set_name(*name);
   absl::StatusOr<bandit::v1::Model> model = client->UpdateModel(spec);
   if (!model.ok()) return cli::PrintError(model.status());
-  return PrintModel(*model, json);
+  return PrintModel(*model, f.json);
 }
 
 int Get(absl::Span<const std::string> args) {
@@ -283,7 +292,7 @@ int List(absl::Span<const std::string> args) {
       {"NAME", "POLICY", "CONTEXT_DIM", "ARM_DIM", "VERSION", "ARMS", "UPDATED"}};
   for (const bandit::v1::Model& m : list->models()) {
     rows.push_back(
-        {m.spec().name(), absl::AsciiStrToLower(bandit::v1::Policy_Name(m.spec().policy())),
+        {m.spec().name(), std::string(PolicyKindName(spec::ToPolicyKind(m.spec().policy()))),
          absl::StrCat(m.spec().context_dim()), absl::StrCat(m.spec().arm_feature_dim()),
          absl::StrCat(m.version()), absl::StrCat(m.arm_count()), Timestamp(m.update_time())});
   }

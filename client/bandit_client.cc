@@ -202,6 +202,17 @@ absl::StatusOr<v1::RewardResponse> BanditClient::Reward(const v1::RewardRequest&
   return response;
 }
 
+absl::StatusOr<v1::ActivateResponse> BanditClient::Activate(
+    const v1::ActivateRequest& request) const {
+  v1::ActivateResponse response;
+  absl::Status status = Call(/*retryable=*/true, [&](grpc::ClientContext& context) {
+    response.Clear();
+    return stub_->Activate(&context, request, &response);
+  });
+  if (!status.ok()) return status;
+  return response;
+}
+
 absl::StatusOr<v1::RewardStreamSummary> BanditClient::RewardStream(
     absl::Span<const v1::RewardRequest> rewards) const {
   size_t next_index = 0;

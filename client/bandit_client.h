@@ -13,6 +13,7 @@
 //   - Reward: the server keeps the first reward of an event, so a repeat is reported as
 //     `duplicate = true` and changes nothing. (A retried Reward whose first attempt was in fact
 //     applied therefore answers duplicate = true.)
+//   - Activate: a repeat finds the decision active and answers already_active = true.
 //   - ExportDecisions: retried only while no record has been delivered to the callback yet;
 //     after the first record the stream's failure is returned, because a restart would repeat
 //     records.
@@ -99,6 +100,10 @@ class BanditClient {
 
   // One reward. Retried (first reward wins on the server).
   absl::StatusOr<bandit::v1::RewardResponse> Reward(const bandit::v1::RewardRequest& request) const;
+
+  // Marks a deferred decision as shown. Retried (a repeat answers already_active = true).
+  absl::StatusOr<bandit::v1::ActivateResponse> Activate(
+      const bandit::v1::ActivateRequest& request) const;
 
   // Streams `rewards` in order and returns the server's summary. Not retried.
   absl::StatusOr<bandit::v1::RewardStreamSummary> RewardStream(

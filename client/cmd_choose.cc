@@ -39,11 +39,11 @@ absl::StatusOr<std::map<std::string, std::vector<double>>> ParseArmFeatures(
 int RunChooseCommand(absl::Span<const std::string> args) {
   cli::FlagSet flags(
       "banditctl choose --model=NAME (--context=1,2,3 | --named=a:1,b:2) --arms=a,b,c "
-      "[--arm_features='a=1,2;b=3,4'] [--event_id=ID] [--top_n=N] [--json]");
+      "[--arm_features='a=1,2;b=3,4'] [--event_id=ID] [--top_n=N] [--defer_learning] [--json]");
   cli::ConnectionFlags connection;
   std::string model, context, named, arms, arm_features, event_id;
   int64_t top_n = 0;
-  bool json = false;
+  bool json = false, defer_learning = false;
   flags.String("model", &model, "model name");
   flags.String("context", &context, "dense context, comma-separated");
   flags.String("named", &named, "named context features name:value, comma-separated");
@@ -51,6 +51,8 @@ int RunChooseCommand(absl::Span<const std::string> args) {
   flags.String("arm_features", &arm_features, "per-arm features arm=v1,v2;arm2=...");
   flags.String("event_id", &event_id, "client event id (default: server-generated)");
   flags.Int64("top_n", &top_n, "ranking entries to return, 0 = all");
+  flags.Bool("defer_learning", &defer_learning,
+             "learn only once activated (banditctl activate) or rewarded; else dropped");
   flags.Bool("json", &json, "print the ChooseResponse as JSON");
   int exit_code = 0;
   auto client = cli::ParseAndConnect(flags, connection, args, nullptr, &exit_code);
@@ -63,6 +65,7 @@ int RunChooseCommand(absl::Span<const std::string> args) {
   request.set_model(model);
   request.set_event_id(event_id);
   request.set_top_n(static_cast<int32_t>(top_n));
+  request.set_defer_learning(defer_learning);
   absl::StatusOr<bandit::v1::Features> features = cli::ParseFeatures(context, named);
   if (!features.ok()) return cli::PrintUsageError(std::string(features.status().message()), flags);
   *request.mutable_context() = *std::move(features);

@@ -56,6 +56,8 @@ struct SpecFlags {
   double temperature = 0.1;
   double optimistic_value = 0;
   double optimistic_count = 0;
+  std::string imputation;    // default_reward | predicted_mean
+  std::string late_rewards;  // reject | learn
 
   void Register(FlagSet& flags, bool with_json) {
     if (with_json)
@@ -85,6 +87,10 @@ struct SpecFlags {
     flags.Double("temperature", &temperature, "softmax temperature");
     flags.Double("optimistic_value", &optimistic_value, "optimistic initialisation target");
     flags.Double("optimistic_count", &optimistic_count, "pseudo-observations of optimistic_value");
+    flags.String("imputation", &imputation,
+                 "reward a decision is learned with until its reward arrives: "
+                 "default_reward|predicted_mean");
+    flags.String("late_rewards", &late_rewards, "rewards after the window: reject|learn");
   }
 
   // Applies --spec_json (if any) and then every flag that was set onto `spec`.
@@ -163,6 +169,26 @@ struct SpecFlags {
     if (flags.IsSet("temperature")) spec.set_temperature(temperature);
     if (flags.IsSet("optimistic_value")) spec.set_optimistic_value(optimistic_value);
     if (flags.IsSet("optimistic_count")) spec.set_optimistic_count(optimistic_count);
+    if (flags.IsSet("imputation")) {
+      if (imputation == "default_reward") {
+        spec.set_imputation(bandit::v1::IMPUTE_DEFAULT_REWARD);
+      } else if (imputation == "predicted_mean") {
+        spec.set_imputation(bandit::v1::IMPUTE_PREDICTED_MEAN);
+      } else {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "--imputation must be default_reward or predicted_mean, got '", imputation, "'"));
+      }
+    }
+    if (flags.IsSet("late_rewards")) {
+      if (late_rewards == "reject") {
+        spec.set_late_rewards(bandit::v1::REJECT_LATE);
+      } else if (late_rewards == "learn") {
+        spec.set_late_rewards(bandit::v1::LEARN_LATE);
+      } else {
+        return absl::InvalidArgumentError(
+            absl::StrCat("--late_rewards must be reject or learn, got '", late_rewards, "'"));
+      }
+    }
     return absl::OkStatus();
   }
 };

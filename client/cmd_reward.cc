@@ -96,4 +96,29 @@ int RunRewardCommand(absl::Span<const std::string> args) {
   return cli::kExitOk;
 }
 
+int RunActivateCommand(absl::Span<const std::string> args) {
+  cli::FlagSet flags("banditctl activate --event_id=ID [--model=NAME] [--json]");
+  cli::ConnectionFlags connection;
+  std::string event_id, model;
+  bool json = false;
+  flags.String("event_id", &event_id, "event id of a decision chosen with --defer_learning");
+  flags.String("model", &model, "model the event belongs to (optional; checked by the server)");
+  flags.Bool("json", &json, "print the response as JSON");
+  int exit_code = 0;
+  auto client = cli::ParseAndConnect(flags, connection, args, nullptr, &exit_code);
+  if (client == nullptr) return exit_code;
+  if (event_id.empty()) return cli::PrintUsageError("missing --event_id", flags);
+  bandit::v1::ActivateRequest request;
+  request.set_event_id(event_id);
+  request.set_model(model);
+  absl::StatusOr<bandit::v1::ActivateResponse> response = client->Activate(request);
+  if (!response.ok()) return cli::PrintError(response.status());
+  if (json) {
+    std::cout << cli::ToJson(*response, /*pretty=*/false) << "\n";
+  } else {
+    std::cout << (response->already_active() ? "already active" : "activated") << "\n";
+  }
+  return cli::kExitOk;
+}
+
 }  // namespace bandit::client

@@ -7,6 +7,7 @@ absl::Span<const RpcCommand> RpcCommands() {
       {"models", "create|list|get|update|delete|import models", RunModelsCommand},
       {"choose", "ask a model for a decision", RunChooseCommand},
       {"reward", "report the reward of a decision (or stream a file of them)", RunRewardCommand},
+      {"activate", "mark a deferred decision (choose --defer_learning) as shown", RunActivateCommand},
       {"regret", "show a model's regret estimate", RunRegretCommand},
       {"arm", "show one arm's posterior", RunArmCommand},
       {"export", "write a model's decision log as JSON lines", RunExportCommand},

@@ -22,6 +22,8 @@ int RunModelsCommand(absl::Span<const std::string> args);
 int RunChooseCommand(absl::Span<const std::string> args);
 // reward --event_id --reward | --file=event_id,reward lines (streamed)
 int RunRewardCommand(absl::Span<const std::string> args);
+// activate --event_id [--model]: a deferred decision was shown
+int RunActivateCommand(absl::Span<const std::string> args);
 // regret --model [--json --series]
 int RunRegretCommand(absl::Span<const std::string> args);
 // arm --model --arm [--context | --named] [--arm_features]

@@ -58,6 +58,8 @@ absl::StatusOr<DecisionLogReader::Row> DecisionLogReader::ParseLine(std::string_
                                                                     LoggedEvent* event) {
   if (absl::Status s = ParseRecord(line, event, &model_); !s.ok()) return s;
   if (!options_.model.empty() && model_ != options_.model) return Row::kFiltered;
+  // A dropped decision (deferred, never shown) has no reward to evaluate: not a logged round.
+  if (dropped_) return Row::kFiltered;
   return Row::kEvent;
 }
 
@@ -70,6 +72,11 @@ absl::Status DecisionLogReader::ParseRecord(std::string_view line, LoggedEvent* 
   if (!j.is_object()) return err("not a JSON object");
 
   model->clear();
+  dropped_ = false;
+  if (const Json* o = Field(j, "outcome", "outcome"); o != nullptr) {
+    dropped_ = (o->is_string() && o->get_ref<const std::string&>() == "DROPPED") ||
+               (o->is_number_integer() && o->get<int64_t>() == 3);
+  }
   if (const Json* m = Field(j, "model", "model"); m != nullptr) {
     if (!m->is_string()) return err("model is not a string");
     *model = m->get<std::string>();

@@ -9,7 +9,8 @@
 // non-empty, propensity in (0, 1] (so it cannot be defaulted), chosenIndex in range and, when
 // present, chosenArm == candidateArms[chosenIndex], armFeatures a multiple of the candidate count.
 // The context length and the arm feature length are taken from the first row; every later row
-// must match.
+// must match. Records with outcome DROPPED (deferred decisions never shown) are skipped: they
+// were never learned from and have no reward.
 //
 // Threading: one thread at a time.
 #ifndef REPLAY_DECISION_LOG_READER_H_
@@ -54,6 +55,7 @@ class DecisionLogReader : public internal::LineLogReader {
   int context_dim_ = -1;  // -1 until the first row fixes it
   int arm_feature_dim_ = -1;
   std::string model_;     // the current record's model, reused per row
+  bool dropped_ = false;  // the current record's outcome is DROPPED
 };
 
 }  // namespace bandit::replay

@@ -73,93 +73,104 @@ absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, b
   return absl::OkStatus();
 }
 
+namespace {
+
+RewardVerdict Verdict(RewardVerdictKind kind, std::shared_ptr<const ModelState> model,
+                      std::string message = "") {
+  return RewardVerdict{kind, std::move(message), std::move(model)};
+}
+
+}  // namespace
+
+absl::StatusOr<EventLog::Lookup> EventLog::LookupLocked(const std::string& id,
+                                                        const ModelRegistry& models,
+                                                        const ModelState* expected_model) {
+  Lookup l;
+  absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
+  if (!pending.ok()) return pending.status();
+  l.pending = *std::move(pending);
+  uint64_t model_id = 0;
+  if (l.pending.has_value()) {
+    model_id = l.pending->model_id();
+  } else {
+    absl::StatusOr<std::optional<storage::OutcomeRecord>> outcome = store_->GetOutcome(id);
+    if (!outcome.ok()) return outcome.status();
+    l.outcome = *std::move(outcome);
+    if (!l.outcome.has_value()) {
+      l.rejected = Verdict(RewardVerdictKind::kUnknown, nullptr,
+                           absl::StrCat("event_id \"", id, "\" is unknown"));
+      return l;
+    }
+    model_id = l.outcome->model_id();
+  }
+  if (expected_model != nullptr && model_id != expected_model->id()) {
+    l.rejected = Verdict(RewardVerdictKind::kInvalid, nullptr,
+                         absl::StrCat("model: event_id \"", id, "\" does not belong to model \"",
+                                      expected_model->name(), "\""));
+    return l;
+  }
+  l.model = models.ById(model_id);
+  if (l.model == nullptr && l.pending.has_value()) {
+    l.rejected = Verdict(RewardVerdictKind::kUnknown, nullptr,
+                         absl::StrCat("event_id \"", id, "\": its model was deleted"));
+  }
+  return l;
+}
+
 absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, double reward,
                                                      int64_t now_us, const ModelRegistry& models,
                                                      const ModelState* expected_model) {
   absl::MutexLock lock(&mu_);
   const std::string id(event_id);
-  absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
-  if (!pending.ok()) return pending.status();
-  auto verdict = [](RewardVerdictKind kind, std::shared_ptr<const ModelState> model,
-                    std::string message) {
-    return RewardVerdict{kind, std::move(message), std::move(model)};
-  };
-  // Range and model checks come first, so an invalid reward is never "duplicate" or "late".
-  auto invalid = [&](uint64_t model_id,
-                     const std::shared_ptr<const ModelState>& model) -> std::optional<RewardVerdict> {
-    if (expected_model != nullptr && model_id != expected_model->id()) {
-      return verdict(RewardVerdictKind::kInvalid, nullptr,
-                     absl::StrCat("model: event_id \"", id, "\" does not belong to model \"",
-                                  expected_model->name(), "\""));
-    }
-    if (model == nullptr) return std::nullopt;
+  absl::StatusOr<Lookup> l = LookupLocked(id, models, expected_model);
+  if (!l.ok()) return l.status();
+  if (l->rejected.has_value()) return *l->rejected;
+  const std::shared_ptr<const ModelState>& model = l->model;
+  // The range comes first, so an invalid reward is never "duplicate" or "late".
+  if (model != nullptr) {
     const auto& spec = model->spec();
     if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
-      return verdict(RewardVerdictKind::kInvalid, model,
+      return Verdict(RewardVerdictKind::kInvalid, model,
                      absl::StrCat("reward ", reward, " is outside the model's range [",
                                   spec.reward_min(), ", ", spec.reward_max(), "]"));
     }
-    return std::nullopt;
-  };
-  if (!pending->has_value()) {
-    absl::StatusOr<std::optional<storage::OutcomeRecord>> outcome = store_->GetOutcome(id);
-    if (!outcome.ok()) return outcome.status();
-    if (!outcome->has_value()) {
-      return verdict(RewardVerdictKind::kUnknown, nullptr,
-                     absl::StrCat("event_id \"", id, "\" is unknown"));
-    }
-    std::shared_ptr<const ModelState> model = models.ById((*outcome)->model_id());
-    if (auto v = invalid((*outcome)->model_id(), model)) return *std::move(v);
-    const auto kind = (*outcome)->outcome();
-    if (kind == ::bandit::storage::v1::REWARDED || kind == ::bandit::storage::v1::LATE_REWARDED ||
-        rewarded_.contains(id)) {
-      return verdict(RewardVerdictKind::kDuplicate, model, "");
-    }
-    if (kind == ::bandit::storage::v1::DEFAULTED && model != nullptr &&
-        model->spec().late_rewards() == bandit::v1::LEARN_LATE) {
-      if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
-      LogEvent event;
-      event.set_type(::bandit::storage::v1::REWARD);
-      event.set_event_id(id);
-      event.set_model_id(model->id());
-      event.set_reward(reward);
-      event.set_time_us(now_us);
-      event.set_late(true);
-      if (absl::Status s = AppendLocked(event); !s.ok()) return s;
-      rewarded_.insert(id);
-      return verdict(RewardVerdictKind::kAccepted, model, "");
-    }
-    return verdict(RewardVerdictKind::kLate, model,
-                   absl::StrCat("event_id \"", id,
-                                "\": the reward window expired; the default reward was applied"));
   }
-  const storage::PendingDecision& p = **pending;
-  std::shared_ptr<const ModelState> model = models.ById(p.model_id());
-  if (auto v = invalid(p.model_id(), model)) return *std::move(v);
-  if (model == nullptr) {
-    return verdict(RewardVerdictKind::kUnknown, nullptr,
-                   absl::StrCat("event_id \"", id, "\": its model was deleted"));
-  }
-  if (rewarded_.contains(id)) return verdict(RewardVerdictKind::kDuplicate, model, "");
-  const bool late = now_us > p.deadline_us() || expired_.contains(id);
-  const bool learn_late = model->spec().late_rewards() == bandit::v1::LEARN_LATE;
-  if (late && !learn_late) {
-    return verdict(RewardVerdictKind::kLate, model,
-                   absl::StrCat("event_id \"", id, "\": the reward window expired ",
-                                (now_us - p.deadline_us()) / 1000,
-                                " ms ago; the default reward applies"));
+  if (rewarded_.contains(id)) return Verdict(RewardVerdictKind::kDuplicate, model);
+  const bool learn_late =
+      model != nullptr && model->spec().late_rewards() == bandit::v1::LEARN_LATE;
+  bool late = false;
+  if (l->pending.has_value()) {
+    late = now_us > l->pending->deadline_us() || expired_.contains(id);
+    if (late && !learn_late) {
+      return Verdict(RewardVerdictKind::kLate, model,
+                     absl::StrCat("event_id \"", id, "\": the reward window expired ",
+                                  (now_us - l->pending->deadline_us()) / 1000,
+                                  " ms ago; the default reward applies"));
+    }
+  } else {
+    const auto kind = l->outcome->outcome();
+    if (kind == ::bandit::storage::v1::REWARDED || kind == ::bandit::storage::v1::LATE_REWARDED) {
+      return Verdict(RewardVerdictKind::kDuplicate, model);
+    }
+    // Only a defaulted decision can still learn its reward (a dropped one was never shown).
+    late = true;
+    if (kind != ::bandit::storage::v1::DEFAULTED || !learn_late) {
+      return Verdict(RewardVerdictKind::kLate, model,
+                     absl::StrCat("event_id \"", id,
+                                  "\": the reward window expired; the default reward was applied"));
+    }
   }
   if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
   LogEvent event;
   event.set_type(::bandit::storage::v1::REWARD);
   event.set_event_id(id);
-  event.set_model_id(p.model_id());
+  event.set_model_id(model->id());
   event.set_reward(reward);
   event.set_time_us(now_us);
   event.set_late(late);
   if (absl::Status s = AppendLocked(event); !s.ok()) return s;
   rewarded_.insert(id);
-  return verdict(RewardVerdictKind::kAccepted, model, "");
+  return Verdict(RewardVerdictKind::kAccepted, model);
 }
 
 absl::StatusOr<RewardVerdict> EventLog::AppendActivate(std::string_view event_id, int64_t now_us,
@@ -167,48 +178,24 @@ absl::StatusOr<RewardVerdict> EventLog::AppendActivate(std::string_view event_id
                                                        const ModelState* expected_model) {
   absl::MutexLock lock(&mu_);
   const std::string id(event_id);
-  auto verdict = [](RewardVerdictKind kind, std::shared_ptr<const ModelState> model,
-                    std::string message) {
-    return RewardVerdict{kind, std::move(message), std::move(model)};
-  };
-  auto wrong_model = [&](uint64_t model_id) {
-    return expected_model != nullptr && model_id != expected_model->id();
-  };
-  auto other_model = [&]() {
-    return verdict(RewardVerdictKind::kInvalid, nullptr,
-                   absl::StrCat("model: event_id \"", id, "\" does not belong to model \"",
-                                expected_model->name(), "\""));
-  };
-  absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
-  if (!pending.ok()) return pending.status();
-  if (!pending->has_value()) {
-    absl::StatusOr<std::optional<storage::OutcomeRecord>> outcome = store_->GetOutcome(id);
-    if (!outcome.ok()) return outcome.status();
-    if (!outcome->has_value()) {
-      return verdict(RewardVerdictKind::kUnknown, nullptr,
-                     absl::StrCat("event_id \"", id, "\" is unknown"));
-    }
-    if (wrong_model((*outcome)->model_id())) return other_model();
-    std::shared_ptr<const ModelState> model = models.ById((*outcome)->model_id());
-    if ((*outcome)->outcome() == ::bandit::storage::v1::DROPPED) {
-      return verdict(RewardVerdictKind::kLate, model,
+  absl::StatusOr<Lookup> l = LookupLocked(id, models, expected_model);
+  if (!l.ok()) return l.status();
+  if (l->rejected.has_value()) return *l->rejected;
+  const std::shared_ptr<const ModelState>& model = l->model;
+  if (!l->pending.has_value()) {
+    if (l->outcome->outcome() == ::bandit::storage::v1::DROPPED) {
+      return Verdict(RewardVerdictKind::kLate, model,
                      absl::StrCat("event_id \"", id,
                                   "\": the reward window ended before activation; dropped"));
     }
-    return verdict(RewardVerdictKind::kDuplicate, model, "");
+    return Verdict(RewardVerdictKind::kDuplicate, model);
   }
-  const storage::PendingDecision& p = **pending;
-  if (wrong_model(p.model_id())) return other_model();
-  std::shared_ptr<const ModelState> model = models.ById(p.model_id());
-  if (model == nullptr) {
-    return verdict(RewardVerdictKind::kUnknown, nullptr,
-                   absl::StrCat("event_id \"", id, "\": its model was deleted"));
-  }
+  const storage::PendingDecision& p = *l->pending;
   if (!p.deferred() || p.activated() || activated_.contains(id) || rewarded_.contains(id)) {
-    return verdict(RewardVerdictKind::kDuplicate, model, "");
+    return Verdict(RewardVerdictKind::kDuplicate, model);
   }
   if (now_us > p.deadline_us() || expired_.contains(id)) {
-    return verdict(RewardVerdictKind::kLate, model,
+    return Verdict(RewardVerdictKind::kLate, model,
                    absl::StrCat("event_id \"", id, "\": the reward window ended ",
                                 (now_us - p.deadline_us()) / 1000, " ms ago; dropped"));
   }
@@ -220,7 +207,7 @@ absl::StatusOr<RewardVerdict> EventLog::AppendActivate(std::string_view event_id
   event.set_time_us(now_us);
   if (absl::Status s = AppendLocked(event); !s.ok()) return s;
   activated_.insert(id);
-  return verdict(RewardVerdictKind::kAccepted, model, "");
+  return Verdict(RewardVerdictKind::kAccepted, model);
 }
 
 absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t model_id,

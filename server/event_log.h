@@ -16,6 +16,8 @@
 #define SERVER_EVENT_LOG_H_
 
 #include <cstdint>
+#include <memory>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <unordered_set>
@@ -99,6 +101,18 @@ class EventLog {
 
  private:
   absl::Status CheckLagLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // What the store knows of an event: its pending row, else its outcome; `rejected` is set
+  // when the event is unknown, belongs to another model than `expected_model`, or is pending
+  // for a deleted model.
+  struct Lookup {
+    std::optional<storage::PendingDecision> pending;
+    std::optional<storage::OutcomeRecord> outcome;
+    std::shared_ptr<const ModelState> model;
+    std::optional<RewardVerdict> rejected;
+  };
+  absl::StatusOr<Lookup> LookupLocked(const std::string& id, const ModelRegistry& models,
+                                      const ModelState* expected_model)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Appends one event at the next sequence number.
   absl::Status AppendLocked(const storage::LogEvent& event) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 

@@ -24,8 +24,17 @@
 // kMaxFinalizationLag decisions ahead of what the posteriors have learned (flow control on a
 // counter, not a timing assumption), and clicks are released within kMaxClickDelay decisions or
 // half a window, whichever comes first, so they arrive before their window closes.
+//
+// The long-window variant (LongWindow/...) sets a 1-hour window, far more than the 20,000
+// decisions take, so no decision is finalised during the run: the posteriors learn each decision
+// at once with the imputed default reward and the clicks as corrections. It checks the issue's
+// acceptance bounds: regret(20k) <= 1.5 regret(10k), and total true regret within 1.3x of the
+// same policy (bandit/ library, same hyperparameters) run in-process on the same contexts and
+// truth, learning every outcome the moment it happens. BANDIT_CLICK_WINDOW_MS overrides the
+// long window (to measure, e.g., 400 or 10000 ms).
 #include <algorithm>
 #include <atomic>
+#include <cstdlib>
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
@@ -41,6 +50,9 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include "bandit/features.h"
+#include "bandit/policy.h"
+#include "bandit/posterior.h"
 #include "bandit/random.h"
 #include "tests/integration/server_harness.h"
 #include "tests/testutil/status_matchers.h"
@@ -59,6 +71,9 @@ constexpr int kWindowMs = 200;
 constexpr int kMaxFinalizationLag = 250;
 constexpr int kMinClickDelay = 20;
 constexpr int kMaxClickDelay = 120;
+// Long window: clicks reported 20-300 decisions late (the measurement).
+constexpr int64_t kLongWindowMs = 3600 * 1000;
+constexpr int kLongMaxClickDelay = 300;
 
 struct Truth {
   Eigen::MatrixXd theta;  // kDim x kArms
@@ -181,6 +196,46 @@ class ClickSender {
 
 class ClickStreamTest : public ::testing::TestWithParam<PolicyCase> {};
 
+// The contexts of the stream (shared by the server run and the in-process reference).
+std::vector<Eigen::VectorXd> Contexts(uint64_t seed) {
+  bandit::Rng rng(seed);
+  std::vector<Eigen::VectorXd> xs(kDecisions, Eigen::VectorXd(kDim));
+  for (Eigen::VectorXd& x : xs) {
+    x(0) = 1.0;
+    for (int j = 1; j < kDim; ++j) x(j) = rng.Normal() / std::sqrt(kDim - 1.0);
+  }
+  return xs;
+}
+
+// The same policy, in-process, learning every outcome at once: the reference regret.
+double InProcessRegret(const PolicyCase& pc, const Truth& truth,
+                       const std::vector<Eigen::VectorXd>& xs) {
+  bandit::PolicyConfig config;
+  config.kind = pc.policy == v1::LINEAR_TS ? bandit::PolicyKind::kLinearTs
+                                           : bandit::PolicyKind::kLinUcb;
+  config.alpha = pc.alpha;
+  config.ts_scale = pc.ts_scale;
+  std::unique_ptr<bandit::Policy> policy = bandit::MakePolicy(config);
+  std::vector<bandit::Posterior> arms(kArms, bandit::Posterior(kDim, bandit::PosteriorOptions{}));
+  std::vector<const bandit::Posterior*> ptrs;
+  for (const auto& a : arms) ptrs.push_back(&a);
+  bandit::Rng clicks(99);
+  bandit::Decision d;
+  double regret = 0.0;
+  for (int t = 0; t < kDecisions; ++t) {
+    Eigen::MatrixXd x = xs[t];
+    bandit::Candidates c{x, ptrs, t};
+    bandit::Rng rng(17, "ref-" + std::to_string(t));
+    policy->Choose(c, rng, &d);
+    double best = 0.0;
+    for (int a = 0; a < kArms; ++a) best = std::max(best, truth.ClickRate(xs[t], a));
+    const double p = truth.ClickRate(xs[t], d.chosen);
+    regret += best - p;
+    arms[d.chosen].Update(xs[t], clicks.Uniform() < p ? 1.0 : 0.0);
+  }
+  return regret;
+}
+
 v1::GetRegretResponse Regret(ServerHarness& server, const std::string& model) {
   v1::GetRegretRequest req;
   req.set_model(model);
@@ -189,8 +244,23 @@ v1::GetRegretResponse Regret(ServerHarness& server, const std::string& model) {
   return resp;
 }
 
-TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
-  const PolicyCase& pc = GetParam();
+struct StreamFigures {
+  double true_regret = 0.0, true_regret_half = 0.0;
+  int64_t accepted = 0, late = 0;
+};
+
+// Runs the stream against a fresh server; `long_window` selects the 1-hour window (no decision
+// finalised during the run) and clicks 20-300 decisions late.
+void RunStream(const PolicyCase& pc, bool long_window, StreamFigures* figures) {
+  int64_t window_ms = kWindowMs;
+  int max_click_delay = kMaxClickDelay;
+  if (long_window) {
+    window_ms = kLongWindowMs;
+    if (const char* env = std::getenv("BANDIT_CLICK_WINDOW_MS"); env != nullptr) {
+      window_ms = std::atoll(env);
+    }
+    max_click_delay = kLongMaxClickDelay;
+  }
   ServerOptions options;
   options.expiry_interval_ms = 10;
   auto started = ServerHarness::Start(options);
@@ -200,7 +270,7 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   ASSERT_THAT(started.status(), IsOk());
   ServerHarness& server = **started;
 
-  const std::string model = std::string("clicks-") + pc.name;
+  const std::string model = std::string(long_window ? "long-" : "clicks-") + pc.name;
   v1::CreateModelRequest create;
   v1::ModelSpec& spec = *create.mutable_spec();
   spec.set_name(model);
@@ -208,14 +278,16 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   spec.set_context_dim(kDim - 1);
   spec.set_alpha(pc.alpha);
   spec.set_ts_scale(pc.ts_scale);
-  spec.mutable_reward_window()->set_nanos(kWindowMs * 1000 * 1000);
+  spec.mutable_reward_window()->set_seconds(window_ms / 1000);
+  spec.mutable_reward_window()->set_nanos(static_cast<int32_t>(window_ms % 1000) * 1000 * 1000);
   spec.set_default_reward(0.0);
   spec.set_seed(17);
   v1::Model created;
   ASSERT_THAT(ToAbsl(server.stub().CreateModel(MakeContext().get(), create, &created)), IsOk());
 
   const Truth truth(11);
-  bandit::Rng rng(7);  // contexts, clicks and click delays
+  const std::vector<Eigen::VectorXd> contexts = Contexts(5);
+  bandit::Rng rng(7);  // clicks and click delays
   std::vector<std::string> arm_ids;
   std::unordered_map<std::string, int> arm_index;
   for (int a = 0; a < kArms; ++a) {
@@ -257,12 +329,9 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
       finalized = TotalUpdates(*learned);
       throttle_time += Clock::now() - throttle_start;
     }
-    x(0) = 1.0;
+    x = contexts[t];
     req.mutable_context()->clear_dense();
-    for (int j = 1; j < kDim; ++j) {
-      x(j) = rng.Normal() / std::sqrt(kDim - 1.0);
-      req.mutable_context()->add_dense(x(j));
-    }
+    for (int j = 1; j < kDim; ++j) req.mutable_context()->add_dense(x(j));
     req.set_event_id(model + "-" + std::to_string(t));
     v1::ChooseResponse resp;
     const auto choose_start = Clock::now();
@@ -279,14 +348,40 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
     sender.SetDecision(t);
     if (rng.Uniform() < p) {
       ++clicks;
-      const int delay = kMinClickDelay + static_cast<int>(rng.Below(kMaxClickDelay - kMinClickDelay + 1));
-      sender.Add(resp.event_id(), t + delay, decided + std::chrono::milliseconds(kWindowMs / 2));
+      const int delay =
+          kMinClickDelay + static_cast<int>(rng.Below(max_click_delay - kMinClickDelay + 1));
+      sender.Add(resp.event_id(), t + delay, decided + std::chrono::milliseconds(window_ms / 2));
     }
   }
   sender.Finish();
   const double loop_seconds = std::chrono::duration<double>(Clock::now() - start).count();
   for (const std::string& err : sender.errors()) ADD_FAILURE() << err;
   EXPECT_EQ(sender.duplicate(), 0) << "each click is sent once";
+  figures->true_regret = true_regret;
+  figures->true_regret_half = true_regret_half;
+  figures->accepted = sender.accepted();
+  figures->late = sender.late();
+  if (long_window) {
+    // Nothing is finalised for an hour: every decision is learned (imputed 0, clicks corrected)
+    // and pending. The estimate covers the pending decisions.
+    absl::StatusOr<v1::GetRegretResponse> learned = WaitForRegret(
+        server, model, "every click applied", [&](const v1::GetRegretResponse& r) {
+          return r.decisions() == kDecisions &&
+                 r.rewards_received() + r.late_rewards() == sender.accepted() + sender.late();
+        });
+    ASSERT_THAT(learned.status(), IsOk());
+    std::cout << "[long " << pc.name << "] window " << window_ms << " ms; " << kDecisions
+              << " decisions in " << std::chrono::duration<double>(Clock::now() - start).count()
+              << " s; clicks " << clicks << " (accepted " << sender.accepted() << ", late "
+              << sender.late() << "); pending " << learned->pending() << "\n"
+              << "[long " << pc.name << "] true regret: 10k " << true_regret_half << ", 20k "
+              << true_regret << ", ratio " << true_regret / true_regret_half << "\n"
+              << "[long " << pc.name << "] GetRegret estimate " << learned->cumulative_regret()
+              << " [" << learned->cumulative_regret_lo() << ", " << learned->cumulative_regret_hi()
+              << "]; learner lag p50 " << learned->learner_lag_p50_ms() << " ms, p99 "
+              << learned->learner_lag_p99_ms() << " ms" << std::endl;
+    return;
+  }
 
   // Wait until the server reports every decision finalised (the last non-clicks wait for their
   // window), then read the estimate.
@@ -327,10 +422,30 @@ TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
   EXPECT_EQ(regret.late_rewards(), sender.late());
   EXPECT_NEAR(regret.mean_reward(), static_cast<double>(sender.accepted()) / kDecisions, 1e-9);
 
-  EXPECT_LE(true_regret, 1.5 * true_regret_half)
-      << "regret is not sublinear: the second 10k decisions cost more than half the first 10k";
   EXPECT_NEAR(regret.cumulative_regret(), true_regret, 0.3 * true_regret)
       << "GetRegret's estimate is more than 30% off the true regret";
+}
+
+TEST_P(ClickStreamTest, RegretIsSublinearAndTheEstimateTracksTheTruth) {
+  StreamFigures f;
+  ASSERT_NO_FATAL_FAILURE(RunStream(GetParam(), /*long_window=*/false, &f));
+  EXPECT_LE(f.true_regret, 1.5 * f.true_regret_half)
+      << "regret is not sublinear: the second 10k decisions cost more than half the first 10k";
+}
+
+// A window far longer than the run: the posteriors must learn every decision at once.
+TEST_P(ClickStreamTest, LongWindowLearnsAtOnceAsTheTextbookDoes) {
+  const PolicyCase& pc = GetParam();
+  StreamFigures f;
+  ASSERT_NO_FATAL_FAILURE(RunStream(pc, /*long_window=*/true, &f));
+  const double reference = InProcessRegret(pc, Truth(11), Contexts(5));
+  std::cout << "[long " << pc.name << "] in-process (every outcome at once): " << reference
+            << "; served / in-process " << f.true_regret / reference << std::endl;
+  EXPECT_EQ(f.late, 0) << "a 1-hour window: no click can be late";
+  EXPECT_LE(f.true_regret, 1.5 * f.true_regret_half)
+      << "regret is not sublinear: with a long window the server stopped learning";
+  EXPECT_LE(f.true_regret, 1.3 * reference)
+      << "served regret is more than 1.3x the in-process policy learning every outcome at once";
 }
 
 INSTANTIATE_TEST_SUITE_P(Policies, ClickStreamTest,

@@ -163,6 +163,19 @@ void Posterior::Correct(const Eigen::Ref<const Eigen::VectorXd>& x, double r_old
   theta_.noalias() = cov_ * b_;
 }
 
+Posterior Posterior::DiscountedTo(double time) const {
+  Posterior aged = *this;
+  if (options_.forgetting_half_life <= 0.0 || update_count_ == 0) return aged;
+  const double quantised = QuantiseTime(time);
+  if (!(quantised > ref_time_)) return aged;
+  // The same arithmetic as AgeToTime, so the copy equals what Update at `time` would start from.
+  aged.Rescale(std::exp2(-(quantised - ref_time_) / options_.forgetting_half_life));
+  aged.ref_time_ = quantised;
+  aged.as_of_ = std::max(as_of_, time);
+  aged.Refactor();
+  return aged;
+}
+
 void Posterior::Merge(const Posterior& other) {
   if (options_.forgetting_half_life > 0.0 && other.update_count_ > 0) {
     if (update_count_ == 0) {

@@ -87,6 +87,18 @@ class Posterior {
   void Correct(const Eigen::Ref<const Eigen::VectorXd>& x, double r_old, double r_new,
                double w = 1.0, double time = 0.0);
 
+  // A copy aged to `time`'s quantum without an observation: the statistics Update(x, r, w, time)
+  // would discount to before adding anything (S, b and the counters times
+  // 2^{-(Q(time) - T_ref) / h}, Q the quantisation of the file comment; T_ref := Q(time),
+  // as_of := max(as_of, time)), with A^-1 and theta refactored. update_count() is unchanged.
+  // Identity (a plain copy) when forgetting is off, when there is no observation yet, or when
+  // Q(time) <= reference_time(). A pure function of (*this, Q(time)), so scoring every arm "as of
+  // now" keeps the order-independence of the statistics: two posteriors that saw the same events
+  // in any order give the same copy. Equals Update(x, 0, /*w=*/0, time) on a copy except for
+  // update_count (which that would increment). Readers should cache the copy per arm and quantum
+  // (it changes at most once per quantum). Cost: O(d^2) copy, plus O(d^3) when it ages.
+  Posterior DiscountedTo(double time) const;
+
   // Adds another posterior's statistics (same dim and options), e.g. merging replica shards.
   // With forgetting, the result is discounted to the later of the two reference times (for
   // posteriors built by Update, that of the merged newest event, as if one posterior had seen

@@ -26,14 +26,23 @@ namespace {
 //   i32 chosen (in [0, K))
 //   f64 propensity (in (0, 1])
 //   f64 reward
-// Nothing may follow. Every value must be finite.
+//   u8  pending (= 1)            (version 2 only)
+// Nothing may follow. Every value must be finite. A finalised sample (reward_final) is written
+// as version 1, byte for byte as before pending samples existed; a pending one as version 2,
+// whose trailing byte must be 1 (so every accepted buffer re-encodes to itself).
 constexpr uint8_t kSampleVersion = 1;
+constexpr uint8_t kPendingSampleVersion = 2;
 // Sanity caps so a corrupt length cannot make Decode allocate unboundedly.
 constexpr uint32_t kMaxArms = 1 << 20;
 constexpr uint32_t kMaxRows = 1 << 14;
 
 // z for a two-sided 95% normal interval.
 constexpr double kZ95 = 1.959963984540054;
+
+// Bias-term multiplier per decision whose chosen arm is not the posterior-mean argmax: the best
+// and the chosen arm are each misfit by ~b, independently, so their difference by sqrt(2) b.
+// A decision that chose the argmax b_t has linearised error e_{b_t} - e_{b_t} = 0.
+constexpr double kBiasPerDisagreement = 1.4142135623730951;
 
 // Residual variance used for an arm whose own estimate is not available yet, when no arm has
 // data either. Rewards on a 0/1 or unit-noise scale have variance <= 1, so this errs wide.
@@ -87,6 +96,7 @@ double ExpectedMax(const std::vector<double>& means, const std::vector<double>& 
 struct ScoredSample {
   double gap = 0.0;  // E_post[max_a theta_a^T x_a] - theta_hat_chosen^T x_chosen
   int best = 0;      // argmax of the posterior means (for the model-variance term)
+  double chosen_mean = 0.0;  // theta_hat_chosen^T x_chosen (for the residual)
 };
 
 class Scorer {
@@ -153,7 +163,7 @@ class Scorer {
       if (means_[k] > means_[best]) best = k;
     }
     const double expected_max = ExpectedMax(means_, sds_, &active_, &breaks_);
-    return ScoredSample{std::max(0.0, expected_max - means_[s.chosen]), best};
+    return ScoredSample{std::max(0.0, expected_max - means_[s.chosen]), best, means_[s.chosen]};
   }
 
  private:
@@ -207,7 +217,7 @@ std::string RegretSample::Encode() const {
   size_t arm_bytes = 0;
   for (const std::string& a : arms) arm_bytes += 4 + a.size();
   w.Reserve(1 + 8 + 8 + 4 + arm_bytes + 8 + 8 * static_cast<size_t>(features.size()) + 4 + 16);
-  w.U8(kSampleVersion);
+  w.U8(reward_final ? kSampleVersion : kPendingSampleVersion);
   w.I64(index);
   w.F64(time);
   w.U32(static_cast<uint32_t>(arms.size()));
@@ -219,6 +229,7 @@ std::string RegretSample::Encode() const {
   w.I32(chosen);
   w.F64(propensity);
   w.F64(reward);
+  if (!reward_final) w.U8(1);
   return w.Take();
 }
 
@@ -226,7 +237,7 @@ absl::StatusOr<RegretSample> RegretSample::Decode(std::string_view bytes) {
   wire::Reader r(bytes);
   uint8_t version = 0;
   if (!r.U8(&version)) return absl::InvalidArgumentError("regret sample: empty buffer");
-  if (version != kSampleVersion) {
+  if (version != kSampleVersion && version != kPendingSampleVersion) {
     return absl::InvalidArgumentError(
         absl::StrCat("regret sample: unknown encoding version ", version));
   }
@@ -254,11 +265,12 @@ absl::StatusOr<RegretSample> RegretSample::Decode(std::string_view bytes) {
     return absl::InvalidArgumentError(
         absl::StrCat("regret sample: bad feature shape ", rows, " x ", cols));
   }
-  // Exactly the features and the three trailing fields must remain.
+  // Exactly the features and the trailing fields must remain.
   const uint64_t feature_bytes = 8ULL * rows * cols;
-  if (r.remaining() != feature_bytes + 4 + 8 + 8) {
+  const uint64_t trailer = version == kPendingSampleVersion ? 21 : 20;
+  if (r.remaining() != feature_bytes + trailer) {
     return absl::InvalidArgumentError(absl::StrCat("regret sample: expected ",
-                                                   feature_bytes + 20, " bytes after the shape, got ",
+                                                   feature_bytes + trailer, " bytes after the shape, got ",
                                                    r.remaining()));
   }
   s.features.resize(rows, cols);
@@ -274,6 +286,12 @@ absl::StatusOr<RegretSample> RegretSample::Decode(std::string_view bytes) {
   r.I32(&chosen);
   r.F64(&s.propensity);
   r.F64(&s.reward);
+  s.reward_final = version == kSampleVersion;
+  if (!s.reward_final) {
+    uint8_t pending = 0;
+    r.U8(&pending);
+    if (pending != 1) return absl::InvalidArgumentError("regret sample: bad pending flag");
+  }
   if (chosen < 0 || static_cast<uint32_t>(chosen) >= arm_count) {
     return absl::InvalidArgumentError(absl::StrCat("regret sample: chosen ", chosen,
                                                    " out of range for ", arm_count, " arms"));
@@ -334,6 +352,25 @@ absl::Status RegretEstimator::Observe(RegretSample sample) {
   }
   ++recent_next_;
   return absl::OkStatus();
+}
+
+void RegretEstimator::Finalise(int64_t index, double r_old, double r_new) {
+  if (index < 0 || index >= decisions_) return;
+  reward_sum_ += r_new - r_old;
+  auto finalise = [&](RegretSample& s) {
+    if (s.index != index) return;
+    s.reward = r_new;
+    s.reward_final = true;
+  };
+  const std::optional<int> slot = ReservoirSlot(options_.seed, index, options_.reservoir_size);
+  if (slot.has_value() && static_cast<size_t>(*slot) < reservoir_.size()) {
+    finalise(reservoir_[static_cast<size_t>(*slot)]);
+  }
+  // Observe puts the sample observed as number i at ring position i % window (and index == i).
+  if (!recent_.empty() && recent_next_ - index <= static_cast<int64_t>(recent_.size())) {
+    const size_t pos = static_cast<size_t>(index % options_.recent_window);
+    if (pos < recent_.size()) finalise(recent_[pos]);
+  }
 }
 
 std::vector<const RegretSample*> RegretEstimator::Recent() const {
@@ -411,6 +448,12 @@ RegretEstimate RegretEstimator::Estimate(const PosteriorLookup& lookup,
     }
     it->second.d += sign * s.features.col(s.features.cols() == 1 ? 0 : k);
   };
+  // Residual strata for the bias term: (chosen arm, whether it was the posterior-mean argmax).
+  struct Stratum {
+    double n = 0.0, sum = 0.0, sum_sq = 0.0;
+  };
+  std::unordered_map<std::string, Stratum> strata;
+  double disagree = 0.0;
   std::vector<double> gaps;
   std::vector<int64_t> indices;
   gaps.reserve(reservoir_.size());
@@ -420,6 +463,16 @@ RegretEstimate RegretEstimator::Estimate(const PosteriorLookup& lookup,
     if (!scored.has_value()) continue;
     gaps.push_back(scored->gap);
     indices.push_back(s.index);
+    if (scored->best != s.chosen) disagree += 1.0;
+    if (s.reward_final) {
+      Stratum& st = strata[absl::StrCat(scored->best == s.chosen ? "+" : "-", s.arms[s.chosen])];
+      const double u = s.reward - scored->chosen_mean;
+      st.n += 1.0;
+      st.sum += u;
+      st.sum_sq += u * u;
+    } else {
+      ++est.pending_samples;
+    }
     if (scored->best != s.chosen) {
       add_direction(s, scored->best, 1.0);
       add_direction(s, s.chosen, -1.0);
@@ -443,7 +496,21 @@ RegretEstimate RegretEstimator::Estimate(const PosteriorLookup& lookup,
       model_var +=
           scorer.ResidualVarianceOf(arm) * scale * scale * dir.d.dot(p.covariance() * dir.d);
     }
-    const double half = kZ95 * std::sqrt(sampling_var + model_var);
+    // Bias: the systematic misfit b (RMS over finalised samples of each stratum's mean residual,
+    // less what its noise alone would give) times sqrt(2) for every decision whose chosen arm is
+    // not the model's best (see kBiasPerDisagreement), added to the half-width linearly: it is
+    // a bound on a systematic error, not a variance.
+    double finals = 0.0, systematic = 0.0;
+    for (const auto& [key, st] : strata) {
+      if (st.n < 2.0) continue;
+      const double mean = st.sum / st.n;
+      const double var = std::max(0.0, (st.sum_sq - st.n * mean * mean) / (st.n - 1.0));
+      systematic += st.n * std::max(0.0, mean * mean - var / st.n);
+      finals += st.n;
+    }
+    est.misfit_rms = finals > 0.0 ? std::sqrt(systematic / finals) : 0.0;
+    est.bias_bound = t_total * est.misfit_rms * kBiasPerDisagreement * disagree / n;
+    const double half = kZ95 * std::sqrt(sampling_var + model_var) + est.bias_bound;
     est.cumulative_lo = std::max(0.0, est.cumulative - half);
     est.cumulative_hi = est.cumulative + half;
   }

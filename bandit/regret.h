@@ -66,7 +66,11 @@ struct RegretSample {
   Eigen::MatrixXd features;         // dim x K, or dim x 1 shared by every candidate
   int chosen = 0;                   // index into arms
   double propensity = 1.0;
-  double reward = 0.0;              // the reward learned from (received or default)
+  double reward = 0.0;              // the reward learned from (received, default or imputed)
+  // False while the decision's reward is pending (`reward` is then the imputed r0): such a
+  // sample counts in the regret estimate (its gap needs no reward) but not in the residual
+  // bias term. Finalise sets it. Encoded only when false (version 2); version 1 means true.
+  bool reward_final = true;
 
   // Versioned little-endian encoding; Decode rejects corrupt bytes with InvalidArgument.
   std::string Encode() const;
@@ -89,8 +93,11 @@ struct RegretEstimate {
   int64_t decisions = 0;
   double reward_sum = 0.0;
   double cumulative = 0.0;
-  double cumulative_lo = 0.0;  // 95% interval
+  double cumulative_lo = 0.0;  // 95% interval (sampling + model sd, plus bias_bound)
   double cumulative_hi = 0.0;
+  double bias_bound = 0.0;     // the residual bias term in the interval (see the file comment)
+  double misfit_rms = 0.0;     // b: systematic misfit per decision the residuals show
+  int64_t pending_samples = 0;  // reservoir samples whose reward is not final
   double recent_rate = 0.0;    // mean regret per decision over the recent window
   double recent_lo = 0.0;
   double recent_hi = 0.0;
@@ -112,6 +119,11 @@ class RegretEstimator {
   // Records a finalised decision. FAILED_PRECONDITION (nothing recorded) unless
   // sample.index == decisions(): samples must be observed in order.
   absl::Status Observe(RegretSample sample);
+
+  // The real reward of decision `index` arrived: the kept copies (reservoir slot, recent ring)
+  // of that decision take r_new and reward_final = true, and reward_sum() moves by
+  // r_new - r_old. Decisions no longer kept only move reward_sum(). O(1).
+  void Finalise(int64_t index, double r_old, double r_new);
 
   // Re-scores the kept decisions with the posteriors `lookup` returns; `prior` stands in for
   // arms it does not know.

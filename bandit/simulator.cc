@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
+#include <deque>
 #include <memory>
 #include <optional>
 #include <string>
@@ -67,15 +68,75 @@ double Environment::BestExpectedReward(const Eigen::Ref<const Eigen::VectorXd>& 
              : Sigmoid((theta_.transpose() * x).maxCoeff());
 }
 
-SimulationResult Simulate(const Environment& env, const PolicyConfig& policy_config,
+namespace {
+
+// A decision whose reward has not been revealed yet.
+struct PendingDecision {
+  int64_t round = 0;
+  int chosen = 0;
+  Eigen::VectorXd context;
+  double reward = 0.0;     // drawn at decision time, revealed at round + delay
+  double imputed = 0.0;    // r0 learned at decision time (kDecisionImputed)
+  RegretSample sample;     // kept until finalisation when !regret_at_decision
+  int64_t estimator_index = -1;  // its RegretSample index, when observed at decision time
+};
+
+// Every arm's posterior aged to the decision time's quantum, recomputed only when the arm
+// changed or the quantum moved (at most once per arm per quantum, plus once per update).
+class AsOfNowCache {
+ public:
+  AsOfNowCache(const std::vector<Posterior>& posteriors, double half_life)
+      : posteriors_(posteriors),
+        quantum_(half_life / Posterior::kTimeQuantaPerHalfLife),
+        aged_(posteriors),
+        version_(posteriors.size(), 0),
+        aged_version_(posteriors.size(), -1),
+        aged_key_(posteriors.size(), -1.0) {}
+
+  void Touched(int arm) { ++version_[arm]; }
+
+  const Posterior* At(int arm, double time) {
+    const double key = std::floor(time / quantum_);
+    if (aged_version_[arm] != version_[arm] || aged_key_[arm] != key) {
+      aged_[arm] = posteriors_[arm].DiscountedTo(time);
+      aged_version_[arm] = version_[arm];
+      aged_key_[arm] = key;
+    }
+    return &aged_[arm];
+  }
+
+ private:
+  const std::vector<Posterior>& posteriors_;
+  double quantum_;
+  std::vector<Posterior> aged_;
+  std::vector<int64_t> version_, aged_version_;
+  std::vector<double> aged_key_;
+};
+
+}  // namespace
+
+SimulationResult Simulate(const Environment& initial_env, const PolicyConfig& policy_config,
                           const SimulationOptions& options) {
-  const int k_arms = env.arms();
-  const int dim = env.dim();
+  const int k_arms = initial_env.arms();
+  const int dim = initial_env.dim();
   const std::unique_ptr<Policy> policy = MakePolicy(policy_config);
+  std::optional<Environment> drifted;
+  if (options.drift_round > 0) {
+    EnvironmentOptions eopts = initial_env.options();
+    eopts.seed = options.drift_seed;
+    drifted.emplace(eopts);
+  }
+  const FeedbackOptions& feedback = options.feedback;
+  const int64_t delay = std::max<int64_t>(0, feedback.delay);
+  const bool impute = feedback.learn_at == LearnAt::kDecisionImputed;
+  const bool as_of_now =
+      options.score_as_of_decision && options.posterior.forgetting_half_life > 0.0;
 
   std::vector<Posterior> posteriors(k_arms, Posterior(dim, options.posterior));
   std::vector<const Posterior*> posterior_ptrs(k_arms);
   for (int a = 0; a < k_arms; ++a) posterior_ptrs[a] = &posteriors[a];
+  std::optional<AsOfNowCache> aged;
+  if (as_of_now) aged.emplace(posteriors, options.posterior.forgetting_half_life);
   std::vector<std::string> arm_ids(k_arms);
   for (int a = 0; a < k_arms; ++a) arm_ids[a] = std::to_string(a);
 
@@ -89,6 +150,26 @@ SimulationResult Simulate(const Environment& env, const PolicyConfig& policy_con
 
   std::optional<RegretEstimator> estimator;
   if (options.estimate_regret) estimator.emplace(options.regret);
+  const Posterior prior(dim, options.posterior);
+  // The estimator re-scores with today's posteriors; scoring as of now, every arm aged to the
+  // latest decision time.
+  double latest = 0.0;
+  auto lookup = [&posteriors, &aged, &latest](std::string_view arm) -> const Posterior* {
+    int a = -1;
+    const auto [end, ec] = std::from_chars(arm.data(), arm.data() + arm.size(), a);
+    if (ec != std::errc() || end != arm.data() + arm.size() || a < 0 ||
+        a >= static_cast<int>(posteriors.size())) {
+      return nullptr;
+    }
+    return aged.has_value() ? aged->At(a, latest) : &posteriors[a];
+  };
+  auto observe = [&](RegretSample sample) {
+    if (!estimator.has_value()) return;
+    sample.index = estimator->decisions();
+    // In order by construction, so Observe cannot refuse it.
+    const absl::Status observed = estimator->Observe(std::move(sample));
+    static_cast<void>(observed);
+  };
 
   // Contexts and rewards come from one run stream; each decision draws from its own stream
   // keyed by the round, as the server keys decisions by event id, so a decision can be replayed.
@@ -99,51 +180,90 @@ SimulationResult Simulate(const Environment& env, const PolicyConfig& policy_con
   Decision decision;
   double regret = 0.0;
   size_t next_checkpoint = 0;
+  std::deque<PendingDecision> pending;
   for (int64_t round = 0; round < options.rounds; ++round) {
+    const Environment& env =
+        drifted.has_value() && round >= options.drift_round ? *drifted : initial_env;
+    const double now = static_cast<double>(round);
+    latest = now;
     env.SampleContext(run_rng, &context);
     x.col(0) = context;
+    if (aged.has_value()) {
+      for (int a = 0; a < k_arms; ++a) posterior_ptrs[a] = aged->At(a, now);
+    }
     const Candidates candidates{x, posterior_ptrs, round};
     Rng decision_rng(decision_seed, std::to_string(round));
     policy->Choose(candidates, decision_rng, &decision);
     const int chosen = decision.chosen;
     const double reward = env.SampleReward(context, chosen, run_rng);
-    posteriors[chosen].Update(context, reward, 1.0, static_cast<double>(round));
     regret += env.BestExpectedReward(context) - env.ExpectedReward(context, chosen);
     result.total_reward += reward;
 
-    if (estimator.has_value()) {
-      RegretSample sample;
-      sample.index = round;
-      sample.time = static_cast<double>(round);
-      sample.arms = arm_ids;
-      sample.features = x;
-      sample.chosen = chosen;
-      sample.propensity = decision.propensity;
-      sample.reward = reward;
-      // In order by construction (index == round), so Observe cannot refuse it.
-      const absl::Status observed = estimator->Observe(std::move(sample));
-      static_cast<void>(observed);
+    PendingDecision p;
+    p.round = round;
+    p.chosen = chosen;
+    p.context = context;
+    p.reward = reward;
+    if (impute) {
+      p.imputed = feedback.imputation == Imputation::kDefaultReward
+                      ? feedback.default_reward
+                      : std::clamp(posterior_ptrs[chosen]->Mean(context), feedback.reward_min,
+                                   feedback.reward_max);
+      posteriors[chosen].Update(context, p.imputed, 1.0, now);
+      if (aged.has_value()) aged->Touched(chosen);
     }
+    RegretSample sample;
+    sample.time = now;
+    sample.arms = arm_ids;
+    sample.features = x;
+    sample.chosen = chosen;
+    sample.propensity = decision.propensity;
+    sample.reward = delay == 0 ? reward : p.imputed;
+    if (feedback.regret_at_decision || delay == 0) {
+      sample.reward_final = delay == 0;
+      p.estimator_index = estimator.has_value() ? estimator->decisions() : -1;
+      observe(std::move(sample));
+    } else {
+      sample.reward = reward;
+      p.sample = std::move(sample);
+    }
+    pending.push_back(std::move(p));
+
+    // Reveal every reward that is due: decision t's after decision t + delay.
+    while (!pending.empty() && pending.front().round + delay <= round) {
+      PendingDecision& done = pending.front();
+      const double t = static_cast<double>(done.round);
+      if (impute) {
+        posteriors[done.chosen].Correct(done.context, done.imputed, done.reward, 1.0, t);
+      } else {
+        posteriors[done.chosen].Update(done.context, done.reward, 1.0, t);
+      }
+      if (aged.has_value()) aged->Touched(done.chosen);
+      if (delay > 0 && estimator.has_value()) {
+        if (feedback.regret_at_decision) {
+          estimator->Finalise(done.estimator_index, done.imputed, done.reward);
+        } else {
+          observe(std::move(done.sample));
+        }
+      }
+      pending.pop_front();
+    }
+
     while (next_checkpoint < result.rounds_at.size() &&
            result.rounds_at[next_checkpoint] == round + 1) {
       result.true_regret.push_back(regret);
+      if (estimator.has_value() && options.estimate_at_checkpoints) {
+        result.checkpoint_estimates.push_back(estimator->Estimate(lookup, prior));
+      }
       ++next_checkpoint;
     }
   }
   result.final_true_regret = regret;
 
   if (estimator.has_value()) {
-    const Posterior prior(dim, options.posterior);
-    auto lookup = [&posteriors](std::string_view arm) -> const Posterior* {
-      int a = -1;
-      const auto [end, ec] = std::from_chars(arm.data(), arm.data() + arm.size(), a);
-      if (ec != std::errc() || end != arm.data() + arm.size() || a < 0 ||
-          a >= static_cast<int>(posteriors.size())) {
-        return nullptr;
-      }
-      return &posteriors[a];
-    };
-    result.estimate = estimator->Estimate(lookup, prior);
+    result.estimate = options.estimate_at_checkpoints && !result.checkpoint_estimates.empty()
+                          ? result.checkpoint_estimates.back()
+                          : estimator->Estimate(lookup, prior);
   }
   return result;
 }

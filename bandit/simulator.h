@@ -56,6 +56,34 @@ class Environment {
   Eigen::MatrixXd theta_;
 };
 
+// When the chosen arm's posterior learns from a decision whose reward is still pending.
+enum class LearnAt {
+  kFinalisation,        // once the real reward arrives (delay rounds later): the default
+  kDecisionImputed,     // at once with an imputed reward r0, Posterior::Correct(r0 -> r) later
+};
+
+// What r0 is when learning at decision time.
+enum class Imputation {
+  kDefaultReward,   // r0 = default_reward
+  kPredictedMean,   // r0 = the chosen arm's posterior mean at decision time, clipped to
+                    // [reward_min, reward_max]
+};
+
+struct FeedbackOptions {
+  // Rounds between a decision and its reward: the reward of decision t is revealed after
+  // decision t + delay (0: right after the decision, before the next one). >= 0.
+  int64_t delay = 0;
+  LearnAt learn_at = LearnAt::kFinalisation;
+  Imputation imputation = Imputation::kDefaultReward;
+  double default_reward = 0.0;
+  double reward_min = 0.0;  // clip of the predicted-mean imputation
+  double reward_max = 1.0;
+  // Observe each decision's RegretSample when it is made (reward field = r0, or the reward if
+  // already known), so the estimate covers pending decisions; false: when it is finalised
+  // (then decisions still pending are missing from the estimate). Same thing when delay == 0.
+  bool regret_at_decision = true;
+};
+
 struct SimulationOptions {
   int64_t rounds = 20000;
   uint64_t seed = 7;
@@ -63,6 +91,17 @@ struct SimulationOptions {
   int checkpoints = 20;            // points in the regret curve
   bool estimate_regret = true;     // also run a RegretEstimator over the stream
   RegretOptions regret;
+  // Also estimate at every checkpoint (SimulationResult::checkpoint_estimates). Default false.
+  bool estimate_at_checkpoints = false;
+  FeedbackOptions feedback;        // default: immediate rewards, as before
+  // Drift: from round `drift_round` on (0: never) every arm's parameters are those of a fresh
+  // Environment with the same options and seed `drift_seed` (all arms redrawn at once).
+  int64_t drift_round = 0;
+  uint64_t drift_seed = 1000003;
+  // With forgetting, score every arm as of the decision time (Posterior::DiscountedTo on read,
+  // cached per arm and time quantum) rather than as of its own last update. Default false (the
+  // old behaviour: an arm nobody chooses keeps its old confidence).
+  bool score_as_of_decision = false;
 };
 
 struct SimulationResult {
@@ -72,9 +111,14 @@ struct SimulationResult {
   double total_reward = 0.0;
   double final_true_regret = 0.0;
   RegretEstimate estimate;  // at the end, if estimate_regret
+  // estimate at each rounds_at[i], if estimate_at_checkpoints (the last equals `estimate`).
+  std::vector<RegretEstimate> checkpoint_estimates;
 };
 
-// Runs `policy` online: context, choose, immediate reward, update the chosen arm.
+// Runs `policy` online: context, choose (scoring every arm as of now if score_as_of_decision),
+// learn (now with r0 or at finalisation), reveal rewards `delay` rounds later, update the chosen
+// arm. With default options: immediate reward, update the chosen arm, exactly as before.
+// Posterior times are decision rounds.
 SimulationResult Simulate(const Environment& env, const PolicyConfig& policy,
                           const SimulationOptions& options);
 

@@ -23,16 +23,54 @@
 //   series      = B buckets of consecutive decisions, each contributing its length times the mean
 //                 gap_hat of the reservoir samples inside it (the overall mean if none).
 //
-// 95% interval: two independent error sources, added in variance.
+// Pending decisions: the gap needs the decision's contexts and today's posteriors, not its
+// reward, so a decision is observed when it is made (RegretSample::reward_final = false, reward
+// = the imputed r0) and counts in decisions(), the cumulative total and the series from then
+// on. Finalise(index, r0, r) records the real reward when it arrives. Pending samples are left
+// out of the residual bias term only (their reward is not known). The posteriors they are
+// scored with already hold the imputed r0 of every pending decision; that bias is one of the
+// things the bias term below sees (through the finalised residuals it distorts).
+//
+// 95% interval: half-width z sqrt(sampling + model) + bias_bound.
 //   sampling: T^2 (1 - n/T) s^2 / n, s^2 the sample variance of gap_hat over the reservoir;
 //   model:    linearised at the argmaxes b_t of the posterior means, sum_t gap_t ~
 //             sum_a theta_a^T D_a with D_a = sum_t (1[a = b_t] x_{t,a} - 1[a chosen at t] x_{t,a})
 //             (scaled by T/n from the reservoir), so its posterior variance is
 //             sum_a sigma_a^2 D_a^T A_a^-1 D_a (arms independent). O(K d^2).
-// Bias: under a correct prior the estimate is the posterior mean of the true regret. Otherwise
-// both directions are possible; all vanish as every arm's posterior sharpens, so with a policy
-// that keeps exploring (LinUCB, LinTS, a floor) the estimate is consistent. With a deterministic
-// policy the realised-reward (DR) form adds nothing, so it is not used.
+//   bias_bound: both terms above assume the linear model is right and the world stationary.
+//             When it is not (a linear model of logistic clicks; imputed rewards still in the
+//             statistics; drift), each arm's mean is off by a systematic misfit e_a(x), and the
+//             estimate of decision t is off by ~ e_{b_t}(x_t) - e_{c_t}(x_t), which does not
+//             average out over t. Its size is read from the finalised samples' residuals
+//             u_t = r_t - theta_hat_{c_t}^T x_t under today's posteriors, grouped into strata
+//             (chosen arm) x (whether it was the posterior-mean argmax b_t): under a right model
+//             every stratum mean is ~0 (its residuals are noise), under misfit the strata
+//             differ (e.g. a linear fit of a convex link under-predicts where an arm is best and
+//             over-predicts where it is explored). b^2 = sum_s n_s max(0, mean_s^2 - var_s / n_s)
+//             / sum_s n_s is the RMS systematic misfit (the noise part var_s / n_s removed), and
+//             bias_bound = T * (share of reservoir samples with c_t != b_t) * sqrt(2) * b:
+//             decisions that chose b_t have linearised error e_{b_t} - e_{b_t} = 0, the others
+//             ~sqrt(2) b (two arms, misfit independently). It is a bound on a systematic error,
+//             so it adds to the half-width rather than in variance. It vanishes (b -> 0) as
+//             every stratum's residual mean is consistent with noise.
+//   Measured (tests/bandit/regret_calibration_test.cc: K = 10, d = 8, logistic clicks at ~18%,
+//   delay 200, predicted-mean imputation, 10k rounds, 20 seeds): coverage at the end 20/20 for
+//   LinUCB and for linear TS (half-way 20/20 both), where the interval without bias_bound
+//   covered 14/20 (LinUCB) and 19/20 (TS); median |error| of the point estimate 6.3% and 5.0%
+//   (the point estimate is unchanged by the bias term). The interval is wider (half-width
+//   ~30% of the estimate there, against errors of up to 20%): conservative rather than tight.
+//
+// Drift: the estimate re-scores every kept decision with *today's* posteriors, so it is the
+// regret the decisions made would have had in the world as the posteriors describe it now
+// (with forgetting: the recent world), not the regret they had when made. After the world
+// changes, decisions made before the change are judged by the new world's arm ranking. The
+// interval is honest about it only through bias_bound: old finalised samples scored by today's
+// posteriors have residuals whose stratum means are far from 0, which inflates b (with
+// forgetting the posteriors follow the new world, so old residuals show the change; without
+// forgetting the posteriors average the two worlds and all residuals do). No claim of coverage
+// under drift is tested; read `recent_rate`, which covers only the recent window, for the
+// current regret rate after a change.
+//
 // Cost: Observe O(K d) copy; Estimate O((reservoir + recent) K (d^2 + Q) + K d^2), Q ~ 100-500
 // the CDF evaluations of the expected-maximum quadrature (arms that cannot be the maximum are
 // skipped).

@@ -509,7 +509,9 @@ RegretEstimate RegretEstimator::Estimate(const PosteriorLookup& lookup,
       finals += st.n;
     }
     est.misfit_rms = finals > 0.0 ? std::sqrt(systematic / finals) : 0.0;
-    est.bias_bound = t_total * est.misfit_rms * kBiasPerDisagreement * disagree / n;
+    if (options_.residual_bias) {
+      est.bias_bound = t_total * est.misfit_rms * kBiasPerDisagreement * disagree / n;
+    }
     const double half = kZ95 * std::sqrt(sampling_var + model_var) + est.bias_bound;
     est.cumulative_lo = std::max(0.0, est.cumulative - half);
     est.cumulative_hi = est.cumulative + half;

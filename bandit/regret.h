@@ -119,6 +119,9 @@ struct RegretOptions {
   int reservoir_size = 4096;  // >= 1
   int recent_window = 1000;   // >= 1
   int buckets = 20;           // points in the cumulative series, >= 1
+  // Add the residual bias term (bias_bound, see the file comment) to the interval. Default
+  // true. Off only where sample rewards are not real rewards of the scored model (placeholders).
+  bool residual_bias = true;
   uint64_t seed = 0;
 };
 

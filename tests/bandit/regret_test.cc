@@ -211,6 +211,9 @@ TEST(RegretEstimatorTest, EstimateIsExactWhenEveryDecisionIsKeptAndMeansAreExact
   const Posterior prior(2, PosteriorOptions{});
 
   RegretOptions opts;
+  // Rewards here are placeholders, not draws from the posteriors' model, so the residual
+  // bias term (which trusts them) is off; regret_calibration_test covers it.
+  opts.residual_bias = false;
   opts.reservoir_size = 1000;
   opts.recent_window = 50;
   opts.buckets = 4;
@@ -291,6 +294,9 @@ TEST(RegretEstimatorTest, SamplingIntervalCoversTheTotalAtTheNominalRate) {
   int misses = 0;
   for (int seed = 0; seed < kSeeds; ++seed) {
     RegretOptions opts;
+    // Rewards here are placeholders, not draws from the posteriors' model, so the residual
+    // bias term (which trusts them) is off; regret_calibration_test covers it.
+    opts.residual_bias = false;
     opts.reservoir_size = 200;
     opts.seed = 1000 + seed;
     RegretEstimator est(opts);
@@ -345,6 +351,9 @@ TEST(RegretEstimatorTest, ModelIntervalCoversTheTrueRegret) {
       posteriors.push_back(p);
     }
     RegretOptions opts;
+    // Rewards here are placeholders, not draws from the posteriors' model, so the residual
+    // bias term (which trusts them) is off; regret_calibration_test covers it.
+    opts.residual_bias = false;
     opts.reservoir_size = 500;
     RegretEstimator est(opts);
     double target = 0.0;

@@ -373,6 +373,20 @@ void RegretEstimator::Finalise(int64_t index, double r_old, double r_new) {
   }
 }
 
+std::optional<int> RegretEstimator::ReservoirSlotHolding(int64_t index) const {
+  const std::optional<int> slot = ReservoirSlot(options_.seed, index, options_.reservoir_size);
+  if (!slot.has_value() || static_cast<size_t>(*slot) >= reservoir_.size()) return std::nullopt;
+  if (reservoir_[static_cast<size_t>(*slot)].index != index) return std::nullopt;
+  return slot;
+}
+
+std::optional<int> RegretEstimator::RecentSlotHolding(int64_t index) const {
+  if (index < 0) return std::nullopt;
+  const size_t pos = static_cast<size_t>(index % options_.recent_window);
+  if (pos >= recent_.size() || recent_[pos].index != index) return std::nullopt;
+  return static_cast<int>(pos);
+}
+
 std::vector<const RegretSample*> RegretEstimator::Recent() const {
   std::vector<const RegretSample*> out;
   out.reserve(recent_.size());

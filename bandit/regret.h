@@ -166,6 +166,12 @@ class RegretEstimator {
   // r_new - r_old. Decisions no longer kept only move reward_sum(). O(1).
   void Finalise(int64_t index, double r_old, double r_new);
 
+  // Where decision `index` is kept now: its reservoir slot, and its recent-ring position
+  // (index % recent_window), each nullopt when that part no longer holds it. The server
+  // rewrites those persisted slots when it finalises a decision.
+  std::optional<int> ReservoirSlotHolding(int64_t index) const;
+  std::optional<int> RecentSlotHolding(int64_t index) const;
+
   // Re-scores the kept decisions with the posteriors `lookup` returns; `prior` stands in for
   // arms it does not know.
   RegretEstimate Estimate(const PosteriorLookup& lookup, const Posterior& prior) const;

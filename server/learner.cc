@@ -88,8 +88,11 @@ absl::StatusOr<int> Learner::ApplyBatch() {
     cache_->Put(key.first, key.second, std::make_shared<const bandit::Posterior>(std::move(posterior)));
   }
   for (auto& [id, w] : work.work()) {
-    if (w.samples.empty()) continue;
+    if (w.samples.empty() && w.finalised.empty()) continue;
     absl::MutexLock tracker_lock(&w.model->regret->mu);
+    for (const LearnerBatch::Finalised& f : w.finalised) {
+      w.model->regret->estimator.Finalise(f.index, f.r_old, f.r_new);
+    }
     for (bandit::RegretSample& s : w.samples) {
       // In order by construction (indices come from the committed counters); a refusal is a
       // bug, counted and reported, and the estimate then skips the sample.

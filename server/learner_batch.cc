@@ -84,7 +84,25 @@ absl::StatusOr<bandit::Posterior*> LearnerBatch::Arm(const ModelState& model,
   return &it->second;
 }
 
-absl::Status LearnerBatch::Learn(ModelWork& w, const storage::PendingDecision& p, double r) {
+namespace {
+
+bandit::RegretSample SampleOf(const storage::PendingDecision& p, Eigen::MatrixXd x, double r,
+                              bool final) {
+  bandit::RegretSample sample;
+  sample.time = p.decision_time_us() * 1e-6;
+  sample.arms.assign(p.candidate_arms().begin(), p.candidate_arms().end());
+  sample.features = std::move(x);
+  sample.chosen = p.chosen_index();
+  sample.propensity = p.propensity();
+  sample.reward = r;
+  sample.reward_final = final;
+  return sample;
+}
+
+}  // namespace
+
+absl::Status LearnerBatch::Learn(ModelWork& w, storage::PendingDecision& p, double r,
+                                 bool final) {
   const ModelState& model = *w.model;
   absl::StatusOr<bandit::Posterior*> arm = Arm(model, p.candidate_arms(p.chosen_index()));
   if (!arm.ok()) return arm.status();
@@ -96,17 +114,36 @@ absl::Status LearnerBatch::Learn(ModelWork& w, const storage::PendingDecision& p
                  p.decision_time_us() * 1e-6);
   counters_->learner_lag.Record(now_us_ - p.decision_time_us());
 
-  bandit::RegretSample sample;
+  bandit::RegretSample sample = SampleOf(p, std::move(x), r, final);
   sample.index = w.counters.learned();
-  sample.time = p.decision_time_us() * 1e-6;
-  sample.arms.assign(p.candidate_arms().begin(), p.candidate_arms().end());
-  sample.features = std::move(x);
-  sample.chosen = p.chosen_index();
-  sample.propensity = p.propensity();
-  sample.reward = r;
+  if (!final) {
+    // Finalised later with the real reward: the row remembers which sample is its own.
+    p.set_regret_index(sample.index);
+    batch_.PutPending(p);
+    pending_[p.event_id()] = p;
+  }
   w.samples.push_back(std::move(sample));
   w.counters.set_learned(w.counters.learned() + 1);
   return absl::OkStatus();
+}
+
+void LearnerBatch::FinaliseSample(ModelWork& w, const storage::PendingDecision& p, double r) {
+  if (!p.has_regret_index()) return;
+  const int64_t index = p.regret_index();
+  if (!w.samples.empty() && index >= w.samples.front().index) {
+    // Observed in this batch: not yet in the estimator, so finalise the new sample itself.
+    bandit::RegretSample& s = w.samples[static_cast<size_t>(index - w.samples.front().index)];
+    s.reward = r;
+    s.reward_final = true;
+    return;
+  }
+  const Eigen::MatrixXd x = bandit::BuildFeatures(
+      w.model->layout, absl::MakeConstSpan(p.context().data(), p.context_size()),
+      absl::MakeConstSpan(p.arm_features().data(), p.arm_features_size()),
+      p.candidate_arms_size());
+  Finalised f{index, p.imputed_reward(), r, SampleOf(p, x, r, /*final=*/true)};
+  f.sample.index = index;
+  w.finalised.push_back(std::move(f));
 }
 
 absl::Status LearnerBatch::CorrectArm(ModelWork& w, const storage::PendingDecision& p,
@@ -171,18 +208,23 @@ absl::Status LearnerBatch::Apply(const storage::LogEvent& e) {
   const double default_reward = model->spec().default_reward();
   switch (e.type()) {
     case records::DECISION:
-      if (p.has_imputed_reward() && !p.deferred()) return Learn(w, p, p.imputed_reward());
+      if (p.has_imputed_reward() && !p.deferred()) {
+        return Learn(w, p, p.imputed_reward(), /*final=*/false);
+      }
       return absl::OkStatus();
     case records::ACTIVATE:
       if (!p.deferred() || p.activated()) return absl::OkStatus();
-      if (absl::Status s = Learn(w, p, p.imputed_reward()); !s.ok()) return s;
       p.set_activated(true);
-      batch_.PutPending(p);
-      pending_[p.event_id()] = p;
-      return absl::OkStatus();
+      return Learn(w, p, p.imputed_reward(), /*final=*/false);  // rewrites the row
     case records::REWARD: {
       const double r = e.reward();
-      absl::Status s = LearnedAtOnce(p) ? CorrectArm(w, p, p.imputed_reward(), r) : Learn(w, p, r);
+      absl::Status s = absl::OkStatus();
+      if (LearnedAtOnce(p)) {
+        s = CorrectArm(w, p, p.imputed_reward(), r);
+        FinaliseSample(w, p, r);
+      } else {
+        s = Learn(w, p, r, /*final=*/true);
+      }
       if (!s.ok()) return s;
       c.set_rewarded(c.rewarded() + 1);
       c.set_reward_sum(c.reward_sum() + r);
@@ -195,8 +237,13 @@ absl::Status LearnerBatch::Apply(const storage::LogEvent& e) {
         Finalize(*model, p, default_reward, records::DROPPED);
         return absl::OkStatus();
       }
-      absl::Status s = LearnedAtOnce(p) ? CorrectArm(w, p, p.imputed_reward(), default_reward)
-                                        : Learn(w, p, default_reward);
+      absl::Status s = absl::OkStatus();
+      if (LearnedAtOnce(p)) {
+        s = CorrectArm(w, p, p.imputed_reward(), default_reward);
+        FinaliseSample(w, p, default_reward);
+      } else {
+        s = Learn(w, p, default_reward, /*final=*/true);
+      }
       if (!s.ok()) return s;
       c.set_defaulted(c.defaulted() + 1);
       c.set_reward_sum(c.reward_sum() + default_reward);
@@ -266,7 +313,17 @@ void LearnerBatch::Finish() {
     batch_.PutCounters(id, w.counters);
     // Regret slots: pure functions of (seed, index), so they can be written before Observe.
     absl::MutexLock tracker_lock(&w.model->regret->mu);
-    const bandit::RegretOptions& ro = w.model->regret->estimator.options();
+    const bandit::RegretEstimator& est = w.model->regret->estimator;
+    const bandit::RegretOptions& ro = est.options();
+    // Earlier samples first: a new sample that evicts one of them overwrites its slot below.
+    for (const Finalised& f : w.finalised) {
+      if (std::optional<int> slot = est.ReservoirSlotHolding(f.index)) {
+        batch_.PutRegretSlot(id, storage::RegretPart::kReservoir, *slot, f.sample);
+      }
+      if (std::optional<int> pos = est.RecentSlotHolding(f.index)) {
+        batch_.PutRegretSlot(id, storage::RegretPart::kRecent, *pos, f.sample);
+      }
+    }
     for (const bandit::RegretSample& s : w.samples) {
       if (std::optional<int> slot =
               bandit::RegretEstimator::ReservoirSlot(ro.seed, s.index, ro.reservoir_size)) {

@@ -60,10 +60,17 @@ class LearnerBatch {
   storage::Batch& batch() { return batch_; }
   // After the commit: what to publish.
   std::map<std::pair<uint64_t, std::string>, bandit::Posterior>& arms() { return arms_; }
+  // A regret sample observed in an earlier batch whose real reward arrived in this one.
+  struct Finalised {
+    int64_t index = 0;
+    double r_old = 0.0, r_new = 0.0;
+    bandit::RegretSample sample;  // as kept, with r_new and reward_final
+  };
   struct ModelWork {
     std::shared_ptr<const ModelState> model;
     storage::ModelCounters counters;
-    std::vector<bandit::RegretSample> samples;
+    std::vector<bandit::RegretSample> samples;  // new this batch, in index order
+    std::vector<Finalised> finalised;
   };
   std::unordered_map<uint64_t, ModelWork>& work() { return work_; }
   const std::vector<std::string>& finalized_ids() const { return finalized_ids_; }
@@ -73,8 +80,11 @@ class LearnerBatch {
   // The pending row as this batch sees it (its own deletes and rewrites first).
   absl::StatusOr<std::optional<storage::PendingDecision>> Pending(const std::string& id);
   absl::StatusOr<bandit::Posterior*> Arm(const ModelState& model, const std::string& arm);
-  // Enters the decision into its arm's posterior with reward r, and keeps a regret sample.
-  absl::Status Learn(ModelWork& w, const storage::PendingDecision& p, double r);
+  // Enters the decision into its arm's posterior with reward r, and keeps a regret sample
+  // (pending unless `final`; then p's regret_index is set and the row rewritten).
+  absl::Status Learn(ModelWork& w, storage::PendingDecision& p, double r, bool final);
+  // The real reward r of a decision learned at once: its regret sample takes it.
+  void FinaliseSample(ModelWork& w, const storage::PendingDecision& p, double r);
   absl::Status CorrectArm(ModelWork& w, const storage::PendingDecision& p, double r_old,
                           double r_new);
   // Deletes the pending row and writes the outcome and the decision-log record.

@@ -133,7 +133,7 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
   }
   v1::ActivateResponse unknown;
   EXPECT_THAT(Activate(server, "no-such-event", &unknown),
-              StatusIs(absl::StatusCode::kNotFound));
+              StatusIs(absl::StatusCode::kNotFound, ::testing::_));
 
   // Every window ends: the never-activated ones are dropped, the others finalised.
   PollPolicy slow;
@@ -152,7 +152,7 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
     if (d.group != Group::kNever) continue;
     v1::ActivateResponse late;
     EXPECT_THAT(Activate(server, d.event_id, &late),
-                StatusIs(absl::StatusCode::kFailedPrecondition));
+                StatusIs(absl::StatusCode::kFailedPrecondition, ::testing::_));
     break;
   }
 

@@ -148,11 +148,11 @@ TEST_F(LearnerFaultsTest, ReadErrorFailsTheBatchAndNothingIsOverwritten) {
   req.mutable_context()->add_dense(0.5);
   for (const char* arm : {"a", "b", "c"}) req.add_candidates()->set_arm_id(arm);
   v1::ChooseResponse resp;
-  EXPECT_THAT(c.decisions().Choose(req, &resp), StatusIs(absl::StatusCode::kUnavailable));
+  EXPECT_THAT(c.decisions().Choose(req, &resp), StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
   v1::GetArmRequest arm_req;
   arm_req.set_model("m");
   arm_req.set_arm_id("a");
-  EXPECT_THAT(c.reports().GetArm(arm_req).status(), StatusIs(absl::StatusCode::kUnavailable));
+  EXPECT_THAT(c.reports().GetArm(arm_req).status(), StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
   EXPECT_GT(faults.read_faults(), 0);
 
   // Decisions and rewards still log (writes are healthy); the learner's batch fails on reading
@@ -163,7 +163,7 @@ TEST_F(LearnerFaultsTest, ReadErrorFailsTheBatchAndNothingIsOverwritten) {
   // which fails.
   faults.FailSstReads(true);
   const absl::Status failed = c.Drain();
-  EXPECT_THAT(failed, StatusIs(absl::StatusCode::kUnavailable));
+  EXPECT_THAT(failed, StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
   const uint64_t lag_after_failure = c.learner_lag();
   EXPECT_GT(lag_after_failure, 0u) << "the failed batch must not advance the cursor";
 

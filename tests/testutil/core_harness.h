@@ -1,7 +1,14 @@
 // A server::BanditCore on a fresh temporary RocksDB directory with a ManualClock, for tests of
-// the server logic without gRPC. The expiry thread is parked (a one-hour scan interval), so
-// tests drive expiry by hand: clock().Advance, then ExpireDue() and Drain(). After Drain() the
-// state is deterministic (the learner thread and Drain serialise on one mutex).
+// the server logic without gRPC. Tests drive expiry by hand: clock().Advance, then ExpireDue()
+// and Drain(). After Drain() the applied state is deterministic (the learner thread and Drain
+// serialise on one mutex).
+//
+// The background expiry scan does run, every kExpiryIntervalMs: Learner::Stop cannot interrupt
+// its sleep, so a long interval would make every shutdown wait that long (see
+// learner_shutdown_test). It reads the same ManualClock, so it can only log expiries that are
+// due, which ExpireDue() would log too; a reward verdict never depends on whether an EXPIRE of
+// an overdue decision is logged yet (it is late either way). So: call ExpireDue() before
+// asserting on finalised state, and assert "logged but not applied" states in event_log_test.
 //
 // Threading: the harness itself is for the test's main thread; core() is thread-safe.
 #ifndef TESTS_TESTUTIL_CORE_HARNESS_H_
@@ -27,12 +34,14 @@ namespace testutil {
 
 class CoreHarness {
  public:
+  static constexpr int kExpiryIntervalMs = 20;
+
   CoreHarness() {
     char tmpl[] = "/tmp/server_test-XXXXXX";
     if (mkdtemp(tmpl) == nullptr) std::abort();
     root_ = tmpl;
     config_.set_data_dir(root_ + "/db");
-    config_.set_expiry_interval_ms(3'600'000);  // the background scan never runs in a test
+    config_.set_expiry_interval_ms(kExpiryIntervalMs);
     server::ApplyConfigDefaults(&config_);
   }
   ~CoreHarness() {
@@ -62,6 +71,9 @@ class CoreHarness {
     core_.reset();
     return Open();
   }
+
+  // Destroys the core (Shutdown drains the learner); the directory stays for the next Open.
+  void Close() { core_.reset(); }
 
   // Advances the clock, logs every expiry due and applies the log.
   absl::Status AdvanceAndExpire(int64_t us) {

@@ -344,11 +344,16 @@ TEST_F(ModelAdminTest, ImportErrorsNameTheFieldAndReplaceNothing) {
 
 // Readers (Choose and GetArm, filling the hot-arm cache from the store) race repeated imports.
 // Whatever a reader saw mid-import, the first read after ImportModel returns is the imported
-// posterior, and no reader ever sees a posterior that was never imported.
+// posterior, and no reader ever sees a posterior that was never imported. The cache is smaller
+// than the arms, so readers keep missing and filling from the store: a fill that read the store
+// before an import and inserts after it is what this race is about.
 TEST_F(ModelAdminTest, ReadsAfterAnImportReturnTheImportedPosteriorNeverAnOlderOne) {
-  constexpr int kImports = 150;
+  h_.config().set_arm_cache_capacity(16);  // the minimum: one entry per shard
+  ASSERT_THAT(h_.Restart(), IsOk());
+  constexpr int kImports = 300;
   const bandit::v1::ModelSpec spec = BasicSpec("hot");
-  const std::vector<std::string> arms = {"a0", "a1", "a2", "a3", "a4", "a5"};
+  std::vector<std::string> arms;
+  for (int i = 0; i < 24; ++i) arms.push_back(absl::StrCat("a", i));
   std::vector<bandit::v1::ImportModelRequest> imports;
   std::set<std::vector<double>> known;
   for (int i = 0; i <= kImports; ++i) {
@@ -361,7 +366,7 @@ TEST_F(ModelAdminTest, ReadsAfterAnImportReturnTheImportedPosteriorNeverAnOlderO
   std::atomic<bool> done{false};
   std::atomic<int64_t> reads{0};
   std::atomic<int64_t> unknown_reads{0};
-  std::thread reader([&] {
+  auto read_until_done = [&] {
     bandit::v1::ChooseRequest choose = MakeChoose("hot", {0.5, -0.5}, {});
     for (const std::string& a : arms) choose.add_candidates()->set_arm_id(a);
     while (!done.load()) {
@@ -378,10 +383,16 @@ TEST_F(ModelAdminTest, ReadsAfterAnImportReturnTheImportedPosteriorNeverAnOlderO
         reads.fetch_add(1);
       }
     }
-  });
+  };
+  std::thread reader(read_until_done);
+  std::thread second_reader(read_until_done);
 
   for (int i = 1; i <= kImports && !HasFailure(); ++i) {
-    ASSERT_THAT(admin().ImportModel(imports[i]), IsOk());
+    // No ASSERT while the readers run: they must be joined first.
+    if (absl::Status s = admin().ImportModel(imports[i]).status(); !s.ok()) {
+      ADD_FAILURE() << "import " << i << ": " << s;
+      break;
+    }
     for (int a = 0; a < static_cast<int>(arms.size()); ++a) {
       EXPECT_EQ(Theta("hot", arms[a]), ThetaOf(imports[i].snapshot().arms(a)))
           << "import " << i << ", arm " << arms[a];
@@ -389,12 +400,14 @@ TEST_F(ModelAdminTest, ReadsAfterAnImportReturnTheImportedPosteriorNeverAnOlderO
   }
   done = true;
   reader.join();
+  second_reader.join();
   ASSERT_THAT(h_->Drain(), IsOk());
   for (int a = 0; a < static_cast<int>(arms.size()); ++a) {
     EXPECT_EQ(Theta("hot", arms[a]), ThetaOf(imports[kImports].snapshot().arms(a)));
   }
   EXPECT_EQ(unknown_reads.load(), 0) << "a reader saw a posterior that was never imported";
   EXPECT_GT(reads.load(), 0);
+  RecordProperty("concurrent_reads", static_cast<int>(reads.load()));
   absl::StatusOr<bandit::v1::Model> got = admin().GetModel(GetRequest("hot"));
   ASSERT_THAT(got, IsOk());
   EXPECT_EQ(got->version(), kImports + 1);

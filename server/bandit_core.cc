@@ -62,7 +62,15 @@ absl::Status BanditCore::Restore() {
     // Older rows were written before some defaults existed as fields; re-applying is a no-op
     // for current rows.
     spec::ApplySpecDefaults(model.mutable_spec());
-    c.models.Put(MakeModelState(m.model_id(), model, RegretOptionsOf(c.config), nullptr));
+    std::shared_ptr<const ModelState> state =
+        MakeModelState(m.model_id(), model, RegretOptionsOf(c.config), nullptr);
+    // The rejection totals continue from what was stored (before the tail's Drain stores them).
+    absl::StatusOr<storage::ModelCounters> stored_counters = c.store->GetCounters(m.model_id());
+    if (!stored_counters.ok()) return stored_counters.status();
+    state->runtime->duplicate = stored_counters->duplicate_rewards();
+    state->runtime->unknown = stored_counters->unknown_rewards();
+    state->runtime->late = stored_counters->late_rewards();
+    c.models.Put(std::move(state));
   }
   if (absl::Status s = c.log->Recover(); !s.ok()) return s;
   // Apply the unapplied tail before serving, so counters and posteriors are current.

@@ -215,6 +215,11 @@ absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t 
   absl::MutexLock lock(&mu_);
   const std::string id(event_id);
   if (rewarded_.contains(id) || expired_.contains(id)) return false;
+  // Re-checked under the lock: the scan read the row without it, and a reward may have been
+  // logged and applied since (then there is nothing left to expire).
+  absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
+  if (!pending.ok()) return pending.status();
+  if (!pending->has_value()) return false;
   LogEvent event;
   event.set_type(::bandit::storage::v1::EXPIRE);
   event.set_event_id(id);

@@ -26,21 +26,32 @@ Learner::~Learner() { Stop(); }
 
 void Learner::Start() {
   stop_ = false;
+  {
+    absl::MutexLock lock(&stop_mu_);
+    stopping_ = false;
+  }
   apply_thread_ = std::thread([this] { ApplyLoop(); });
   expiry_thread_ = std::thread([this] { ExpiryLoop(); });
 }
 
 void Learner::Stop() {
   stop_ = true;
+  {
+    absl::MutexLock lock(&stop_mu_);
+    stopping_ = true;
+  }
   if (apply_thread_.joinable()) apply_thread_.join();
   if (expiry_thread_.joinable()) expiry_thread_.join();
 }
 
 
 absl::Status Learner::Drain() {
-  while (log_->applied_seq() < log_->end_seq()) {
-    absl::StatusOr<int> n = ApplyBatch();
+  // At least one batch, which stores every model's rejection totals (also with no events).
+  bool first = true;
+  while (first || log_->applied_seq() < log_->end_seq()) {
+    absl::StatusOr<int> n = ApplyBatch(/*fold_all=*/first);
     if (!n.ok()) return n.status();
+    first = false;
     if (*n == 0) break;
   }
   return absl::OkStatus();
@@ -49,7 +60,7 @@ absl::Status Learner::Drain() {
 void Learner::ApplyLoop() {
   while (!stop_) {
     log_->WaitForEventsAfter(log_->applied_seq(), absl::Milliseconds(50));
-    absl::StatusOr<int> n = ApplyBatch();
+    absl::StatusOr<int> n = ApplyBatch(/*fold_all=*/false);
     if (!n.ok()) {
       counters_->CountError(ErrorKind::kLearnerBatch);
       std::fprintf(stderr, "learner: %s\n", n.status().ToString().c_str());
@@ -58,7 +69,7 @@ void Learner::ApplyLoop() {
   }
 }
 
-absl::StatusOr<int> Learner::ApplyBatch() {
+absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
   absl::MutexLock lock(&apply_mu_);
   const uint64_t cursor = log_->applied_seq();
   std::vector<std::pair<uint64_t, storage::LogEvent>> events;
@@ -73,7 +84,7 @@ absl::StatusOr<int> Learner::ApplyBatch() {
   for (const auto& [seq, e] : events) {
     if (absl::Status s = work.Apply(e); !s.ok()) return s;
   }
-  if (absl::Status s = work.FoldRuntimeCounters(); !s.ok()) return s;
+  if (absl::Status s = work.FoldRuntimeCounters(fold_all); !s.ok()) return s;
   if (events.empty() && work.empty()) return 0;
   work.Finish();
   uint64_t end = cursor;
@@ -110,7 +121,14 @@ absl::StatusOr<int> Learner::ApplyBatch() {
 
 void Learner::ExpiryLoop() {
   while (!stop_) {
-    absl::SleepFor(absl::Milliseconds(options_.expiry_interval_ms));
+    {
+      // Wakes early when Stop() is called, so shutdown never waits out the interval.
+      absl::MutexLock lock(&stop_mu_);
+      auto stopping = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(stop_mu_) { return stopping_; };
+      stop_mu_.AwaitWithTimeout(absl::Condition(&stopping),
+                                absl::Milliseconds(options_.expiry_interval_ms));
+      if (stopping_) break;
+    }
     if (absl::Status s = ExpireDue(); !s.ok()) {
       counters_->CountError(ErrorKind::kExpiryScan);
       std::fprintf(stderr, "expiry: %s\n", s.ToString().c_str());

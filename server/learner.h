@@ -72,8 +72,9 @@ class Learner {
   int64_t events_applied() const { return events_.load(); }
 
  private:
-  // Applies up to batch_size events from the cursor; returns how many.
-  absl::StatusOr<int> ApplyBatch();
+  // Applies up to batch_size events from the cursor; returns how many. `fold_all` stores every
+  // model's rejection totals (Drain), not only the changed ones.
+  absl::StatusOr<int> ApplyBatch(bool fold_all);
   void ApplyLoop();
   void ExpiryLoop();
   absl::Status SweepRetention();
@@ -88,6 +89,8 @@ class Learner {
 
   absl::Mutex apply_mu_;  // one batch at a time (ApplyLoop and Drain)
   std::atomic<bool> stop_{false};
+  absl::Mutex stop_mu_;  // wakes the expiry thread's wait on Stop()
+  bool stopping_ ABSL_GUARDED_BY(stop_mu_) = false;
   std::thread apply_thread_;
   std::thread expiry_thread_;
   std::atomic<int64_t> batches_{0};

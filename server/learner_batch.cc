@@ -294,16 +294,17 @@ absl::Status LearnerBatch::ApplyLateReward(ModelWork& w, const storage::LogEvent
   return absl::OkStatus();
 }
 
-absl::Status LearnerBatch::FoldRuntimeCounters() {
+absl::Status LearnerBatch::FoldRuntimeCounters(bool all) {
   for (const auto& model : models_->All()) {
     RuntimeCounters& rc = *model->runtime;
-    if (rc.duplicate.load() == 0 && rc.unknown.load() == 0 && rc.late.load() == 0) continue;
+    // Totals, not deltas: storing them twice is harmless, and a failed commit loses nothing.
+    if (!rc.dirty.exchange(false) && !all && !work_.contains(model->id())) continue;
     absl::StatusOr<ModelWork*> w = WorkFor(model);
     if (!w.ok()) return w.status();
     storage::ModelCounters& c = (*w)->counters;
-    c.set_duplicate_rewards(c.duplicate_rewards() + rc.duplicate.exchange(0));
-    c.set_unknown_rewards(c.unknown_rewards() + rc.unknown.exchange(0));
-    c.set_late_rewards(c.late_rewards() + rc.late.exchange(0));
+    c.set_duplicate_rewards(rc.duplicate.load());
+    c.set_unknown_rewards(rc.unknown.load());
+    c.set_late_rewards(rc.late.load());
   }
   return absl::OkStatus();
 }

@@ -51,8 +51,9 @@ class LearnerBatch {
   // Adds one event's effects. Errors: the store's (the whole batch must then be discarded);
   // DATA_LOSS for an arm stored with the wrong dimension.
   absl::Status Apply(const storage::LogEvent& event);
-  // Folds the RPC path's rejection counts into the persisted counters (with no events too).
-  absl::Status FoldRuntimeCounters();
+  // Stores the RPC path's rejection totals in the persisted counters: of models whose totals
+  // changed, or that this batch touches, or of every model when `all` (with no events too).
+  absl::Status FoldRuntimeCounters(bool all);
   // Writes counters, arms and regret slots into the batch. Call once, after the last Apply.
   void Finish();
 

@@ -26,13 +26,16 @@
 
 namespace server {
 
-// Rejected-reward counts the RPC path bumps without a store write (server/rewards.cc counts
-// each verdict once); the learner folds them into the persisted ModelCounters with its next
-// batch.
+// Rejected-reward totals the RPC path bumps without a store write (server/rewards.cc counts
+// each verdict once). They are running totals, restored from the persisted ModelCounters at
+// start; the learner stores them with its next batch (`dirty`), so a report never sees a count
+// go down, and a crash loses at most the rejections since the last batch (they were never
+// acknowledged writes).
 struct RuntimeCounters {
   std::atomic<int64_t> duplicate{0};
   std::atomic<int64_t> unknown{0};
   std::atomic<int64_t> late{0};
+  std::atomic<bool> dirty{false};  // totals changed since the learner last stored them
   // Decisions answered (also before the learner has applied them): decaying epsilon's round.
   std::atomic<int64_t> decisions{0};
 };

@@ -88,9 +88,10 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
   r.set_late_learned(c->late_learned());
   r.set_learner_lag_p50_ms(core_->counters.learner_lag.QuantileMicros(0.5) / 1000.0);
   r.set_learner_lag_p99_ms(core_->counters.learner_lag.QuantileMicros(0.99) / 1000.0);
-  r.set_duplicate_rewards(c->duplicate_rewards() + model.runtime->duplicate.load());
-  r.set_unknown_rewards(c->unknown_rewards() + model.runtime->unknown.load());
-  r.set_late_rewards(c->late_rewards() + model.runtime->late.load());
+  // Running totals (restored from the stored counters at start), so they never go down.
+  r.set_duplicate_rewards(model.runtime->duplicate.load());
+  r.set_unknown_rewards(model.runtime->unknown.load());
+  r.set_late_rewards(model.runtime->late.load());
   r.set_mean_reward(finalized > 0 ? c->reward_sum() / finalized : 0.0);
   r.set_cumulative_regret(e.cumulative);
   r.set_cumulative_regret_lo(e.cumulative_lo);

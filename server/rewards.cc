@@ -63,6 +63,9 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
 void Rewards::Count(const RewardVerdict& v) {
   ServerCounters& c = core_->counters;
   RuntimeCounters* m = v.model != nullptr ? v.model->runtime.get() : nullptr;
+  if (m != nullptr && v.kind != RewardVerdictKind::kAccepted && v.kind != RewardVerdictKind::kInvalid) {
+    m->dirty.store(true);
+  }
   switch (v.kind) {
     case RewardVerdictKind::kAccepted: c.rewards_accepted.fetch_add(1); break;
     case RewardVerdictKind::kDuplicate:

@@ -49,6 +49,8 @@ foreach(src ${integration_srcs})
   add_executable(${target} ${src})
   target_link_libraries(${target} PRIVATE integration_harness testutil
     GTest::gtest_main GTest::gmock Threads::Threads Eigen3::Eigen)
+  # The in-process references (bandit/ policies and posteriors) of the click-stream test.
+  target_link_libraries(${target} PRIVATE bandit)
   add_dependencies(${target} bandit-server)
   # Each test starts servers and waits for reward windows: minutes, not the default 1500 s cap.
   gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600 LABELS integration)

@@ -171,6 +171,10 @@ std::vector<bandit::v1::ChooseResponse> FreshServerDecisions(bandit::v1::Policy 
   spec.set_seed(seed);
   spec.set_epsilon(0.5);
   EXPECT_THAT(CreateModel(h, spec), IsOk());
+  // Each decision is learned at once; with the learner thread running, when it catches up would
+  // change the posteriors later decisions see. Reproducible means: same posteriors, same seed,
+  // same event id -> same decision; so keep the posteriors fixed.
+  h->Shutdown();
   std::vector<bandit::v1::ChooseResponse> out(n);
   for (int i = 0; i < n; ++i) {
     EXPECT_THAT(h->decisions().Choose(MakeChoose("r", {0.5, -0.25}, {"a", "b", "c", "d"},

@@ -2,7 +2,10 @@
 // but seeded stream of decisions over several arms, rewards out of order, duplicates, invalid
 // and late rewards, unknown events, and expiries driven by a ManualClock is run against a real
 // BanditCore and, beside it, against a trivially correct reference that tracks each decision's
-// fate and solves each arm's ridge regression directly over exactly the finalised (x, r) pairs.
+// fate and solves each arm's ridge regression directly over every decision: the server learns
+// each one at once with the imputed default reward and replaces it by the real reward when that
+// arrives, so a pending decision counts with the default reward and a finalised one with its
+// final reward.
 // After Drain every arm's stored posterior and the model's counters must match the reference,
 // also after destroying the core and opening it again on the same directory.
 #include "server/learner.h"
@@ -90,8 +93,8 @@ class ReferenceLearner {
     Eigen::VectorXd b = Eigen::VectorXd::Zero(kDim);
     ArmFit fit;
     for (const auto& [id, d] : decisions_) {
-      if (d.arm != arm || !d.finalised()) continue;
-      const double r = d.reward.value_or(kDefaultReward);
+      if (d.arm != arm) continue;
+      const double r = d.reward.value_or(kDefaultReward);  // pending: the imputed default
       a += d.x * d.x.transpose();
       b += r * d.x;
       ++fit.updates;
@@ -145,7 +148,7 @@ class LearnerTest : public ::testing::Test {
   }
 
   // Drain() with a batch that folds the in-memory rejection counts into the stored counters,
-  // so GetRegret reads them exactly (rewards_test: DISABLED_RejectionCountsInGetRegretNeverDrop).
+  // so GetRegret reads them exactly (rewards_test: RejectionCountsInGetRegretNeverDrop).
   void Settle() {
     bandit::v1::ChooseResponse resp;
     ASSERT_THAT(h_->decisions().Choose(testutil::MakeChoose("flush", {0}, {"x"}), &resp), IsOk());
@@ -297,7 +300,7 @@ TEST_F(LearnerTest, PosteriorsEqualADirectRidgeSolveOverTheFinalisedDecisions) {
   EXPECT_GT(ref_.count(RewardVerdictKind::kLate), 0);
   EXPECT_GT(ref_.count(RewardVerdictKind::kInvalid), 0);
   EXPECT_LT(ref_.rewarded() + ref_.defaulted(), static_cast<int64_t>(ref_.decisions().size()))
-      << "some decisions are still pending, and must not have been learned from";
+      << "some decisions are still pending (learned with the imputed default reward)";
 
   // Finalise everything: every decision is learned from exactly once.
   ASSERT_THAT(h_.AdvanceAndExpire(kWindowUs + 1), IsOk());
@@ -332,7 +335,7 @@ TEST_F(LearnerTest, StateSurvivesARestartAndLearningContinues) {
 // interval. DISABLED: ExpiryLoop sleeps expiry_interval_ms before it looks at stop_, so with a
 // one-hour interval destroying the core blocks for up to an hour (and with the default 100 ms,
 // every shutdown waits up to 100 ms). This test uses wall time only to bound that wait.
-TEST(LearnerShutdownTest, DISABLED_ShutdownDoesNotWaitForTheExpiryInterval) {
+TEST(LearnerShutdownTest, ShutdownDoesNotWaitForTheExpiryInterval) {
   // Leaked on purpose if the shutdown hangs: the detached thread still uses it.
   auto* h = new testutil::CoreHarness();
   h->config().set_expiry_interval_ms(3'600'000);

@@ -369,6 +369,9 @@ TEST_F(ModelAdminTest, ReadsAfterAnImportReturnTheImportedPosteriorNeverAnOlderO
   auto read_until_done = [&] {
     bandit::v1::ChooseRequest choose = MakeChoose("hot", {0.5, -0.5}, {});
     for (const std::string& a : arms) choose.add_candidates()->set_arm_id(a);
+    // Deferred and never activated: the decision reads (and caches) every arm, but is never
+    // learned from, so the arms hold exactly what was imported.
+    choose.set_defer_learning(true);
     while (!done.load()) {
       bandit::v1::ChooseResponse resp;
       if (!h_->decisions().Choose(choose, &resp).ok()) unknown_reads.fetch_add(1);

@@ -71,7 +71,7 @@ class RewardsTest : public ::testing::Test {
 
   // Drain() so that GetRegret's rejection counters are exact. Rejections log no event, and the
   // learner thread folds them into the stored counters in an idle batch that Drain() does not
-  // wait for (and that GetRegret can observe half done: DISABLED_RejectionCountsInGetRegretNeverDrop).
+  // wait for (and that GetRegret can observe half done: RejectionCountsInGetRegretNeverDrop).
   // Logging a decision first makes Drain() run a batch, which waits for any batch in flight and
   // folds every count itself.
   void Settle() {
@@ -356,7 +356,7 @@ TEST_F(RewardsTest, EveryVerdictOfAMixedStreamIsCountedOnceServerWideAndPerModel
 // batch (no event is logged for them). They must survive a restart like every other counter.
 // DISABLED: fails in roughly 1 run of 5. Shutdown's Drain() runs no batch when no event is
 // pending, so counts bumped after the learner thread's last batch began are never stored.
-TEST_F(RewardsTest, DISABLED_RejectionCountersSurviveARestart) {
+TEST_F(RewardsTest, RejectionCountersSurviveARestart) {
   auto [id, arm] = Decide();
   ASSERT_EQ(Reward(id, 1.0).kind, RewardVerdictKind::kAccepted);
   ASSERT_THAT(h_->Drain(), IsOk());
@@ -374,7 +374,7 @@ TEST_F(RewardsTest, DISABLED_RejectionCountersSurviveARestart) {
 // the store first and the memory afterwards, so a report in between misses the moved counts.
 // DISABLED: fails most runs (the idle fold runs every 50 ms on the learner thread; the window
 // is a GetRegret that re-scores the regret samples). Asserts exact counts only.
-TEST_F(RewardsTest, DISABLED_RejectionCountsInGetRegretNeverDrop) {
+TEST_F(RewardsTest, RejectionCountsInGetRegretNeverDrop) {
   int64_t duplicates = 0;
   for (int i = 0; i < 150 && !HasFailure(); ++i) {
     auto [id, arm] = Decide();

@@ -44,6 +44,8 @@ const std::map<std::string, std::string>& Mirrors() {
       {"bandit.v1.DecisionRecord", "bandit.storage.v1.DecisionLogRecord"},
       {"bandit.v1.Policy", "bandit.storage.v1.PolicyKind"},
       {"bandit.v1.Outcome", "bandit.storage.v1.OutcomeKind"},
+      {"bandit.v1.Imputation", "bandit.storage.v1.ImputationKind"},
+      {"bandit.v1.LateRewards", "bandit.storage.v1.LateRewardsKind"},
   };
   return *m;
 }
@@ -177,6 +179,10 @@ TEST(StoredRecordsTest, PolicyKindAndOutcomeKindMirrorTheApiEnums) {
   std::vector<std::string> diffs;
   CompareEnums(api::Policy_descriptor(), records::PolicyKind_descriptor(), "Policy", &diffs);
   CompareEnums(api::Outcome_descriptor(), records::OutcomeKind_descriptor(), "Outcome", &diffs);
+  CompareEnums(api::Imputation_descriptor(), records::ImputationKind_descriptor(), "Imputation",
+               &diffs);
+  CompareEnums(api::LateRewards_descriptor(), records::LateRewardsKind_descriptor(),
+               "LateRewards", &diffs);
   EXPECT_THAT(diffs, ::testing::IsEmpty());
   for (int i = 0; i < api::Policy_descriptor()->value_count(); ++i) {
     const auto p = static_cast<api::Policy>(api::Policy_descriptor()->value(i)->number());
@@ -274,6 +280,8 @@ api::ModelSpec FullSpec() {
   s.set_temperature(0.7);
   s.set_optimistic_value(0.9);
   s.set_optimistic_count(4.0);
+  s.set_imputation(api::IMPUTE_PREDICTED_MEAN);
+  s.set_late_rewards(api::LEARN_LATE);
   return s;
 }
 
@@ -373,13 +381,13 @@ TEST(StoredRecordsTest, DecisionLogRecordOfAPendingDecisionHasEveryFieldOfTheDec
   p.set_policy(ToStoredPolicy(api::LINEAR_TS));
   p.set_model_version(3);
   const records::DecisionLogRecord record =
-      MakeDecisionLogRecord(p, 0.75, /*rewarded=*/true, 1'700'000'060'000'002);
+      MakeDecisionLogRecord(p, 0.75, records::REWARDED, 1'700'000'060'000'002);
   std::string diff;
   MessageDifferencer d;
   d.ReportDifferencesToString(&diff);
   EXPECT_TRUE(d.Compare(ToApiDecisionRecord(record), expected)) << diff;
 
-  const records::DecisionLogRecord defaulted = MakeDecisionLogRecord(p, -0.5, false, 5);
+  const records::DecisionLogRecord defaulted = MakeDecisionLogRecord(p, -0.5, records::DEFAULTED, 5);
   EXPECT_EQ(ToApiDecisionRecord(defaulted).outcome(), api::DEFAULTED);
   EXPECT_EQ(ToApiDecisionRecord(defaulted).reward(), -0.5);
 }

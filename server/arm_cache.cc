@@ -77,6 +77,17 @@ absl::StatusOr<std::shared_ptr<const bandit::Posterior>> ArmCache::GetOrLoad(
   return loaded;
 }
 
+void ArmCache::ReplaceIfCurrent(uint64_t model_id, std::string_view arm,
+                                const std::shared_ptr<const bandit::Posterior>& expected,
+                                std::shared_ptr<const bandit::Posterior> replacement) {
+  const std::string key = Key(model_id, arm);
+  Shard& s = ShardFor(key);
+  absl::MutexLock lock(&s.mu);
+  auto it = s.index.find(key);
+  if (it == s.index.end() || it->second->second != expected) return;
+  it->second->second = std::move(replacement);
+}
+
 void ArmCache::EraseModel(uint64_t model_id) {
   const std::string prefix = Key(model_id, "");
   for (Shard& s : shards_) {

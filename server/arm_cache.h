@@ -46,6 +46,12 @@ class ArmCache {
   absl::StatusOr<std::shared_ptr<const bandit::Posterior>> GetOrLoad(
       uint64_t model_id, std::string_view arm,
       absl::FunctionRef<absl::StatusOr<std::shared_ptr<const bandit::Posterior>>()> load);
+  // Replaces the entry with `replacement` only while it is still `expected` (a reader
+  // publishing a derived view of the same state, e.g. a posterior aged to the current time
+  // quantum; a learner write in between wins). Does not count as a write.
+  void ReplaceIfCurrent(uint64_t model_id, std::string_view arm,
+                        const std::shared_ptr<const bandit::Posterior>& expected,
+                        std::shared_ptr<const bandit::Posterior> replacement);
   // Drops every entry of a model (after a delete or an import). O(entries).
   void EraseModel(uint64_t model_id);
   int64_t size() const;

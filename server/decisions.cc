@@ -109,11 +109,13 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   Eigen::Map<Eigen::MatrixXd> x(scratch.features.data(), layout.dim(), cols);
   bandit::BuildFeatures(layout, absl::MakeConstSpan(scratch.context.data(), layout.context_dim),
                         scratch.arm_features, k, x);
+  // The decision time: arms are scored as of it (forgetting reaches arms nobody chose lately).
+  const int64_t now = core_->clock();
   scratch.holders.resize(k);
   scratch.posteriors.resize(k);
   for (int i = 0; i < k; ++i) {
     absl::StatusOr<std::shared_ptr<const bandit::Posterior>> p =
-        ReadArm(*core_->store, *core_->cache, model, req.candidates(i).arm_id());
+        ReadArm(*core_->store, *core_->cache, model, req.candidates(i).arm_id(), now);
     if (!p.ok()) return p.status();
     scratch.holders[i] = *std::move(p);
     scratch.posteriors[i] = scratch.holders[i].get();
@@ -127,7 +129,6 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   model.policy->Choose(candidates, rng, &d);
 
   // ---- the durable append, then the answer
-  const int64_t now = core_->clock();
   storage::PendingDecision pending;
   pending.set_model_id(model.id());
   pending.set_model(model.name());

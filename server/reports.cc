@@ -24,6 +24,7 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
   absl::StatusOr<storage::ModelCounters> c = core_->store->GetCounters(model.id());
   if (!c.ok()) return c.status();
 
+  const int64_t now = core_->clock();
   // Keep every arm snapshot alive while the estimator reads it. The lookup cannot fail, so
   // the first read error is kept and returned after the estimate.
   std::unordered_map<std::string, std::shared_ptr<const bandit::Posterior>> arms;
@@ -33,7 +34,7 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
     auto it = arms.find(std::string(arm));
     if (it == arms.end()) {
       absl::StatusOr<std::shared_ptr<const bandit::Posterior>> p =
-          ReadArm(*core_->store, *core_->cache, model, arm);
+          ReadArm(*core_->store, *core_->cache, model, arm, now);
       if (!p.ok()) {
         read_error.Update(p.status());
         p = model.prior;
@@ -43,7 +44,6 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
     return it->second.get();
   };
   bandit::RegretEstimate e;
-  const int64_t now = core_->clock();
   bool fresh = false;
   int64_t observed = 0;
   {
@@ -114,7 +114,7 @@ absl::StatusOr<bandit::v1::GetArmResponse> Reports::GetArm(const bandit::v1::Get
   const ModelState& model = **found;
   if (absl::Status s = spec::ValidateId(req.arm_id(), "arm_id"); !s.ok()) return s;
   absl::StatusOr<std::shared_ptr<const bandit::Posterior>> found_arm =
-      ReadArm(*core_->store, *core_->cache, model, req.arm_id());
+      ReadArm(*core_->store, *core_->cache, model, req.arm_id(), core_->clock());
   if (!found_arm.ok()) return found_arm.status();
   const std::shared_ptr<const bandit::Posterior>& p = *found_arm;
   bandit::v1::GetArmResponse r;

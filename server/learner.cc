@@ -91,7 +91,7 @@ absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
   if (!events.empty()) {
     end = events.back().first + 1;
     work.batch().SetLearnerCursor(end);
-    work.batch().TrimEvents(end);
+    work.batch().TrimEvents(cursor, end);
   }
   if (absl::Status s = store_->Commit(work.batch()); !s.ok()) return s;
 

@@ -168,8 +168,8 @@ void Batch::SetLearnerCursor(uint64_t seq) {
 void Batch::SetNextModelId(uint64_t id) {
   batch_->Put(store_->cf(kMeta), S(kNextModelIdKey), Be64(id));
 }
-void Batch::TrimEvents(uint64_t end) {
-  batch_->DeleteRange(store_->cf(kEvents), Be64(0), Be64(end));
+void Batch::TrimEvents(uint64_t begin, uint64_t end) {
+  for (uint64_t seq = begin; seq < end; ++seq) batch_->Delete(store_->cf(kEvents), Be64(seq));
 }
 void Batch::DeleteModelData(uint64_t model_id) {
   const std::string lo = Be64(model_id), hi = Be64(model_id + 1);

@@ -78,8 +78,12 @@ class Batch {
                      const bandit::RegretSample& sample);
   void SetLearnerCursor(uint64_t seq);
   void SetNextModelId(uint64_t id);
-  // Deletes events with seq < `end` (already applied).
-  void TrimEvents(uint64_t end);
+  // Deletes the applied events with seq in [begin, end), one point delete each. Not a range
+  // delete: every read of the events column family would re-fragment a growing pile of range
+  // tombstones in the memtable (it cost ~40% of the server's CPU under Choose load), while
+  // point tombstones below the learner's cursor are never visited (its scans seek past them)
+  // and compaction drops them.
+  void TrimEvents(uint64_t begin, uint64_t end);
   // Deletes every row keyed by the model id (arms, decisions, counters, regret).
   void DeleteModelData(uint64_t model_id);
 

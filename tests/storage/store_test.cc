@@ -344,17 +344,17 @@ TEST_F(StoreTest, EventsScanFromLimitStopEndAndTrim) {
   EXPECT_EQ(*n, 2);
   EXPECT_THAT(ids, ElementsAre("ev1", "ev2"));
 
-  // TrimEvents(0) is an empty range: a no-op that must not fail the batch it is in.
+  // TrimEvents(0, 0) is an empty range: a no-op that must not fail the batch it is in.
   Batch none = store_->NewBatch();
-  none.TrimEvents(0);
+  none.TrimEvents(0, 0);
   none.SetNextModelId(5);
   Commit(none);
   EXPECT_EQ(*store_->GetNextModelId(), 5u);
   EXPECT_EQ(EventSeqs(*store_, 0, 100).size(), 7u);
 
-  // TrimEvents(end) deletes seq < end only.
+  // TrimEvents(0, end) deletes seq < end only.
   Batch t = store_->NewBatch();
-  t.TrimEvents(256);
+  t.TrimEvents(0, 256);
   t.SetLearnerCursor(256);
   Commit(t);
   EXPECT_THAT(EventSeqs(*store_, 0, 100), ElementsAre(256, 1000));
@@ -364,7 +364,7 @@ TEST_F(StoreTest, EventsScanFromLimitStopEndAndTrim) {
   // Trimming everything empties the log; EndOfEvents is then 0, so the server must take
   // max(cursor, EndOfEvents) as its next sequence number (server/event_log.cc does).
   Batch all = store_->NewBatch();
-  all.TrimEvents(1001);
+  all.TrimEvents(0, 1001);
   Commit(all);
   EXPECT_THAT(EventSeqs(*store_, 0, 100), ::testing::IsEmpty());
   EXPECT_EQ(*store_->EndOfEvents(), 0u);

@@ -11,9 +11,8 @@
 #ifndef BANDIT_FEATURES_H_
 #define BANDIT_FEATURES_H_
 
-#include <string_view>
-
 #include <Eigen/Core>
+#include <string_view>
 
 #include "absl/types/span.h"
 

@@ -6,7 +6,8 @@
 
 namespace server {
 
-ArmCache::ArmCache(int64_t capacity) : per_shard_capacity_(std::max<int64_t>(1, capacity / kShards)) {}
+ArmCache::ArmCache(int64_t capacity)
+    : per_shard_capacity_(std::max<int64_t>(1, capacity / kShards)) {}
 
 std::string ArmCache::Key(uint64_t model_id, std::string_view arm) {
   std::string k(reinterpret_cast<const char*>(&model_id), sizeof(model_id));

@@ -90,16 +90,15 @@ absl::Status BanditCore::Restore() {
                                                   collect(&reservoir));
         !s.ok())
       return s;
-    if (absl::Status s = c.store->ScanRegretSlots(model->id(), storage::RegretPart::kRecent,
-                                                  collect(&recent));
+    if (absl::Status s =
+            c.store->ScanRegretSlots(model->id(), storage::RegretPart::kRecent, collect(&recent));
         !s.ok())
       return s;
     std::sort(recent.begin(), recent.end(),
               [](const auto& a, const auto& b) { return a.index < b.index; });
     absl::MutexLock lock(&model->regret->mu);
-    model->regret->estimator.Restore(DecisionsLearned(*counters),
-                                     counters->reward_sum(), std::move(reservoir),
-                                     std::move(recent));
+    model->regret->estimator.Restore(DecisionsLearned(*counters), counters->reward_sum(),
+                                     std::move(reservoir), std::move(recent));
   }
   return absl::OkStatus();
 }

@@ -34,7 +34,8 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
     return bad("regret_reservoir", "must be in [1, 1000000]");
   if (c.regret_recent_window() < 1 || c.regret_recent_window() > 1000000)
     return bad("regret_recent_window", "must be in [1, 1000000]");
-  if (c.metrics_port() < 0 || c.metrics_port() > 65535) return bad("metrics_port", "must be a port");
+  if (c.metrics_port() < 0 || c.metrics_port() > 65535)
+    return bad("metrics_port", "must be a port");
   return absl::OkStatus();
 }
 

@@ -1,12 +1,11 @@
 #include "server/decisions.h"
 
+#include <Eigen/Core>
 #include <algorithm>
 #include <memory>
 #include <string_view>
 #include <unordered_set>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -49,7 +48,8 @@ std::string Decisions::NewEventId() {
 
 absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
                                bandit::v1::ChooseResponse* resp) {
-  absl::StatusOr<std::shared_ptr<const ModelState>> found = core_->models.Find(req.model(), "model");
+  absl::StatusOr<std::shared_ptr<const ModelState>> found =
+      core_->models.Find(req.model(), "model");
   if (!found.ok()) return found.status();
   const ModelState& model = **found;
   const bandit::v1::ModelSpec& spec = model.spec();
@@ -58,16 +58,16 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
 
   // ---- validation, and the request's features into scratch buffers
   scratch.context.resize(layout.context_dim);
-  if (absl::Status s = spec::FeaturesToVector(req.context(), layout.context_dim, "context",
-                                              scratch.context);
+  if (absl::Status s =
+          spec::FeaturesToVector(req.context(), layout.context_dim, "context", scratch.context);
       !s.ok())
     return s;
   const int k = req.candidates_size();
   if (k == 0) return absl::InvalidArgumentError("candidates must not be empty");
   if (k > spec.max_candidates()) {
-    return absl::InvalidArgumentError(absl::StrCat("candidates has ", k,
-                                                   " entries, more than the model's max_candidates ",
-                                                   spec.max_candidates()));
+    return absl::InvalidArgumentError(
+        absl::StrCat("candidates has ", k, " entries, more than the model's max_candidates ",
+                     spec.max_candidates()));
   }
   if (req.top_n() < 0) return absl::InvalidArgumentError("top_n must be >= 0");
   const bool client_id = !req.event_id().empty();
@@ -80,7 +80,8 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   scratch.arm_features.resize(static_cast<size_t>(k) * a);
   for (int i = 0; i < k; ++i) {
     const bandit::v1::Candidate& cand = req.candidates(i);
-    if (absl::Status s = spec::ValidateId(cand.arm_id(), absl::StrCat("candidates[", i, "].arm_id"));
+    if (absl::Status s =
+            spec::ValidateId(cand.arm_id(), absl::StrCat("candidates[", i, "].arm_id"));
         !s.ok())
       return s;
     if (!scratch.seen.insert(cand.arm_id()).second) {
@@ -94,9 +95,8 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
       }
       continue;
     }
-    if (absl::Status s = spec::FeaturesToVector(cand.features(), a,
-                                                absl::StrCat("candidates[", i, "].features"),
-                                                scratch.arm);
+    if (absl::Status s = spec::FeaturesToVector(
+            cand.features(), a, absl::StrCat("candidates[", i, "].features"), scratch.arm);
         !s.ok())
       return s;
     std::copy(scratch.arm.data(), scratch.arm.data() + a,
@@ -135,7 +135,8 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   pending.set_event_id(event_id);
   pending.set_decision_time_us(now);
   pending.set_deadline_us(now + model.reward_window_us);
-  pending.mutable_context()->Add(scratch.context.data(), scratch.context.data() + layout.context_dim);
+  pending.mutable_context()->Add(scratch.context.data(),
+                                 scratch.context.data() + layout.context_dim);
   for (int i = 0; i < k; ++i) pending.add_candidate_arms(req.candidates(i).arm_id());
   pending.mutable_arm_features()->Add(scratch.arm_features.begin(), scratch.arm_features.end());
   pending.set_chosen_index(d.chosen);

@@ -20,21 +20,24 @@ absl::Status EventLog::Recover() {
   applied_seq_ = *cursor;
   next_seq_ = std::max(*cursor, *end);
   // Unapplied tail: rewards and expiries logged before the crash are still in flight.
-  absl::StatusOr<int> n = store_->ScanEvents(
-      *cursor, std::numeric_limits<int>::max(), [&](uint64_t, const LogEvent& e) {
-        if (e.type() == ::bandit::storage::v1::REWARD) rewarded_.insert(e.event_id());
-        if (e.type() == ::bandit::storage::v1::EXPIRE) expired_.insert(e.event_id());
-        if (e.type() == ::bandit::storage::v1::ACTIVATE) activated_.insert(e.event_id());
-        return true;
-      });
+  absl::StatusOr<int> n = store_->ScanEvents(*cursor, std::numeric_limits<int>::max(),
+                                             [&](uint64_t, const LogEvent& e) {
+                                               if (e.type() == ::bandit::storage::v1::REWARD)
+                                                 rewarded_.insert(e.event_id());
+                                               if (e.type() == ::bandit::storage::v1::EXPIRE)
+                                                 expired_.insert(e.event_id());
+                                               if (e.type() == ::bandit::storage::v1::ACTIVATE)
+                                                 activated_.insert(e.event_id());
+                                               return true;
+                                             });
   return n.status();
 }
 
 absl::Status EventLog::CheckLagLocked() const {
   if (static_cast<int64_t>(next_seq_ - applied_seq_) >= max_lag_) {
-    return absl::ResourceExhaustedError(absl::StrCat(
-        "the learner is ", next_seq_ - applied_seq_, " events behind (limit ", max_lag_,
-        "); retry with backoff"));
+    return absl::ResourceExhaustedError(absl::StrCat("the learner is ", next_seq_ - applied_seq_,
+                                                     " events behind (limit ", max_lag_,
+                                                     "); retry with backoff"));
   }
   return absl::OkStatus();
 }
@@ -56,9 +59,11 @@ absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, b
   absl::MutexLock lock(&mu_);
   if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
   if (client_id) {
-    absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(pending.event_id());
+    absl::StatusOr<std::optional<storage::PendingDecision>> p =
+        store_->GetPending(pending.event_id());
     if (!p.ok()) return p.status();
-    absl::StatusOr<std::optional<storage::OutcomeRecord>> o = store_->GetOutcome(pending.event_id());
+    absl::StatusOr<std::optional<storage::OutcomeRecord>> o =
+        store_->GetOutcome(pending.event_id());
     if (!o.ok()) return o.status();
     if (p->has_value() || o->has_value()) {
       return absl::AlreadyExistsError(
@@ -117,97 +122,115 @@ absl::StatusOr<EventLog::Lookup> EventLog::LookupLocked(const std::string& id,
   return l;
 }
 
-absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, double reward,
-                                                     int64_t now_us, const ModelRegistry& models,
-                                                     const ModelState* expected_model) {
-  absl::MutexLock lock(&mu_);
+template <typename Decide>
+absl::StatusOr<RewardVerdict> EventLog::DecideLocked(std::string_view event_id,
+                                                     const ModelRegistry& models,
+                                                     const ModelState* expected_model,
+                                                     Decide decide) {
   const std::string id(event_id);
   absl::StatusOr<Lookup> l = LookupLocked(id, models, expected_model);
   if (!l.ok()) return l.status();
   if (l->rejected.has_value()) return *l->rejected;
-  const std::shared_ptr<const ModelState>& model = l->model;
-  // The range comes first, so an invalid reward is never "duplicate" or "late".
-  if (model != nullptr) {
-    const auto& spec = model->spec();
-    if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
-      return Verdict(RewardVerdictKind::kInvalid, model,
-                     absl::StrCat("reward ", reward, " is outside the model's range [",
-                                  spec.reward_min(), ", ", spec.reward_max(), "]"));
-    }
-  }
-  if (rewarded_.contains(id)) return Verdict(RewardVerdictKind::kDuplicate, model);
-  const bool learn_late =
-      model != nullptr && model->spec().late_rewards() == bandit::v1::LEARN_LATE;
-  bool late = false;
-  if (l->pending.has_value()) {
-    late = now_us > l->pending->deadline_us() || expired_.contains(id);
-    if (late && !learn_late) {
-      return Verdict(RewardVerdictKind::kLate, model,
-                     absl::StrCat("event_id \"", id, "\": the reward window expired ",
-                                  (now_us - l->pending->deadline_us()) / 1000,
-                                  " ms ago; the default reward applies"));
-    }
-  } else {
-    const auto kind = l->outcome->outcome();
-    if (kind == ::bandit::storage::v1::REWARDED || kind == ::bandit::storage::v1::LATE_REWARDED) {
-      return Verdict(RewardVerdictKind::kDuplicate, model);
-    }
-    // Only a defaulted decision can still learn its reward (a dropped one was never shown).
-    late = true;
-    if (kind != ::bandit::storage::v1::DEFAULTED || !learn_late) {
-      return Verdict(RewardVerdictKind::kLate, model,
-                     absl::StrCat("event_id \"", id,
-                                  "\": the reward window expired; the default reward was applied"));
-    }
-  }
-  if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
-  LogEvent event;
-  event.set_type(::bandit::storage::v1::REWARD);
-  event.set_event_id(id);
-  event.set_model_id(model->id());
-  event.set_reward(reward);
-  event.set_time_us(now_us);
-  event.set_late(late);
-  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
-  rewarded_.insert(id);
-  return Verdict(RewardVerdictKind::kAccepted, model);
+  return decide(id, *l);
+}
+
+absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, double reward,
+                                                     int64_t now_us, const ModelRegistry& models,
+                                                     const ModelState* expected_model) {
+  absl::MutexLock lock(&mu_);
+  return DecideLocked(
+      event_id, models, expected_model,
+      [&](const std::string& id,
+          Lookup& found) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) -> absl::StatusOr<RewardVerdict> {
+        const Lookup* l = &found;
+        const std::shared_ptr<const ModelState>& model = l->model;
+        // The range comes first, so an invalid reward is never "duplicate" or "late".
+        if (model != nullptr) {
+          const auto& spec = model->spec();
+          if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
+            return Verdict(RewardVerdictKind::kInvalid, model,
+                           absl::StrCat("reward ", reward, " is outside the model's range [",
+                                        spec.reward_min(), ", ", spec.reward_max(), "]"));
+          }
+        }
+        if (rewarded_.contains(id)) return Verdict(RewardVerdictKind::kDuplicate, model);
+        const bool learn_late =
+            model != nullptr && model->spec().late_rewards() == bandit::v1::LEARN_LATE;
+        bool late = false;
+        if (l->pending.has_value()) {
+          late = now_us > l->pending->deadline_us() || expired_.contains(id);
+          if (late && !learn_late) {
+            return Verdict(RewardVerdictKind::kLate, model,
+                           absl::StrCat("event_id \"", id, "\": the reward window expired ",
+                                        (now_us - l->pending->deadline_us()) / 1000,
+                                        " ms ago; the default reward applies"));
+          }
+        } else {
+          const auto kind = l->outcome->outcome();
+          if (kind == ::bandit::storage::v1::REWARDED ||
+              kind == ::bandit::storage::v1::LATE_REWARDED) {
+            return Verdict(RewardVerdictKind::kDuplicate, model);
+          }
+          // Only a defaulted decision can still learn its reward (a dropped one was never shown).
+          late = true;
+          if (kind != ::bandit::storage::v1::DEFAULTED || !learn_late) {
+            return Verdict(
+                RewardVerdictKind::kLate, model,
+                absl::StrCat("event_id \"", id,
+                             "\": the reward window expired; the default reward was applied"));
+          }
+        }
+        if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+        LogEvent event;
+        event.set_type(::bandit::storage::v1::REWARD);
+        event.set_event_id(id);
+        event.set_model_id(model->id());
+        event.set_reward(reward);
+        event.set_time_us(now_us);
+        event.set_late(late);
+        if (absl::Status s = AppendLocked(event); !s.ok()) return s;
+        rewarded_.insert(id);
+        return Verdict(RewardVerdictKind::kAccepted, model);
+      });
 }
 
 absl::StatusOr<RewardVerdict> EventLog::AppendActivate(std::string_view event_id, int64_t now_us,
                                                        const ModelRegistry& models,
                                                        const ModelState* expected_model) {
   absl::MutexLock lock(&mu_);
-  const std::string id(event_id);
-  absl::StatusOr<Lookup> l = LookupLocked(id, models, expected_model);
-  if (!l.ok()) return l.status();
-  if (l->rejected.has_value()) return *l->rejected;
-  const std::shared_ptr<const ModelState>& model = l->model;
-  if (!l->pending.has_value()) {
-    if (l->outcome->outcome() == ::bandit::storage::v1::DROPPED) {
-      return Verdict(RewardVerdictKind::kLate, model,
-                     absl::StrCat("event_id \"", id,
-                                  "\": the reward window ended before activation; dropped"));
-    }
-    return Verdict(RewardVerdictKind::kDuplicate, model);
-  }
-  const storage::PendingDecision& p = *l->pending;
-  if (!p.deferred() || p.activated() || activated_.contains(id) || rewarded_.contains(id)) {
-    return Verdict(RewardVerdictKind::kDuplicate, model);
-  }
-  if (now_us > p.deadline_us() || expired_.contains(id)) {
-    return Verdict(RewardVerdictKind::kLate, model,
-                   absl::StrCat("event_id \"", id, "\": the reward window ended ",
-                                (now_us - p.deadline_us()) / 1000, " ms ago; dropped"));
-  }
-  if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
-  LogEvent event;
-  event.set_type(::bandit::storage::v1::ACTIVATE);
-  event.set_event_id(id);
-  event.set_model_id(p.model_id());
-  event.set_time_us(now_us);
-  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
-  activated_.insert(id);
-  return Verdict(RewardVerdictKind::kAccepted, model);
+  return DecideLocked(
+      event_id, models, expected_model,
+      [&](const std::string& id,
+          Lookup& found) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) -> absl::StatusOr<RewardVerdict> {
+        const Lookup* l = &found;
+        const std::shared_ptr<const ModelState>& model = l->model;
+        if (!l->pending.has_value()) {
+          if (l->outcome->outcome() == ::bandit::storage::v1::DROPPED) {
+            return Verdict(RewardVerdictKind::kLate, model,
+                           absl::StrCat("event_id \"", id,
+                                        "\": the reward window ended before activation; dropped"));
+          }
+          return Verdict(RewardVerdictKind::kDuplicate, model);
+        }
+        const storage::PendingDecision& p = *l->pending;
+        if (!p.deferred() || p.activated() || activated_.contains(id) || rewarded_.contains(id)) {
+          return Verdict(RewardVerdictKind::kDuplicate, model);
+        }
+        if (now_us > p.deadline_us() || expired_.contains(id)) {
+          return Verdict(RewardVerdictKind::kLate, model,
+                         absl::StrCat("event_id \"", id, "\": the reward window ended ",
+                                      (now_us - p.deadline_us()) / 1000, " ms ago; dropped"));
+        }
+        if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+        LogEvent event;
+        event.set_type(::bandit::storage::v1::ACTIVATE);
+        event.set_event_id(id);
+        event.set_model_id(p.model_id());
+        event.set_time_us(now_us);
+        if (absl::Status s = AppendLocked(event); !s.ok()) return s;
+        activated_.insert(id);
+        return Verdict(RewardVerdictKind::kAccepted, model);
+      });
 }
 
 absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t model_id,

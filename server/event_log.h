@@ -113,6 +113,11 @@ class EventLog {
   absl::StatusOr<Lookup> LookupLocked(const std::string& id, const ModelRegistry& models,
                                       const ModelState* expected_model)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Looks the event up; returns its rejection, else decide(id, lookup)'s verdict.
+  template <typename Decide>
+  absl::StatusOr<RewardVerdict> DecideLocked(std::string_view event_id, const ModelRegistry& models,
+                                             const ModelState* expected_model, Decide decide)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Appends one event at the next sequence number.
   absl::Status AppendLocked(const storage::LogEvent& event) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 

@@ -69,22 +69,26 @@ grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx) const {
 grpc::ServerUnaryReactor* GrpcService::CreateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::CreateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().CreateModel(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->admin().CreateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetModel(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::GetModelRequest* req,
                                                 bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().GetModel(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->admin().GetModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ListModels(grpc::CallbackServerContext* ctx,
                                                   const bandit::v1::ListModelsRequest*,
                                                   bandit::v1::ListModelsResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().ListModels(), resp); });
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->admin().ListModels(), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::UpdateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::UpdateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().UpdateModel(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->admin().UpdateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::DeleteModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::DeleteModelRequest* req,
@@ -109,17 +113,20 @@ grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
 grpc::ServerUnaryReactor* GrpcService::GetRegret(grpc::CallbackServerContext* ctx,
                                                  const bandit::v1::GetRegretRequest* req,
                                                  bandit::v1::GetRegretResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->reports().GetRegret(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->reports().GetRegret(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetArm(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::GetArmRequest* req,
                                               bandit::v1::GetArmResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->reports().GetArm(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->reports().GetArm(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ImportModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::ImportModelRequest* req,
                                                    bandit::v1::ImportModelResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return Assign(core_->admin().ImportModel(*req), resp); });
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->admin().ImportModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::ActivateRequest* req,
@@ -160,11 +167,21 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
         return;
       }
       switch (v->kind) {
-        case RewardVerdictKind::kAccepted: summary_->set_accepted(summary_->accepted() + 1); break;
-        case RewardVerdictKind::kDuplicate: summary_->set_duplicate(summary_->duplicate() + 1); break;
-        case RewardVerdictKind::kUnknown: summary_->set_unknown(summary_->unknown() + 1); break;
-        case RewardVerdictKind::kLate: summary_->set_late(summary_->late() + 1); break;
-        case RewardVerdictKind::kInvalid: summary_->set_invalid(summary_->invalid() + 1); break;
+        case RewardVerdictKind::kAccepted:
+          summary_->set_accepted(summary_->accepted() + 1);
+          break;
+        case RewardVerdictKind::kDuplicate:
+          summary_->set_duplicate(summary_->duplicate() + 1);
+          break;
+        case RewardVerdictKind::kUnknown:
+          summary_->set_unknown(summary_->unknown() + 1);
+          break;
+        case RewardVerdictKind::kLate:
+          summary_->set_late(summary_->late() + 1);
+          break;
+        case RewardVerdictKind::kInvalid:
+          summary_->set_invalid(summary_->invalid() + 1);
+          break;
       }
       if (!v->message.empty() && summary_->errors_size() < 10) {
         summary_->add_errors(VerdictStatus(*v).ToString());
@@ -226,15 +243,17 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
       bandit::v1::ExportDecisionsRequest r = req_;
       if (have_last_) *r.mutable_start_time() = last_time_;
       size_t taken = 0;
-      absl::Status s = core_->reports().ExportDecisions(r, [&](const bandit::v1::DecisionRecord& rec) {
-        if (have_last_) {
-          const auto& t = rec.finalize_time();
-          const bool same_time = t.seconds() == last_time_.seconds() && t.nanos() == last_time_.nanos();
-          if (same_time && rec.event_id() <= last_id_) return true;
-        }
-        buffer_.push_back(rec);
-        return ++taken < kExportChunk;
-      });
+      absl::Status s =
+          core_->reports().ExportDecisions(r, [&](const bandit::v1::DecisionRecord& rec) {
+            if (have_last_) {
+              const auto& t = rec.finalize_time();
+              const bool same_time =
+                  t.seconds() == last_time_.seconds() && t.nanos() == last_time_.nanos();
+              if (same_time && rec.event_id() <= last_id_) return true;
+            }
+            buffer_.push_back(rec);
+            return ++taken < kExportChunk;
+          });
       if (!s.ok()) return s;
       if (taken < kExportChunk) exhausted_ = true;
       if (!buffer_.empty()) {

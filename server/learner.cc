@@ -19,8 +19,13 @@ namespace records = ::bandit::storage::v1;
 
 Learner::Learner(storage::Store* store, ModelRegistry* models, ArmCache* cache, EventLog* log,
                  ServerCounters* counters, const LearnerOptions& options, Clock clock)
-    : store_(store), models_(models), cache_(cache), log_(log), counters_(counters),
-      options_(options), clock_(std::move(clock)) {}
+    : store_(store),
+      models_(models),
+      cache_(cache),
+      log_(log),
+      counters_(counters),
+      options_(options),
+      clock_(std::move(clock)) {}
 
 Learner::~Learner() { Stop(); }
 
@@ -43,7 +48,6 @@ void Learner::Stop() {
   if (apply_thread_.joinable()) apply_thread_.join();
   if (expiry_thread_.joinable()) expiry_thread_.join();
 }
-
 
 absl::Status Learner::Drain() {
   // At least one batch, which stores every model's rejection totals (also with no events).
@@ -73,11 +77,11 @@ absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
   absl::MutexLock lock(&apply_mu_);
   const uint64_t cursor = log_->applied_seq();
   std::vector<std::pair<uint64_t, storage::LogEvent>> events;
-  absl::StatusOr<int> scanned =
-      store_->ScanEvents(cursor, options_.batch_size, [&](uint64_t seq, const storage::LogEvent& e) {
-        events.emplace_back(seq, e);
-        return true;
-      });
+  absl::StatusOr<int> scanned = store_->ScanEvents(cursor, options_.batch_size,
+                                                   [&](uint64_t seq, const storage::LogEvent& e) {
+                                                     events.emplace_back(seq, e);
+                                                     return true;
+                                                   });
   if (!scanned.ok()) return scanned.status();
 
   LearnerBatch work(store_, models_, counters_, clock_);
@@ -96,7 +100,8 @@ absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
   if (absl::Status s = store_->Commit(work.batch()); !s.ok()) return s;
 
   for (auto& [key, posterior] : work.arms()) {
-    cache_->Put(key.first, key.second, std::make_shared<const bandit::Posterior>(std::move(posterior)));
+    cache_->Put(key.first, key.second,
+                std::make_shared<const bandit::Posterior>(std::move(posterior)));
   }
   for (auto& [id, w] : work.work()) {
     if (w.samples.empty() && w.finalised.empty()) continue;
@@ -169,14 +174,14 @@ absl::Status Learner::SweepRetention() {
   const int64_t cutoff = clock_() - options_.retention_us;
   for (const auto& model : models_->All()) {
     storage::Batch batch = store_->NewBatch();
-    absl::Status s = store_->ScanDecisions(
-        model->id(), std::numeric_limits<int64_t>::min(), cutoff,
-        [&](const storage::DecisionLogRecord& r) {
-          const int64_t us = TimestampMicros(r.finalize_time());
-          batch.DeleteDecisionRecord(model->id(), us, r.event_id());
-          batch.DeleteOutcome(r.event_id());
-          return batch.Count() < 20000;
-        });
+    absl::Status s =
+        store_->ScanDecisions(model->id(), std::numeric_limits<int64_t>::min(), cutoff,
+                              [&](const storage::DecisionLogRecord& r) {
+                                const int64_t us = TimestampMicros(r.finalize_time());
+                                batch.DeleteDecisionRecord(model->id(), us, r.event_id());
+                                batch.DeleteOutcome(r.event_id());
+                                return batch.Count() < 20000;
+                              });
     if (!s.ok()) return s;
     if (batch.Count() > 0) {
       if (absl::Status c = store_->Commit(batch); !c.ok()) return c;

@@ -37,8 +37,8 @@
 namespace server {
 
 struct LearnerOptions {
-  int batch_size = 512;              // events per WriteBatch
-  int expiry_interval_ms = 100;      // expiry scan period
+  int batch_size = 512;                          // events per WriteBatch
+  int expiry_interval_ms = 100;                  // expiry scan period
   int64_t retention_us = 7LL * 86400 * 1000000;  // decision-log retention
 };
 

@@ -30,10 +30,10 @@ bool LearnedAtOnce(const storage::PendingDecision& p) {
 // x of the chosen candidate (decision and decision-log rows share these fields).
 template <typename Row>
 Eigen::VectorXd ChosenFeatures(const bandit::FeatureLayout& layout, const Row& row) {
-  const Eigen::MatrixXd x = bandit::BuildFeatures(
-      layout, absl::MakeConstSpan(row.context().data(), row.context_size()),
-      absl::MakeConstSpan(row.arm_features().data(), row.arm_features_size()),
-      row.candidate_arms_size());
+  const Eigen::MatrixXd x =
+      bandit::BuildFeatures(layout, absl::MakeConstSpan(row.context().data(), row.context_size()),
+                            absl::MakeConstSpan(row.arm_features().data(), row.arm_features_size()),
+                            row.candidate_arms_size());
   return x.col(bandit::FeatureColumn(layout, row.chosen_index()));
 }
 
@@ -41,8 +41,12 @@ Eigen::VectorXd ChosenFeatures(const bandit::FeatureLayout& layout, const Row& r
 
 LearnerBatch::LearnerBatch(storage::Store* store, const ModelRegistry* models,
                            ServerCounters* counters, Clock clock)
-    : store_(store), models_(models), counters_(counters), clock_(std::move(clock)),
-      now_us_(clock_()), batch_(store->NewBatch()) {}
+    : store_(store),
+      models_(models),
+      counters_(counters),
+      clock_(std::move(clock)),
+      now_us_(clock_()),
+      batch_(store->NewBatch()) {}
 
 absl::StatusOr<LearnerBatch::ModelWork*> LearnerBatch::WorkFor(
     const std::shared_ptr<const ModelState>& model) {
@@ -101,15 +105,13 @@ bandit::RegretSample SampleOf(const storage::PendingDecision& p, Eigen::MatrixXd
 
 }  // namespace
 
-absl::Status LearnerBatch::Learn(ModelWork& w, storage::PendingDecision& p, double r,
-                                 bool final) {
+absl::Status LearnerBatch::Learn(ModelWork& w, storage::PendingDecision& p, double r, bool final) {
   const ModelState& model = *w.model;
   absl::StatusOr<bandit::Posterior*> arm = Arm(model, p.candidate_arms(p.chosen_index()));
   if (!arm.ok()) return arm.status();
   Eigen::MatrixXd x = bandit::BuildFeatures(
       model.layout, absl::MakeConstSpan(p.context().data(), p.context_size()),
-      absl::MakeConstSpan(p.arm_features().data(), p.arm_features_size()),
-      p.candidate_arms_size());
+      absl::MakeConstSpan(p.arm_features().data(), p.arm_features_size()), p.candidate_arms_size());
   (*arm)->Update(x.col(bandit::FeatureColumn(model.layout, p.chosen_index())), r, 1.0,
                  p.decision_time_us() * 1e-6);
   counters_->learner_lag.Record(now_us_ - p.decision_time_us());
@@ -139,15 +141,14 @@ void LearnerBatch::FinaliseSample(ModelWork& w, const storage::PendingDecision& 
   }
   const Eigen::MatrixXd x = bandit::BuildFeatures(
       w.model->layout, absl::MakeConstSpan(p.context().data(), p.context_size()),
-      absl::MakeConstSpan(p.arm_features().data(), p.arm_features_size()),
-      p.candidate_arms_size());
+      absl::MakeConstSpan(p.arm_features().data(), p.arm_features_size()), p.candidate_arms_size());
   Finalised f{index, p.imputed_reward(), r, SampleOf(p, x, r, /*final=*/true)};
   f.sample.index = index;
   w.finalised.push_back(std::move(f));
 }
 
-absl::Status LearnerBatch::CorrectArm(ModelWork& w, const storage::PendingDecision& p,
-                                      double r_old, double r_new) {
+absl::Status LearnerBatch::CorrectArm(ModelWork& w, const storage::PendingDecision& p, double r_old,
+                                      double r_new) {
   if (r_old == r_new) return absl::OkStatus();
   absl::StatusOr<bandit::Posterior*> arm = Arm(*w.model, p.candidate_arms(p.chosen_index()));
   if (!arm.ok()) return arm.status();
@@ -250,7 +251,8 @@ absl::Status LearnerBatch::Apply(const storage::LogEvent& e) {
       Finalize(*model, p, default_reward, records::DEFAULTED);
       return absl::OkStatus();
     }
-    default: return absl::OkStatus();
+    default:
+      return absl::OkStatus();
   }
 }
 

@@ -1,14 +1,13 @@
 // bandit-server: flags -> ServerConfig -> BanditCore + gRPC server. Flags are parsed only here.
+#include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <grpcpp/grpcpp.h>
+#include <grpcpp/health_check_service_interface.h>
 #include <signal.h>
 
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
-
-#include <grpcpp/ext/proto_server_reflection_plugin.h>
-#include <grpcpp/grpcpp.h>
-#include <grpcpp/health_check_service_interface.h>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
@@ -21,7 +20,8 @@
 #include "server/grpc_service.h"
 #include "server/metrics.h"
 
-ABSL_FLAG(std::string, config, "", "ServerConfig in protobuf text format (see deploy/server.textproto)");
+ABSL_FLAG(std::string, config, "",
+          "ServerConfig in protobuf text format (see deploy/server.textproto)");
 ABSL_FLAG(std::string, data_dir, "", "RocksDB directory (default ./data)");
 ABSL_FLAG(int, port, -1, "port to listen on (0: any free port; overrides listen_address's port)");
 ABSL_FLAG(std::string, listen_address, "", "host:port (default 0.0.0.0:50051)");
@@ -42,7 +42,8 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
     std::stringstream text;
     text << in.rdbuf();
     if (!google::protobuf::TextFormat::ParseFromString(text.str(), &config)) {
-      return absl::InvalidArgumentError(absl::StrCat("config file ", path, " is not a valid ServerConfig"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("config file ", path, " is not a valid ServerConfig"));
     }
   }
   if (auto v = absl::GetFlag(FLAGS_data_dir); !v.empty()) config.set_data_dir(v);
@@ -53,7 +54,8 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   if (absl::GetFlag(FLAGS_sync_writes)) config.set_sync_writes(true);
   if (auto v = absl::GetFlag(FLAGS_api_tokens); !v.empty()) {
     config.clear_api_tokens();
-    for (absl::string_view t : absl::StrSplit(v, ',', absl::SkipEmpty())) config.add_api_tokens(std::string(t));
+    for (absl::string_view t : absl::StrSplit(v, ',', absl::SkipEmpty()))
+      config.add_api_tokens(std::string(t));
   }
   server::ApplyConfigDefaults(&config);
   if (const int port = absl::GetFlag(FLAGS_port); port >= 0) {
@@ -98,7 +100,8 @@ int main(int argc, char** argv) {
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int bound_port = 0;
-  builder.AddListeningPort(config->listen_address(), grpc::InsecureServerCredentials(), &bound_port);
+  builder.AddListeningPort(config->listen_address(), grpc::InsecureServerCredentials(),
+                           &bound_port);
   builder.RegisterService(&service);
   builder.SetMaxReceiveMessageSize(64 << 20);
   std::unique_ptr<grpc::Server> grpc_server = builder.BuildAndStart();
@@ -120,7 +123,8 @@ int main(int argc, char** argv) {
 
   const std::string host = config->listen_address().substr(0, config->listen_address().rfind(':'));
   const std::string address = absl::StrCat(host == "0.0.0.0" ? "127.0.0.1" : host, ":", bound_port);
-  std::printf("bandit-server: serving on %s (data %s)\n", address.c_str(), config->data_dir().c_str());
+  std::printf("bandit-server: serving on %s (data %s)\n", address.c_str(),
+              config->data_dir().c_str());
   std::fflush(stdout);
   if (const std::string path = absl::GetFlag(FLAGS_port_file); !path.empty()) {
     // Write then rename, so a reader never sees a partial file.

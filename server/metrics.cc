@@ -16,28 +16,37 @@ std::string RenderMetrics(const BanditCore& core) {
   const ServerCounters& c = core.counters();
   std::string out;
   auto counter = [&](std::string_view name, std::string_view help, int64_t v) {
-    absl::StrAppend(&out, "# HELP ", bandit::Sv(name), " ", bandit::Sv(help), "\n# TYPE ", bandit::Sv(name), " counter\n", bandit::Sv(name), " ", v, "\n");
+    absl::StrAppend(&out, "# HELP ", bandit::Sv(name), " ", bandit::Sv(help), "\n# TYPE ",
+                    bandit::Sv(name), " counter\n", bandit::Sv(name), " ", v, "\n");
   };
   auto gauge = [&](std::string_view name, std::string_view help, double v) {
-    absl::StrAppend(&out, "# HELP ", bandit::Sv(name), " ", bandit::Sv(help), "\n# TYPE ", bandit::Sv(name), " gauge\n", bandit::Sv(name), " ", v, "\n");
+    absl::StrAppend(&out, "# HELP ", bandit::Sv(name), " ", bandit::Sv(help), "\n# TYPE ",
+                    bandit::Sv(name), " gauge\n", bandit::Sv(name), " ", v, "\n");
   };
   counter("bandit_choose_total", "Choose requests answered.", c.choose.load());
   counter("bandit_rewards_accepted_total", "Rewards accepted.", c.rewards_accepted.load());
-  counter("bandit_rewards_duplicate_total", "Rewards for an already rewarded event.", c.rewards_duplicate.load());
-  counter("bandit_rewards_unknown_total", "Rewards for an unknown event id.", c.rewards_unknown.load());
+  counter("bandit_rewards_duplicate_total", "Rewards for an already rewarded event.",
+          c.rewards_duplicate.load());
+  counter("bandit_rewards_unknown_total", "Rewards for an unknown event id.",
+          c.rewards_unknown.load());
   counter("bandit_rewards_late_total", "Rewards after the reward window.", c.rewards_late.load());
   counter("bandit_rewards_invalid_total", "Rewards rejected as invalid.", c.rewards_invalid.load());
-  counter("bandit_invalid_requests_total", "Requests rejected as invalid.", c.invalid_requests.load());
-  counter("bandit_resource_exhausted_total", "Requests shed because the learner lagged.", c.resource_exhausted.load());
-  absl::StrAppend(&out, "# HELP bandit_errors_total Internal errors by kind (retried or dropped).\n",
+  counter("bandit_invalid_requests_total", "Requests rejected as invalid.",
+          c.invalid_requests.load());
+  counter("bandit_resource_exhausted_total", "Requests shed because the learner lagged.",
+          c.resource_exhausted.load());
+  absl::StrAppend(&out,
+                  "# HELP bandit_errors_total Internal errors by kind (retried or dropped).\n",
                   "# TYPE bandit_errors_total counter\n");
   for (int k = 0; k < static_cast<int>(ErrorKind::kNumKinds); ++k) {
     const auto kind = static_cast<ErrorKind>(k);
     absl::StrAppend(&out, "bandit_errors_total{kind=\"", ErrorKindName(kind), "\"} ",
                     c.error_count(kind), "\n");
   }
-  gauge("bandit_learner_lag_events", "Events logged but not yet applied.", static_cast<double>(core.learner_lag()));
-  gauge("bandit_cached_arms", "Arm posteriors in the hot-arm cache.", static_cast<double>(core.cached_arms()));
+  gauge("bandit_learner_lag_events", "Events logged but not yet applied.",
+        static_cast<double>(core.learner_lag()));
+  gauge("bandit_cached_arms", "Arm posteriors in the hot-arm cache.",
+        static_cast<double>(core.cached_arms()));
   absl::StrAppend(&out, "# HELP bandit_model_decisions Decisions answered per model.\n",
                   "# TYPE bandit_model_decisions counter\n");
   for (const auto& m : core.models()) {
@@ -56,7 +65,8 @@ absl::Status MetricsServer::Start(int port) {
   addr.sin_family = AF_INET;
   addr.sin_addr.s_addr = htonl(INADDR_ANY);
   addr.sin_port = htons(static_cast<uint16_t>(port));
-  if (::bind(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0 || ::listen(fd_, 16) != 0) {
+  if (::bind(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0 ||
+      ::listen(fd_, 16) != 0) {
     const std::string err = std::strerror(errno);
     ::close(fd_);
     fd_ = -1;
@@ -87,8 +97,9 @@ void MetricsServer::Loop() {
     std::string resp;
     if (req.substr(0, 13) == "GET /metrics " || req.substr(0, 13) == "GET /metrics?") {
       const std::string body = RenderMetrics(*core_);
-      resp = absl::StrCat("HTTP/1.0 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: ",
-                          body.size(), "\r\n\r\n", body);
+      resp = absl::StrCat(
+          "HTTP/1.0 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: ",
+          body.size(), "\r\n\r\n", body);
     } else if (req.substr(0, 12) == "GET /healthz") {
       resp = "HTTP/1.0 200 OK\r\nContent-Length: 3\r\n\r\nok\n";
     } else {

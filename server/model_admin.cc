@@ -27,7 +27,8 @@ absl::Status AlreadyExists(const std::string& name) {
 }
 
 absl::Status NotFound(const std::string& name, std::string_view hint = "") {
-  return absl::NotFoundError(absl::StrCat("spec.name: model \"", name, "\" not found", bandit::Sv(hint)));
+  return absl::NotFoundError(
+      absl::StrCat("spec.name: model \"", name, "\" not found", bandit::Sv(hint)));
 }
 
 }  // namespace
@@ -93,7 +94,8 @@ absl::StatusOr<Model> ModelAdmin::UpdateModel(const bandit::v1::UpdateModelReque
   storage::Batch batch = core_->store->NewBatch();
   batch.PutModel(ToStored(current->id(), m));
   if (absl::Status s = core_->store->Commit(batch); !s.ok()) return s;
-  core_->models.Put(MakeModelState(current->id(), m, RegretOptionsOf(core_->config), current.get()));
+  core_->models.Put(
+      MakeModelState(current->id(), m, RegretOptionsOf(core_->config), current.get()));
   return m;
 }
 

@@ -19,8 +19,8 @@ std::shared_ptr<const ModelState> MakeModelState(uint64_t model_id, const bandit
   state->layout = spec::ToFeatureLayout(spec);
   state->posterior_options = spec::ToPosteriorOptions(spec);
   state->policy = bandit::MakePolicy(spec::ToPolicyConfig(spec));
-  state->prior = std::make_shared<const bandit::Posterior>(state->layout.dim(),
-                                                           state->posterior_options);
+  state->prior =
+      std::make_shared<const bandit::Posterior>(state->layout.dim(), state->posterior_options);
   state->reward_window_us = spec::RewardWindowMicros(spec);
   if (previous != nullptr) {
     state->regret = previous->regret;
@@ -39,8 +39,8 @@ absl::StatusOr<std::shared_ptr<const ModelState>> ModelRegistry::Find(
   if (absl::Status s = spec::ValidateModelName(name, field); !s.ok()) return s;
   std::shared_ptr<const ModelState> m = ByName(name);
   if (m == nullptr) {
-    return absl::NotFoundError(absl::StrCat(bandit::Sv(field), ": model \"", bandit::Sv(name),
-                                            "\" not found"));
+    return absl::NotFoundError(
+        absl::StrCat(bandit::Sv(field), ": model \"", bandit::Sv(name), "\" not found"));
   }
   return m;
 }
@@ -61,7 +61,8 @@ std::vector<std::shared_ptr<const ModelState>> ModelRegistry::All() const {
   absl::ReaderMutexLock lock(&mu_);
   std::vector<std::shared_ptr<const ModelState>> out;
   for (const auto& [name, state] : by_name_) out.push_back(state);
-  std::sort(out.begin(), out.end(), [](const auto& a, const auto& b) { return a->name() < b->name(); });
+  std::sort(out.begin(), out.end(),
+            [](const auto& a, const auto& b) { return a->name() < b->name(); });
   return out;
 }
 

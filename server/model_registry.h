@@ -52,8 +52,8 @@ struct RegretTracker {
 };
 
 struct ModelState {
-  uint64_t model_id = 0;     // incarnation id (storage keys)
-  bandit::v1::Model model;   // spec (defaults applied), version, times; arm_count unset
+  uint64_t model_id = 0;    // incarnation id (storage keys)
+  bandit::v1::Model model;  // spec (defaults applied), version, times; arm_count unset
   bandit::FeatureLayout layout;
   bandit::PosteriorOptions posterior_options;
   std::unique_ptr<bandit::Policy> policy;

@@ -1,12 +1,11 @@
 #include "server/reports.h"
 
+#include <Eigen/Core>
 #include <algorithm>
 #include <limits>
 #include <optional>
 #include <string>
 #include <unordered_map>
-
-#include <Eigen/Core>
 
 #include "absl/types/span.h"
 #include "bandit/features.h"
@@ -18,7 +17,8 @@ namespace server {
 
 absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
     const bandit::v1::GetRegretRequest& req) {
-  absl::StatusOr<std::shared_ptr<const ModelState>> found = core_->models.Find(req.model(), "model");
+  absl::StatusOr<std::shared_ptr<const ModelState>> found =
+      core_->models.Find(req.model(), "model");
   if (!found.ok()) return found.status();
   const ModelState& model = **found;
   absl::StatusOr<storage::ModelCounters> c = core_->store->GetCounters(model.id());
@@ -109,7 +109,8 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
 }
 
 absl::StatusOr<bandit::v1::GetArmResponse> Reports::GetArm(const bandit::v1::GetArmRequest& req) {
-  absl::StatusOr<std::shared_ptr<const ModelState>> found = core_->models.Find(req.model(), "model");
+  absl::StatusOr<std::shared_ptr<const ModelState>> found =
+      core_->models.Find(req.model(), "model");
   if (!found.ok()) return found.status();
   const ModelState& model = **found;
   if (absl::Status s = spec::ValidateId(req.arm_id(), "arm_id"); !s.ok()) return s;
@@ -125,21 +126,22 @@ absl::StatusOr<bandit::v1::GetArmResponse> Reports::GetArm(const bandit::v1::Get
   r.set_at_prior(p->update_count() == 0);
   r.mutable_theta()->Add(p->theta().data(), p->theta().data() + p->dim());
   const bool has_context = req.context().dense_size() > 0 || !req.context().named().empty() ||
-                           req.arm_features().dense_size() > 0 || !req.arm_features().named().empty();
+                           req.arm_features().dense_size() > 0 ||
+                           !req.arm_features().named().empty();
   if (has_context) {
     const bandit::FeatureLayout& layout = model.layout;
     Eigen::VectorXd context(layout.context_dim), arm(layout.arm_feature_dim);
-    if (absl::Status s = spec::FeaturesToVector(req.context(), layout.context_dim, "context",
-                                                context);
+    if (absl::Status s =
+            spec::FeaturesToVector(req.context(), layout.context_dim, "context", context);
         !s.ok())
       return s;
-    if (absl::Status s = spec::FeaturesToVector(req.arm_features(), layout.arm_feature_dim,
-                                                "arm_features", arm);
+    if (absl::Status s =
+            spec::FeaturesToVector(req.arm_features(), layout.arm_feature_dim, "arm_features", arm);
         !s.ok())
       return s;
-    const Eigen::MatrixXd x = bandit::BuildFeatures(
-        layout, absl::MakeConstSpan(context.data(), context.size()),
-        absl::MakeConstSpan(arm.data(), arm.size()), 1);
+    const Eigen::MatrixXd x =
+        bandit::BuildFeatures(layout, absl::MakeConstSpan(context.data(), context.size()),
+                              absl::MakeConstSpan(arm.data(), arm.size()), 1);
     r.set_mean(p->Mean(x.col(0)));
     r.set_sd(p->StdDev(x.col(0)));
   }
@@ -149,12 +151,13 @@ absl::StatusOr<bandit::v1::GetArmResponse> Reports::GetArm(const bandit::v1::Get
 absl::Status Reports::ExportDecisions(
     const bandit::v1::ExportDecisionsRequest& req,
     const std::function<bool(const bandit::v1::DecisionRecord&)>& fn) {
-  absl::StatusOr<std::shared_ptr<const ModelState>> found = core_->models.Find(req.model(), "model");
+  absl::StatusOr<std::shared_ptr<const ModelState>> found =
+      core_->models.Find(req.model(), "model");
   if (!found.ok()) return found.status();
   const int64_t start = req.has_start_time() ? TimestampMicros(req.start_time())
                                              : std::numeric_limits<int64_t>::min();
-  const int64_t end = req.has_end_time() ? TimestampMicros(req.end_time())
-                                         : std::numeric_limits<int64_t>::max();
+  const int64_t end =
+      req.has_end_time() ? TimestampMicros(req.end_time()) : std::numeric_limits<int64_t>::max();
   if (start > end) return absl::InvalidArgumentError("start_time must not be after end_time");
   return core_->store->ScanDecisions(
       (*found)->id(), start, end,

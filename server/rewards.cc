@@ -19,9 +19,9 @@ std::optional<RewardVerdict> Rewards::CheckRequest(std::string_view event_id,
   if (!model_name.empty()) {
     absl::StatusOr<std::shared_ptr<const ModelState>> m = core_->models.Find(model_name, "model");
     if (!m.ok()) {
-      return RewardVerdict{absl::IsNotFound(m.status()) ? RewardVerdictKind::kUnknown
-                                                         : RewardVerdictKind::kInvalid,
-                           std::string(m.status().message()), nullptr};
+      return RewardVerdict{
+          absl::IsNotFound(m.status()) ? RewardVerdictKind::kUnknown : RewardVerdictKind::kInvalid,
+          std::string(m.status().message()), nullptr};
     }
     *model = *std::move(m);
   }
@@ -54,8 +54,8 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
   if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
     return *std::move(bad);
   }
-  absl::StatusOr<RewardVerdict> v = core_->log->AppendActivate(req.event_id(), core_->clock(),
-                                                               core_->models, named_model.get());
+  absl::StatusOr<RewardVerdict> v =
+      core_->log->AppendActivate(req.event_id(), core_->clock(), core_->models, named_model.get());
   if (v.ok() && v->kind == RewardVerdictKind::kAccepted) core_->counters.activations.fetch_add(1);
   return v;
 }
@@ -63,11 +63,14 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
 void Rewards::Count(const RewardVerdict& v) {
   ServerCounters& c = core_->counters;
   RuntimeCounters* m = v.model != nullptr ? v.model->runtime.get() : nullptr;
-  if (m != nullptr && v.kind != RewardVerdictKind::kAccepted && v.kind != RewardVerdictKind::kInvalid) {
+  if (m != nullptr && v.kind != RewardVerdictKind::kAccepted &&
+      v.kind != RewardVerdictKind::kInvalid) {
     m->dirty.store(true);
   }
   switch (v.kind) {
-    case RewardVerdictKind::kAccepted: c.rewards_accepted.fetch_add(1); break;
+    case RewardVerdictKind::kAccepted:
+      c.rewards_accepted.fetch_add(1);
+      break;
     case RewardVerdictKind::kDuplicate:
       c.rewards_duplicate.fetch_add(1);
       if (m) m->duplicate.fetch_add(1);
@@ -80,17 +83,23 @@ void Rewards::Count(const RewardVerdict& v) {
       c.rewards_late.fetch_add(1);
       if (m) m->late.fetch_add(1);
       break;
-    case RewardVerdictKind::kInvalid: c.rewards_invalid.fetch_add(1); break;
+    case RewardVerdictKind::kInvalid:
+      c.rewards_invalid.fetch_add(1);
+      break;
   }
 }
 
 absl::Status VerdictStatus(const RewardVerdict& v) {
   switch (v.kind) {
     case RewardVerdictKind::kAccepted:
-    case RewardVerdictKind::kDuplicate: return absl::OkStatus();
-    case RewardVerdictKind::kUnknown: return absl::NotFoundError(v.message);
-    case RewardVerdictKind::kLate: return absl::FailedPreconditionError(v.message);
-    case RewardVerdictKind::kInvalid: return absl::InvalidArgumentError(v.message);
+    case RewardVerdictKind::kDuplicate:
+      return absl::OkStatus();
+    case RewardVerdictKind::kUnknown:
+      return absl::NotFoundError(v.message);
+    case RewardVerdictKind::kLate:
+      return absl::FailedPreconditionError(v.message);
+    case RewardVerdictKind::kInvalid:
+      return absl::InvalidArgumentError(v.message);
   }
   return absl::InternalError("unknown reward verdict");
 }

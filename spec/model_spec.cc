@@ -18,34 +18,49 @@ constexpr int kMaxCandidatesLimit = 100000;
 double Seconds(const google::protobuf::Duration& d) { return d.seconds() + d.nanos() * 1e-9; }
 
 absl::Status Bad(std::string_view field, std::string_view rule, double got) {
-  return absl::InvalidArgumentError(absl::StrCat("spec.", bandit::Sv(field), " ", bandit::Sv(rule), ", got ", got));
+  return absl::InvalidArgumentError(
+      absl::StrCat("spec.", bandit::Sv(field), " ", bandit::Sv(rule), ", got ", got));
 }
 
 }  // namespace
 
 bandit::PolicyKind ToPolicyKind(bandit::v1::Policy p) {
   switch (p) {
-    case bandit::v1::LINEAR_TS: return bandit::PolicyKind::kLinearTs;
-    case bandit::v1::EPSILON_GREEDY: return bandit::PolicyKind::kEpsilonGreedy;
-    case bandit::v1::DECAYING_EPSILON: return bandit::PolicyKind::kDecayingEpsilon;
-    case bandit::v1::UCB1: return bandit::PolicyKind::kUcb1;
-    case bandit::v1::BETA_TS: return bandit::PolicyKind::kBetaTs;
-    case bandit::v1::SOFTMAX: return bandit::PolicyKind::kSoftmax;
+    case bandit::v1::LINEAR_TS:
+      return bandit::PolicyKind::kLinearTs;
+    case bandit::v1::EPSILON_GREEDY:
+      return bandit::PolicyKind::kEpsilonGreedy;
+    case bandit::v1::DECAYING_EPSILON:
+      return bandit::PolicyKind::kDecayingEpsilon;
+    case bandit::v1::UCB1:
+      return bandit::PolicyKind::kUcb1;
+    case bandit::v1::BETA_TS:
+      return bandit::PolicyKind::kBetaTs;
+    case bandit::v1::SOFTMAX:
+      return bandit::PolicyKind::kSoftmax;
     case bandit::v1::LINUCB:
     case bandit::v1::POLICY_UNSPECIFIED:
-    default: return bandit::PolicyKind::kLinUcb;
+    default:
+      return bandit::PolicyKind::kLinUcb;
   }
 }
 
 bandit::v1::Policy ToProtoPolicy(bandit::PolicyKind kind) {
   switch (kind) {
-    case bandit::PolicyKind::kLinUcb: return bandit::v1::LINUCB;
-    case bandit::PolicyKind::kLinearTs: return bandit::v1::LINEAR_TS;
-    case bandit::PolicyKind::kEpsilonGreedy: return bandit::v1::EPSILON_GREEDY;
-    case bandit::PolicyKind::kDecayingEpsilon: return bandit::v1::DECAYING_EPSILON;
-    case bandit::PolicyKind::kUcb1: return bandit::v1::UCB1;
-    case bandit::PolicyKind::kBetaTs: return bandit::v1::BETA_TS;
-    case bandit::PolicyKind::kSoftmax: return bandit::v1::SOFTMAX;
+    case bandit::PolicyKind::kLinUcb:
+      return bandit::v1::LINUCB;
+    case bandit::PolicyKind::kLinearTs:
+      return bandit::v1::LINEAR_TS;
+    case bandit::PolicyKind::kEpsilonGreedy:
+      return bandit::v1::EPSILON_GREEDY;
+    case bandit::PolicyKind::kDecayingEpsilon:
+      return bandit::v1::DECAYING_EPSILON;
+    case bandit::PolicyKind::kUcb1:
+      return bandit::v1::UCB1;
+    case bandit::PolicyKind::kBetaTs:
+      return bandit::v1::BETA_TS;
+    case bandit::PolicyKind::kSoftmax:
+      return bandit::v1::SOFTMAX;
   }
   return bandit::v1::LINUCB;
 }
@@ -75,12 +90,13 @@ void ApplySpecDefaults(ModelSpec* spec) {
 absl::Status ValidateModelName(std::string_view name, std::string_view field) {
   if (name.empty() || name.size() > 64) {
     return absl::InvalidArgumentError(
-        absl::StrCat(bandit::Sv(field), " must be 1 to 64 characters of [a-z0-9_-], got \"", bandit::Sv(name), "\""));
+        absl::StrCat(bandit::Sv(field), " must be 1 to 64 characters of [a-z0-9_-], got \"",
+                     bandit::Sv(name), "\""));
   }
   for (char c : name) {
     if (!((c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_' || c == '-')) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(bandit::Sv(field), " must match [a-z0-9_-]{1,64}, got \"", bandit::Sv(name), "\""));
+      return absl::InvalidArgumentError(absl::StrCat(
+          bandit::Sv(field), " must match [a-z0-9_-]{1,64}, got \"", bandit::Sv(name), "\""));
     }
   }
   return absl::OkStatus();
@@ -121,8 +137,9 @@ absl::Status ValidateSpec(const ModelSpec& spec) {
     return Bad("reward_window", "must be <= 366 days (in s)", Seconds(spec.reward_window()));
   if (!finite(spec.reward_min()) || !finite(spec.reward_max()) ||
       spec.reward_min() >= spec.reward_max())
-    return absl::InvalidArgumentError(absl::StrCat("spec.reward_min must be < spec.reward_max, got [",
-                                                   spec.reward_min(), ", ", spec.reward_max(), "]"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("spec.reward_min must be < spec.reward_max, got [", spec.reward_min(), ", ",
+                     spec.reward_max(), "]"));
   if (!finite(spec.default_reward()) || spec.default_reward() < spec.reward_min() ||
       spec.default_reward() > spec.reward_max())
     return Bad("default_reward", "must be inside [reward_min, reward_max]", spec.default_reward());
@@ -218,9 +235,9 @@ absl::StatusOr<ModelSpec> MakeSpec(std::string_view name, const bandit::PolicyCo
     const int32_t nanos = static_cast<int32_t>(std::llround((h - whole) * 1e9));
     // Import compares the posteriors' half-life with seconds + nanos * 1e-9 exactly.
     if (static_cast<double>(seconds) + nanos * 1e-9 != h) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "spec.forgetting_half_life ", h,
-          " s is not exactly representable as a Duration; use whole seconds"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("spec.forgetting_half_life ", h,
+                       " s is not exactly representable as a Duration; use whole seconds"));
     }
     m.mutable_forgetting_half_life()->set_seconds(seconds);
     m.mutable_forgetting_half_life()->set_nanos(nanos);

@@ -11,15 +11,18 @@ absl::Status FeaturesToVector(const bandit::v1::Features& features, int dim, std
                               Eigen::Ref<Eigen::VectorXd> out) {
   out.setZero();
   if (features.dense_size() > 0 && !features.named().empty()) {
-    return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), ": set dense or named, not both"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(bandit::Sv(field), ": set dense or named, not both"));
   }
   if (!features.named().empty()) {
     if (dim == 0) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(bandit::Sv(field), ".named: the model has no features of this kind (dimension 0)"));
+      return absl::InvalidArgumentError(absl::StrCat(
+          bandit::Sv(field), ".named: the model has no features of this kind (dimension 0)"));
     }
     for (const auto& [name, value] : features.named()) {
-      if (name.empty()) return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), ".named has an empty name"));
+      if (name.empty())
+        return absl::InvalidArgumentError(
+            absl::StrCat(bandit::Sv(field), ".named has an empty name"));
       if (!std::isfinite(value)) {
         return absl::InvalidArgumentError(
             absl::StrCat(bandit::Sv(field), ".named[\"", name, "\"] is not finite (", value, ")"));
@@ -29,13 +32,15 @@ absl::Status FeaturesToVector(const bandit::v1::Features& features, int dim, std
     return absl::OkStatus();
   }
   if (features.dense_size() != dim) {
-    return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), ".dense has ", features.dense_size(),
+    return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), ".dense has ",
+                                                   features.dense_size(),
                                                    " values; the model expects ", dim));
   }
   for (int i = 0; i < dim; ++i) {
     const double v = features.dense(i);
     if (!std::isfinite(v)) {
-      return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), ".dense[", i, "] is not finite (", v, ")"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(bandit::Sv(field), ".dense[", i, "] is not finite (", v, ")"));
     }
     out(i) = v;
   }
@@ -49,7 +54,8 @@ absl::Status ValidateId(std::string_view id, std::string_view field) {
   }
   for (unsigned char c : id) {
     if (c < 0x20 || c == 0x7F) {
-      return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), " contains a control character"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(bandit::Sv(field), " contains a control character"));
     }
   }
   return absl::OkStatus();

@@ -5,9 +5,8 @@
 #ifndef SPEC_REQUEST_VALIDATION_H_
 #define SPEC_REQUEST_VALIDATION_H_
 
-#include <string_view>
-
 #include <Eigen/Core>
+#include <string_view>
 
 #include "absl/status/status.h"
 #include "bandit/features.h"

@@ -9,15 +9,15 @@
 // Each arm's statistics must equal a direct ridge solve over exactly the activated ones (1e-9),
 // the counters must say how many were dropped, the export must show them as DROPPED, and
 // activation answers (already active, late, unknown) must be what the API documents.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 #include <map>
 #include <string>
 #include <vector>
-
-#include <Eigen/Dense>
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "bandit/random.h"
 #include "tests/integration/server_harness.h"
@@ -97,9 +97,10 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
     for (const std::string& a : arms) req.add_candidates()->set_arm_id(a);
     v1::ChooseResponse resp;
     ASSERT_THAT(ToAbsl(server.stub().Choose(MakeContext().get(), req, &resp)), IsOk());
-    const int arm = static_cast<int>(std::find(arms.begin(), arms.end(), resp.arm_id()) - arms.begin());
-    decisions.push_back({resp.event_id(), arm, x, static_cast<Group>(rng.Below(4)),
-                         0.25 + 0.5 * rng.Uniform()});
+    const int arm =
+        static_cast<int>(std::find(arms.begin(), arms.end(), resp.arm_id()) - arms.begin());
+    decisions.push_back(
+        {resp.event_id(), arm, x, static_cast<Group>(rng.Below(4)), 0.25 + 0.5 * rng.Uniform()});
   }
   // Activations and rewards, out of order.
   std::vector<int> order(kDecisions);
@@ -128,7 +129,9 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
         EXPECT_TRUE(act.already_active()) << "a reward activates a deferred decision";
         ++rewarded;
         break;
-      case Group::kNever: ++dropped; break;
+      case Group::kNever:
+        ++dropped;
+        break;
     }
   }
   v1::ActivateResponse unknown;
@@ -158,7 +161,8 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
 
   // Each arm: a direct ridge solve over exactly the activated decisions.
   for (int a = 0; a < static_cast<int>(arms.size()); ++a) {
-    Eigen::MatrixXd precision = kLambda * Eigen::MatrixXd::Identity(kContextDim + 1, kContextDim + 1);
+    Eigen::MatrixXd precision =
+        kLambda * Eigen::MatrixXd::Identity(kContextDim + 1, kContextDim + 1);
     Eigen::VectorXd b = Eigen::VectorXd::Zero(kContextDim + 1);
     int64_t count = 0;
     double reward_sum = 0.0;
@@ -180,7 +184,8 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
     EXPECT_NEAR(arm.reward_sum(), reward_sum, 1e-9 * std::max(1.0, reward_sum)) << arms[a];
     ASSERT_EQ(arm.theta_size(), kContextDim + 1);
     for (int j = 0; j <= kContextDim; ++j) {
-      EXPECT_NEAR(arm.theta(j), theta(j), 1e-9 * std::max(1.0, theta.norm())) << arms[a] << " " << j;
+      EXPECT_NEAR(arm.theta(j), theta(j), 1e-9 * std::max(1.0, theta.norm()))
+          << arms[a] << " " << j;
     }
   }
 

@@ -1,11 +1,11 @@
 // Forgetting reaches arms nobody chooses: readers score every arm as of the decision time, so an
 // arm learned from long ago loses its confidence even though no new observation touches it (the
 // stored statistics are only aged on read; the stored row is unchanged until the arm learns).
-#include <cmath>
-#include <string>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include <cmath>
+#include <string>
 
 #include "server/bandit_core.h"
 #include "tests/testutil/core_harness.h"

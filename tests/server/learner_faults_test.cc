@@ -2,6 +2,8 @@
 // (a disk error under RocksDB), a learner batch fails whole (nothing committed, the cursor stays),
 // Choose and GetArm answer UNAVAILABLE instead of serving the prior, and once the fault clears
 // the same events are applied and every arm ends exactly where a run without faults ends.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 #include <rocksdb/db.h>
 #include <rocksdb/options.h>
 
@@ -10,9 +12,6 @@
 #include <memory>
 #include <string>
 #include <vector>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "server/bandit_core.h"
 #include "server/clock.h"
@@ -107,7 +106,8 @@ TEST_F(LearnerFaultsTest, ReadErrorFailsTheBatchAndNothingIsOverwritten) {
   ManualClock clock;
   // Both directories get the same first history, flushed to SST.
   for (const std::string& dir : {faulty_dir, clean_dir}) {
-    absl::StatusOr<std::unique_ptr<BanditCore>> core = BanditCore::Create(Config(dir), clock.AsClock());
+    absl::StatusOr<std::unique_ptr<BanditCore>> core =
+        BanditCore::Create(Config(dir), clock.AsClock());
     ASSERT_THAT(core.status(), IsOk());
     // Decisions must see the same posteriors in both runs: no background learner.
     (*core)->Shutdown();
@@ -148,11 +148,13 @@ TEST_F(LearnerFaultsTest, ReadErrorFailsTheBatchAndNothingIsOverwritten) {
   req.mutable_context()->add_dense(0.5);
   for (const char* arm : {"a", "b", "c"}) req.add_candidates()->set_arm_id(arm);
   v1::ChooseResponse resp;
-  EXPECT_THAT(c.decisions().Choose(req, &resp), StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
+  EXPECT_THAT(c.decisions().Choose(req, &resp),
+              StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
   v1::GetArmRequest arm_req;
   arm_req.set_model("m");
   arm_req.set_arm_id("a");
-  EXPECT_THAT(c.reports().GetArm(arm_req).status(), StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
+  EXPECT_THAT(c.reports().GetArm(arm_req).status(),
+              StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
   EXPECT_GT(faults.read_faults(), 0);
 
   // Decisions and rewards still log (writes are healthy); the learner's batch fails on reading

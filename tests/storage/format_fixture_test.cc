@@ -7,24 +7,23 @@
 // To see what the current code writes (e.g. for a new fixture), run the disabled test:
 //   build/tests/storage_format_fixture_test --gtest_also_run_disabled_tests \
 //     --gtest_filter='*PrintCurrentEncoding*'
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 #include <rocksdb/db.h>
 #include <rocksdb/options.h>
 
+#include <array>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
-#include <array>
 #include <limits>
 #include <map>
-#include <set>
 #include <memory>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "bandit/posterior.h"
 #include "bandit/regret.h"
@@ -277,25 +276,27 @@ TEST_F(FormatFixtureTest, VersionOneValuesOfEveryKindStillDecode) {
   EXPECT_EQ((*pending)->policy(), records::LINEAR_TS);
 
   std::vector<std::string> due;
-  ASSERT_THAT(store.ScanDeadlines(kTime + 60'000'001, 10,
-                                  [&](int64_t us, std::string_view id) {
-                                    EXPECT_EQ(us, kTime + 60'000'000);
-                                    due.emplace_back(id);
-                                    return true;
-                                  })
+  ASSERT_THAT(store
+                  .ScanDeadlines(kTime + 60'000'001, 10,
+                                 [&](int64_t us, std::string_view id) {
+                                   EXPECT_EQ(us, kTime + 60'000'000);
+                                   due.emplace_back(id);
+                                   return true;
+                                 })
                   .status(),
               IsOk());
   EXPECT_EQ(due, std::vector<std::string>{"ev-1"});
 
   int events = 0;
-  ASSERT_THAT(store.ScanEvents(0, 10,
-                               [&](uint64_t seq, const LogEvent& e) {
-                                 EXPECT_EQ(seq, 5u);
-                                 EXPECT_EQ(e.type(), records::REWARD);
-                                 EXPECT_EQ(e.event_id(), "ev-0");
-                                 ++events;
-                                 return true;
-                               })
+  ASSERT_THAT(store
+                  .ScanEvents(0, 10,
+                              [&](uint64_t seq, const LogEvent& e) {
+                                EXPECT_EQ(seq, 5u);
+                                EXPECT_EQ(e.type(), records::REWARD);
+                                EXPECT_EQ(e.event_id(), "ev-0");
+                                ++events;
+                                return true;
+                              })
                   .status(),
               IsOk());
   EXPECT_EQ(events, 1);

@@ -7,9 +7,11 @@ target_link_libraries(bandit_bench PRIVATE bandit benchmark::benchmark)
 add_executable(replay_bench replay_bench.cc)
 target_link_libraries(replay_bench PRIVATE replay benchmark::benchmark)
 
-# Closed-loop load against the real bandit-server over loopback: Health/Check (the empty RPC),
-# GetModel, Choose at K candidates and Reward, with throughput and p50/p90/p99 for each. Not a
-# test (not in ctest): run build-*/bench/server_load.
+# Load generator against the real bandit-server over loopback, closed loop (saturation) or open
+# loop at a fixed rate (latency from the scheduled send time), with --find_max_rate: Health/Check
+# (the empty RPC), GetModel, Choose at K candidates mixed with Reward, Reward alone; throughput,
+# p50/p99/p99.9 and ratios to the empty RPC of the same run. Not a test (not in ctest): run
+# build-*/bench/server_load, or bench/run_server_load.sh for the standard set and RESULTS.md.
 add_executable(server_load server_load.cc)
 target_link_libraries(server_load PRIVATE api_grpc absl::flags absl::flags_parse absl::flags_usage
   absl::strings Threads::Threads)

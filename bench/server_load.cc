@@ -1,20 +1,48 @@
-// server_load: closed-loop load against the real bandit-server binary over loopback.
+// server_load: a load generator for the real bandit-server binary over loopback.
 //
 // Starts bandit-server on a fresh temporary data directory (port 0, --port_file), creates one
-// LinUCB model (context_dim 15, bias) and runs, phase by phase, from --threads client threads,
-// --requests RPCs per thread of each kind:
-//   health    grpc.health.v1.Health/Check: the "empty" RPC, the cost of gRPC + loopback alone
-//   getmodel  BanditService/GetModel: an RPC of our own service that touches no RocksDB write
-//   choose_K  Choose with a random dense context and K random candidates (one phase per K)
-//   reward    Reward for --reward_fraction of the decisions made by the Choose phases
-// and prints throughput and latency quantiles for each, plus Choose / empty ratios measured in
-// the same run. Every loop is bounded; the server is stopped (SIGTERM, then SIGKILL) at the end
-// and the temporary directory removed. A benchmark, not a test: it asserts nothing.
+// LinUCB model (--context_dim d, bias) and drives it in one of two modes:
+//
+//   --mode=closed  --threads client threads, each with its own connection, each issuing its next
+//                  RPC when the previous one has returned (--requests per thread per phase, at
+//                  most --phase_seconds per phase). Saturation throughput; latency is per call.
+//   --mode=open    requests are issued on a fixed schedule, --rate per second for --duration_s,
+//                  whether or not earlier ones have returned (asynchronous callback calls over
+//                  --threads connections, at most --max_in_flight outstanding). Latency is
+//                  measured from the *scheduled* send time, so a stall delays every request
+//                  queued behind it and shows in the tail (coordinated omission corrected, as
+//                  wrk2 does). If the generator itself falls behind, the lateness is charged to
+//                  the requests as well and reported separately as "send lag".
+//
+// Phases, in both modes, all at the same concurrency (closed) or the same rate (open):
+//   health        grpc.health.v1.Health/Check, the "empty" RPC: gRPC + loopback alone
+//   getmodel      BanditService/GetModel, our own service; no write, but it counts the model's
+//                 arms in RocksDB (a range scan, O(arms)), so it is not free (closed only)
+//   choose_K      Choose with a random dense context (d values) and K random candidates out of
+//                 --arm_pool, top_n 1 by default, one phase per K in --arms; mixed with a Reward
+//                 for --reward_fraction of the decisions, sent --reward_delay decisions later
+//                 (in open mode: at the first scheduled tick at least that many decisions later
+//                 at which the decision has been answered). Choose and Reward are reported apart.
+//   reward_unary  Reward alone, for decisions of the Choose phases that got no Reward there.
+// and prints ok / errors / throughput / p50 / p90 / p99 / p99.9 / max for each call type, and
+// each call type's ratio to the empty RPC of the same run.
+//
+// --find_max_rate replaces the fixed-rate phases by a search: open loop from --start_rate,
+// multiplied by --step_factor each step of --step_seconds, for at most --max_steps steps; a step
+// passes when Choose p99 <= --p99_target_us with no errors (a failing step is repeated up to
+// --step_retries times: the machine may be shared; a step at a low rate lasts long enough for
+// --min_step_calls calls). A search stops at the first failing step, after --max_steps steps or
+// after --search_seconds. It reports the highest passing rate, and runs the same search for the
+// empty RPC for comparison.
+//
+// Every loop is bounded in count and time, the server listens on loopback only and is stopped
+// (SIGTERM, then SIGKILL) at the end, the temporary directory removed. A benchmark, not a test:
+// it asserts nothing; the exit status is 3 if any RPC failed outside a rate search.
 //
 // Health/Check is called the way a generated stub calls a method (a RpcMethod registered on the
-// channel and grpc::internal::BlockingUnaryCall) but with raw ByteBuffers, because Debian's gRPC
-// ships no generated health stub: the request (empty service name) encodes to zero bytes and a
-// SERVING response is the two bytes 08 01.
+// channel) but with raw ByteBuffers, because Debian's gRPC ships no generated health stub: the
+// request (empty service name) encodes to zero bytes and a SERVING response is the two bytes
+// 08 01.
 #include <fcntl.h>
 #include <signal.h>
 #include <sys/prctl.h>
@@ -22,25 +50,33 @@
 #include <unistd.h>
 
 #include <algorithm>
-#include <cerrno>
 #include <atomic>
+#include <cerrno>
 #include <chrono>
+#include <condition_variable>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <deque>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <memory>
+#include <mutex>
+#include <optional>
+#include <queue>
 #include <random>
 #include <sstream>
 #include <string>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/impl/client_unary_call.h>
 #include <grpcpp/impl/rpc_method.h>
 #include <grpcpp/support/byte_buffer.h>
+#include <grpcpp/support/client_callback.h>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
@@ -54,23 +90,46 @@
 #endif
 
 ABSL_FLAG(std::string, server_path, BANDIT_SERVER_PATH, "bandit-server executable");
-ABSL_FLAG(int, threads, 2, "client threads (each with its own connection)");
-ABSL_FLAG(int, requests, 20000, "RPCs per thread per phase");
-ABSL_FLAG(std::string, candidates, "20,100", "comma-separated candidate counts K (one Choose phase each)");
+ABSL_FLAG(std::string, mode, "closed", "closed (saturation) or open (fixed --rate)");
+ABSL_FLAG(int, threads, 2, "closed: client threads; open: connections (one per thread/connection)");
+ABSL_FLAG(int, requests, 20000, "closed: RPCs per thread per phase");
+ABSL_FLAG(double, phase_seconds, 10, "closed: a phase stops after this many seconds");
+ABSL_FLAG(double, rate, 2000, "open: requests (decisions in choose phases) per second");
+ABSL_FLAG(double, duration_s, 5, "open: seconds of schedule per phase");
+ABSL_FLAG(int, max_in_flight, 2000, "open: outstanding RPCs at most; beyond, sends wait (and the "
+                                    "wait counts in their latency)");
+ABSL_FLAG(int, rpc_timeout_ms, 5000, "deadline of every RPC");
+ABSL_FLAG(std::string, arms, "20,100", "comma-separated candidate counts K (one Choose phase each)");
+ABSL_FLAG(int, context_dim, 32, "d: dense context values per Choose (the model adds a bias)");
 ABSL_FLAG(int, arm_pool, 1000, "distinct arm ids candidates are drawn from");
 ABSL_FLAG(int, top_n, 1, "ChooseRequest.top_n (0: the full ranking)");
-ABSL_FLAG(double, reward_fraction, 0.1, "fraction of decisions that get a Reward");
-ABSL_FLAG(int, warmup, 500, "unmeasured Health/Check calls per thread before the phases");
+ABSL_FLAG(double, reward_fraction, 0.1, "fraction of decisions that get a Reward in choose phases");
+ABSL_FLAG(int, reward_delay, 100, "a Reward is sent this many decisions after its Choose");
+ABSL_FLAG(bool, reward_unary, true, "run the reward_unary phase");
+ABSL_FLAG(int, warmup, 500, "unmeasured Health/Check and Choose calls per thread before the phases");
 ABSL_FLAG(uint64_t, seed, 1, "seed of the contexts, candidates and rewards");
+ABSL_FLAG(bool, find_max_rate, false, "open loop: search the highest rate with Choose p99 <= "
+                                      "--p99_target_us instead of running the fixed-rate phases");
+ABSL_FLAG(double, start_rate, 500, "find_max_rate: first rate");
+ABSL_FLAG(double, step_factor, 1.25, "find_max_rate: rate multiplier per step, in (1, 4]");
+ABSL_FLAG(int, max_steps, 20, "find_max_rate: steps at most per search");
+ABSL_FLAG(double, step_seconds, 2, "find_max_rate: seconds of schedule per step");
+ABSL_FLAG(int, min_step_calls, 1000, "find_max_rate: a step lasts long enough for this many calls "
+                                     "(at most 4 x --step_seconds), so p99 is not one outlier");
+ABSL_FLAG(int, step_retries, 1, "find_max_rate: repeats of a failing step before it counts");
+ABSL_FLAG(double, p99_target_us, 1000, "find_max_rate: Choose p99 a passing step stays within");
+ABSL_FLAG(double, search_seconds, 90, "find_max_rate: time bound of each search");
+ABSL_FLAG(bool, search_health, true, "find_max_rate: also search the empty RPC's highest rate");
 
 namespace {
 
 using Clock = std::chrono::steady_clock;
 namespace v1 = bandit::v1;
 
-constexpr int kContextDim = 15;
 constexpr int kStartupTimeoutMs = 20000;
-constexpr int kRpcTimeoutMs = 10000;
+constexpr double kMaxRate = 200000;       // open loop: requests/s at most
+constexpr double kMaxPhaseSeconds = 120;  // any one phase or step, whatever the flags say
+constexpr size_t kMaxRewardPool = 1000000;
 
 // The server child process and its temporary directory; the destructor stops and removes both.
 class ServerProcess {
@@ -95,6 +154,7 @@ class ServerProcess {
     log_file_ = root_ + "/server.log";
     std::vector<std::string> args = {binary,
                                      "--data_dir=" + root_ + "/data",
+                                     "--listen_address=127.0.0.1:0",
                                      "--port=0",
                                      "--port_file=" + port_file,
                                      "--metrics_port=0"};
@@ -175,30 +235,107 @@ std::shared_ptr<grpc::Channel> NewChannel(const std::string& address) {
   return grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
 }
 
-void SetDeadline(grpc::ClientContext* ctx) {
-  ctx->set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(kRpcTimeoutMs));
+// Latencies of one call type in one phase; thread-safe (callbacks of open-loop calls run on
+// gRPC's threads, closed-loop calls on the client threads).
+class LatencyRecorder {
+ public:
+  void Add(Clock::duration latency, const grpc::Status& s) {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (s.ok()) {
+      us_.push_back(std::chrono::duration<double, std::micro>(latency).count());
+    } else if (errors_++ == 0) {
+      first_error_ = absl::StrCat(s.error_code(), ": ", s.error_message());
+    }
+  }
+
+ private:
+  friend struct CallStats;
+  std::mutex mu_;
+  std::vector<double> us_;
+  int64_t errors_ = 0;
+  std::string first_error_;
+};
+
+// What a phase measured for one call type.
+struct CallStats {
+  std::string name;
+  int64_t errors = 0;
+  std::string first_error;
+  double seconds = 0.0;            // wall time of the phase the calls were part of
+  std::vector<double> latency_us;  // sorted; successful calls only
+
+  static CallStats From(std::string name, LatencyRecorder& r, double seconds) {
+    CallStats s;
+    s.name = std::move(name);
+    s.seconds = seconds;
+    std::lock_guard<std::mutex> lock(r.mu_);
+    s.latency_us = r.us_;
+    s.errors = r.errors_;
+    s.first_error = r.first_error_;
+    std::sort(s.latency_us.begin(), s.latency_us.end());
+    return s;
+  }
+  int64_t ok() const { return static_cast<int64_t>(latency_us.size()); }
+  double Throughput() const { return seconds > 0 ? ok() / seconds : 0.0; }
+  double Quantile(double q) const {
+    if (latency_us.empty()) return 0.0;
+    const size_t i = std::min(latency_us.size() - 1,
+                              static_cast<size_t>(q * static_cast<double>(latency_us.size())));
+    return latency_us[i];
+  }
+};
+
+void PrintHeader() {
+  std::printf("%-16s %8s %6s %9s %9s %9s %9s %9s %9s\n", "call", "ok", "err", "req/s", "p50 us",
+              "p90 us", "p99 us", "p99.9 us", "max us");
 }
 
-// One thread's view of the server.
-struct Client {
+void Print(const CallStats& r) {
+  std::printf("%-16s %8lld %6lld %9.0f %9.1f %9.1f %9.1f %9.1f %9.1f\n", r.name.c_str(),
+              static_cast<long long>(r.ok()), static_cast<long long>(r.errors), r.Throughput(),
+              r.Quantile(0.5), r.Quantile(0.9), r.Quantile(0.99), r.Quantile(0.999),
+              r.latency_us.empty() ? 0.0 : r.latency_us.back());
+  if (r.errors > 0) std::printf("%16s first error: %s\n", "", r.first_error.c_str());
+  std::fflush(stdout);
+}
+
+// Outstanding open-loop calls. Shared with the callbacks, which may outlive a phase whose drain
+// timed out.
+class InFlight {
+ public:
+  void Add(int n) {
+    std::lock_guard<std::mutex> lock(mu_);
+    n_ += n;
+  }
+  void Done() {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (--n_ <= limit_) cv_.notify_all();
+  }
+  // Waits until fewer than `limit` are outstanding; false if `deadline` came first.
+  bool WaitBelow(int64_t limit, Clock::time_point deadline) {
+    std::unique_lock<std::mutex> lock(mu_);
+    limit_ = limit - 1;
+    const bool ok = cv_.wait_until(lock, deadline, [&] { return n_ < limit; });
+    limit_ = -1;
+    return ok;
+  }
+
+ private:
+  std::mutex mu_;
+  std::condition_variable cv_;
+  int64_t n_ = 0;
+  int64_t limit_ = -1;  // Done() notifies when n_ falls to this (a waiter's limit - 1)
+};
+
+// One connection to the server.
+struct Connection {
   std::shared_ptr<grpc::Channel> channel;
   std::unique_ptr<v1::BanditService::Stub> stub;
   // Registered on the channel, as a generated stub registers its methods.
   std::unique_ptr<grpc::internal::RpcMethod> health_check;
-  std::mt19937_64 rng;
-  std::vector<std::string> rewardable;  // event ids of decisions picked for a Reward
 };
 
-grpc::Status HealthCheck(Client& c) {
-  grpc::ClientContext ctx;
-  SetDeadline(&ctx);
-  // HealthCheckRequest{service: ""} is zero bytes (one empty slice: a ByteBuffer with no slice
-  // at all is not a message).
-  grpc::Slice empty;
-  grpc::ByteBuffer request(&empty, 1);
-  grpc::ByteBuffer response;
-  grpc::Status status = grpc::internal::BlockingUnaryCall(c.channel.get(), *c.health_check, &ctx,
-                                                          request, &response);
+grpc::Status CheckServing(grpc::Status status, grpc::ByteBuffer& response) {
   if (!status.ok()) return status;
   std::vector<grpc::Slice> slices;
   std::string bytes;
@@ -213,93 +350,619 @@ grpc::Status HealthCheck(Client& c) {
   return status;
 }
 
-struct PhaseResult {
-  std::string name;
-  int64_t ok = 0;
-  int64_t errors = 0;
-  std::string first_error;
-  double seconds = 0.0;
-  std::vector<double> latency_us;  // sorted
-  double Throughput() const { return seconds > 0 ? ok / seconds : 0.0; }
-  double Quantile(double q) const {
-    if (latency_us.empty()) return 0.0;
-    const size_t i = std::min(latency_us.size() - 1,
-                              static_cast<size_t>(q * static_cast<double>(latency_us.size())));
-    return latency_us[i];
+// HealthCheckRequest{service: ""} is zero bytes (one empty slice: a ByteBuffer with no slice
+// at all is not a message).
+grpc::ByteBuffer EmptyHealthRequest() {
+  grpc::Slice empty;
+  return grpc::ByteBuffer(&empty, 1);
+}
+
+// The requests of the workload: what a Choose and a Reward carry. Thread-compatible (const).
+class Workload {
+ public:
+  Workload(std::string model, int arm_pool, int context_dim, int top_n, int timeout_ms)
+      : model_(std::move(model)), context_dim_(context_dim), top_n_(top_n),
+        timeout_ms_(timeout_ms) {
+    arm_ids_.reserve(arm_pool);
+    for (int a = 0; a < arm_pool; ++a) arm_ids_.push_back(absl::StrCat("arm-", a));
+  }
+
+  const std::string& model() const { return model_; }
+
+  void SetDeadline(grpc::ClientContext* ctx) const {
+    ctx->set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(timeout_ms_));
+  }
+
+  // A random dense context and k distinct random candidates (Floyd's sampling over the pool).
+  v1::ChooseRequest Choose(int k, std::mt19937_64& rng) const {
+    v1::ChooseRequest req;
+    req.set_model(model_);
+    req.set_top_n(top_n_);
+    std::normal_distribution<double> normal(0.0, 1.0);
+    for (int j = 0; j < context_dim_; ++j) req.mutable_context()->add_dense(normal(rng));
+    const int pool = static_cast<int>(arm_ids_.size());
+    std::vector<int> picked;
+    picked.reserve(k);
+    for (int j = pool - k; j < pool; ++j) {
+      const int r = std::uniform_int_distribution<int>(0, j)(rng);
+      picked.push_back(std::find(picked.begin(), picked.end(), r) == picked.end() ? r : j);
+    }
+    for (int a : picked) req.add_candidates()->set_arm_id(arm_ids_[a]);
+    return req;
+  }
+
+  v1::RewardRequest Reward(std::string event_id, std::mt19937_64& rng) const {
+    v1::RewardRequest req;
+    req.set_event_id(std::move(event_id));
+    req.set_model(model_);
+    req.set_reward(std::bernoulli_distribution(0.3)(rng) ? 1.0 : 0.0);
+    return req;
+  }
+
+ private:
+  std::string model_;
+  std::vector<std::string> arm_ids_;
+  int context_dim_;
+  int top_n_;
+  int timeout_ms_;
+};
+
+// Decisions waiting for their Reward, and decisions that got none (the reward_unary pool).
+struct RewardBacklog {
+  using Due = std::pair<int64_t, std::string>;  // (decision index it is due at, event id)
+  std::mutex mu;
+  std::priority_queue<Due, std::vector<Due>, std::greater<Due>> due;
+  std::vector<std::string> unrewarded;
+
+  void Answered(bool rewardable, int64_t due_at, std::string event_id) {
+    std::lock_guard<std::mutex> lock(mu);
+    if (rewardable) {
+      due.emplace(due_at, std::move(event_id));
+    } else if (unrewarded.size() < kMaxRewardPool) {
+      unrewarded.push_back(std::move(event_id));
+    }
+  }
+  std::vector<std::string> TakeDue(int64_t now_index) {
+    std::vector<std::string> out;
+    std::lock_guard<std::mutex> lock(mu);
+    while (!due.empty() && due.top().first <= now_index) {
+      out.push_back(due.top().second);
+      due.pop();
+    }
+    return out;
+  }
+  // Rewards still due when a phase ends go to the unary pool.
+  void EndPhase() {
+    std::lock_guard<std::mutex> lock(mu);
+    while (!due.empty()) {
+      if (unrewarded.size() < kMaxRewardPool) unrewarded.push_back(due.top().second);
+      due.pop();
+    }
   }
 };
 
-// Runs `calls(t)` RPCs of `call` on every client thread at once and collects the latencies.
-template <typename Call>
-PhaseResult RunPhase(const std::string& name, std::vector<Client>& clients,
-                     const std::vector<int>& calls, Call call) {
-  const int n = static_cast<int>(clients.size());
-  std::vector<std::vector<double>> lat(n);
-  std::vector<int64_t> errors(n, 0);
-  std::vector<std::string> first_error(n);
+// ---------------------------------------------------------------------------------------------
+// Closed loop
+
+struct ClosedLoop {
+  int threads;
+  double max_seconds;
+};
+
+// Runs body(t, i) for i < calls(t) on `threads` threads at once, each thread stopping early at
+// the phase deadline. Returns the phase's wall time in seconds.
+template <typename Calls, typename Body>
+double RunClosed(const ClosedLoop& loop, Calls calls, Body body) {
   std::atomic<int> ready{0};
   std::atomic<bool> go{false};
   std::vector<std::thread> threads;
-  Clock::time_point start;
-  for (int t = 0; t < n; ++t) {
+  Clock::time_point start, deadline;
+  for (int t = 0; t < loop.threads; ++t) {
     threads.emplace_back([&, t] {
-      lat[t].reserve(calls[t]);
+      const int64_t n = calls(t);
       ready.fetch_add(1);
       while (!go.load(std::memory_order_acquire)) std::this_thread::yield();
-      for (int i = 0; i < calls[t]; ++i) {
-        const auto t0 = Clock::now();
-        grpc::Status s = call(clients[t], i);
-        const auto t1 = Clock::now();
-        if (s.ok()) {
-          lat[t].push_back(std::chrono::duration<double, std::micro>(t1 - t0).count());
-        } else if (errors[t]++ == 0) {
-          first_error[t] = absl::StrCat(s.error_code(), ": ", s.error_message());
-        }
-      }
+      for (int64_t i = 0; i < n && Clock::now() < deadline; ++i) body(t, i);
     });
   }
-  while (ready.load() < n) std::this_thread::yield();
+  while (ready.load() < loop.threads) std::this_thread::yield();
   start = Clock::now();
+  deadline = start + std::chrono::duration_cast<Clock::duration>(
+                         std::chrono::duration<double>(loop.max_seconds));
   go.store(true, std::memory_order_release);
   for (std::thread& th : threads) th.join();
-  PhaseResult r;
-  r.name = name;
-  r.seconds = std::chrono::duration<double>(Clock::now() - start).count();
-  for (int t = 0; t < n; ++t) {
-    r.latency_us.insert(r.latency_us.end(), lat[t].begin(), lat[t].end());
-    r.errors += errors[t];
-    if (r.first_error.empty()) r.first_error = first_error[t];
-  }
-  r.ok = static_cast<int64_t>(r.latency_us.size());
-  std::sort(r.latency_us.begin(), r.latency_us.end());
-  return r;
+  return std::chrono::duration<double>(Clock::now() - start).count();
 }
 
-void Print(const PhaseResult& r) {
-  std::printf("%-12s %8lld ok %5lld err %9.0f req/s   p50 %8.1f us  p90 %8.1f us  p99 %8.1f us\n",
-              r.name.c_str(), static_cast<long long>(r.ok), static_cast<long long>(r.errors),
-              r.Throughput(), r.Quantile(0.5), r.Quantile(0.9), r.Quantile(0.99));
-  if (r.errors > 0) std::printf("             first error: %s\n", r.first_error.c_str());
+template <typename Fn>
+grpc::Status Timed(LatencyRecorder& rec, Fn fn) {
+  const auto t0 = Clock::now();
+  grpc::Status s = fn();
+  rec.Add(Clock::now() - t0, s);
+  return s;
+}
+
+grpc::Status HealthCheckSync(const Workload& w, Connection& c) {
+  grpc::ClientContext ctx;
+  w.SetDeadline(&ctx);
+  grpc::ByteBuffer request = EmptyHealthRequest();
+  grpc::ByteBuffer response;
+  grpc::Status s = grpc::internal::BlockingUnaryCall(c.channel.get(), *c.health_check, &ctx,
+                                                     request, &response);
+  return CheckServing(std::move(s), response);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Open loop
+
+struct OpenLoop {
+  double rate;          // ticks per second
+  int64_t count;        // ticks
+  int max_in_flight;
+  int drain_ms;         // after the last tick, wait at most this long for the answers
+};
+
+struct OpenLoopRun {
+  double seconds = 0;            // first scheduled tick to the last answer (or drain timeout)
+  std::vector<double> lag_us;    // sorted: how late each tick was actually sent
+  bool drained = true;
+};
+
+// Calls prepare(i) -> std::function<int(Clock::time_point scheduled)> ahead of tick i, then, at
+// the tick's scheduled time, the function it returned, which starts that tick's asynchronous
+// calls and returns how many it started (each calls in_flight->Done() when answered). The
+// generator never waits for answers, only for --max_in_flight; late ticks are sent at once.
+template <typename Prepare>
+OpenLoopRun RunOpen(const OpenLoop& loop, const std::shared_ptr<InFlight>& in_flight,
+                    Prepare prepare) {
+  // Sleep precisely: the default 50 us timer slack would be charged to every request.
+  prctl(PR_SET_TIMERSLACK, 1UL);
+  OpenLoopRun run;
+  run.lag_us.reserve(loop.count);
+  const auto start = Clock::now() + std::chrono::milliseconds(1);
+  const std::chrono::duration<double> period(1.0 / loop.rate);
+  const auto hard_stop = start + std::chrono::duration_cast<Clock::duration>(
+                                     period * static_cast<double>(loop.count)) +
+                         std::chrono::milliseconds(loop.drain_ms);
+  for (int64_t i = 0; i < loop.count; ++i) {
+    const auto scheduled =
+        start + std::chrono::duration_cast<Clock::duration>(period * static_cast<double>(i));
+    std::function<int(Clock::time_point)> send = prepare(i);
+    if (!in_flight->WaitBelow(loop.max_in_flight, hard_stop)) {
+      run.drained = false;
+      break;
+    }
+    std::this_thread::sleep_until(scheduled);
+    run.lag_us.push_back(std::chrono::duration<double, std::micro>(Clock::now() - scheduled).count());
+    send(scheduled);
+  }
+  run.drained = run.drained && in_flight->WaitBelow(1, hard_stop);
+  run.seconds = std::chrono::duration<double>(Clock::now() - start).count();
+  std::sort(run.lag_us.begin(), run.lag_us.end());
+  return run;
+}
+
+template <typename Req, typename Resp>
+struct AsyncCall {
+  grpc::ClientContext ctx;
+  Req req;
+  Resp resp;
+  Clock::time_point scheduled;
+};
+
+void StartHealth(const Workload& w, Connection& c, Clock::time_point scheduled,
+                 std::shared_ptr<LatencyRecorder> rec, std::shared_ptr<InFlight> in_flight) {
+  auto* call = new AsyncCall<grpc::ByteBuffer, grpc::ByteBuffer>;
+  call->req = EmptyHealthRequest();
+  call->scheduled = scheduled;
+  w.SetDeadline(&call->ctx);
+  in_flight->Add(1);
+  grpc::internal::CallbackUnaryCall(c.channel.get(), *c.health_check, &call->ctx, &call->req,
+                                    &call->resp, [call, rec, in_flight](grpc::Status s) {
+                                      rec->Add(Clock::now() - call->scheduled,
+                                               CheckServing(std::move(s), call->resp));
+                                      delete call;
+                                      in_flight->Done();
+                                    });
+}
+
+void StartReward(const Workload& w, Connection& c, v1::RewardRequest req,
+                 Clock::time_point scheduled, std::shared_ptr<LatencyRecorder> rec,
+                 std::shared_ptr<InFlight> in_flight) {
+  auto* call = new AsyncCall<v1::RewardRequest, v1::RewardResponse>;
+  call->req = std::move(req);
+  call->scheduled = scheduled;
+  w.SetDeadline(&call->ctx);
+  in_flight->Add(1);
+  c.stub->async()->Reward(&call->ctx, &call->req, &call->resp,
+                          [call, rec, in_flight](grpc::Status s) {
+                            rec->Add(Clock::now() - call->scheduled, s);
+                            delete call;
+                            in_flight->Done();
+                          });
+}
+
+// ---------------------------------------------------------------------------------------------
+// The load generator: connections, the workload and the phases of both modes.
+
+struct LoadOptions {
+  bool open = false;
+  int threads = 2;
+  int64_t requests = 20000;
+  double phase_seconds = 10;
+  double rate = 2000;
+  double duration_s = 5;
+  int max_in_flight = 2000;
+  int rpc_timeout_ms = 5000;
+  double reward_fraction = 0.1;
+  int reward_delay = 100;
+  uint64_t seed = 1;
+};
+
+// A phase's results: one CallStats per call type, and for open loops the generator's lateness.
+struct PhaseResult {
+  std::vector<CallStats> calls;
+  std::optional<OpenLoopRun> open;
+  const CallStats& Get(size_t i) const { return calls[i]; }
+};
+
+class LoadGenerator {
+ public:
+  LoadGenerator(LoadOptions o, const Workload* w, std::vector<Connection>* conns)
+      : o_(o), w_(w), conns_(conns), backlog_(std::make_shared<RewardBacklog>()) {
+    for (int t = 0; t < static_cast<int>(conns->size()); ++t) {
+      rngs_.emplace_back(o.seed * 7919 + t);
+    }
+  }
+
+  // Unmeasured health checks and Choose calls from every thread.
+  void Warmup(int calls, int k) {
+    LatencyRecorder ignored;
+    RunClosed(ClosedLoop{o_.threads, 30.0}, [&](int) { return calls; },
+              [&](int t, int64_t) {
+                HealthCheckSync(*w_, (*conns_)[t]);
+                v1::ChooseRequest req = w_->Choose(k, rngs_[t]);
+                v1::ChooseResponse resp;
+                grpc::ClientContext ctx;
+                w_->SetDeadline(&ctx);
+                (*conns_)[t].stub->Choose(&ctx, req, &resp);
+              });
+  }
+
+  PhaseResult Health() { return Health(o_.rate, o_.duration_s); }
+  PhaseResult Health(double rate, double seconds) {
+    auto rec = std::make_shared<LatencyRecorder>();
+    PhaseResult r;
+    if (!o_.open) {
+      const double s = RunClosed(Closed(), [&](int) { return o_.requests; },
+                                 [&](int t, int64_t) {
+                                   Timed(*rec, [&] { return HealthCheckSync(*w_, (*conns_)[t]); });
+                                 });
+      r.calls.push_back(CallStats::From("health", *rec, s));
+      return r;
+    }
+    auto in_flight = std::make_shared<InFlight>();
+    r.open = RunOpen(Open(rate, seconds), in_flight, [&](int64_t i) {
+      Connection* c = &Conn(i);
+      return std::function<int(Clock::time_point)>([this, c, rec, in_flight](Clock::time_point at) {
+        StartHealth(*w_, *c, at, rec, in_flight);
+        return 1;
+      });
+    });
+    r.calls.push_back(CallStats::From("health", *rec, r.open->seconds));
+    return r;
+  }
+
+  // Closed loop only.
+  PhaseResult GetModel() {
+    LatencyRecorder rec;
+    const double s = RunClosed(Closed(), [&](int) { return o_.requests; }, [&](int t, int64_t) {
+      Timed(rec, [&] {
+        v1::GetModelRequest req;
+        req.set_name(w_->model());
+        v1::Model resp;
+        grpc::ClientContext ctx;
+        w_->SetDeadline(&ctx);
+        return (*conns_)[t].stub->GetModel(&ctx, req, &resp);
+      });
+    });
+    PhaseResult r;
+    r.calls.push_back(CallStats::From("getmodel", rec, s));
+    return r;
+  }
+
+  // Choose at K candidates mixed with Rewards; calls[0] is Choose, calls[1] Reward.
+  PhaseResult ChooseMix(int k) { return ChooseMix(k, o_.rate, o_.duration_s); }
+  PhaseResult ChooseMix(int k, double rate, double seconds) {
+    auto choose = std::make_shared<LatencyRecorder>();
+    auto reward = std::make_shared<LatencyRecorder>();
+    const std::string cname = absl::StrCat("choose_", k);
+    const std::string rname = absl::StrCat("reward_in_", k);
+    PhaseResult r;
+    if (!o_.open) {
+      // Per thread, in decision order: (index due at, event id).
+      std::vector<std::deque<std::pair<int64_t, std::string>>> due(o_.threads);
+      const double s = RunClosed(Closed(), [&](int) { return o_.requests; }, [&](int t,
+                                                                                  int64_t i) {
+        Connection& c = (*conns_)[t];
+        std::mt19937_64& rng = rngs_[t];
+        const v1::ChooseRequest req = w_->Choose(k, rng);
+        const bool rewardable =
+            std::uniform_real_distribution<double>(0, 1)(rng) < o_.reward_fraction;
+        v1::ChooseResponse resp;
+        grpc::Status st = Timed(*choose, [&] {
+          grpc::ClientContext ctx;
+          w_->SetDeadline(&ctx);
+          return c.stub->Choose(&ctx, req, &resp);
+        });
+        if (st.ok() && rewardable) {
+          due[t].emplace_back(i + o_.reward_delay, resp.event_id());
+        } else if (st.ok()) {
+          backlog_->Answered(false, 0, resp.event_id());
+        }
+        while (!due[t].empty() && due[t].front().first <= i) {
+          const v1::RewardRequest rreq = w_->Reward(std::move(due[t].front().second), rng);
+          due[t].pop_front();
+          Timed(*reward, [&] {
+            v1::RewardResponse rresp;
+            grpc::ClientContext ctx;
+            w_->SetDeadline(&ctx);
+            return c.stub->Reward(&ctx, rreq, &rresp);
+          });
+        }
+      });
+      for (auto& d : due) {
+        for (auto& [at, id] : d) backlog_->Answered(false, 0, std::move(id));
+      }
+      r.calls.push_back(CallStats::From(cname, *choose, s));
+      r.calls.push_back(CallStats::From(rname, *reward, s));
+      return r;
+    }
+    // Everything below runs on the generator thread except the Choose callback, which touches
+    // only what it captures by value (and the backlog, which locks).
+    auto in_flight = std::make_shared<InFlight>();
+    std::shared_ptr<RewardBacklog> backlog = backlog_;
+    const int64_t delay = o_.reward_delay;
+    r.open = RunOpen(Open(rate, seconds), in_flight, [&](int64_t i) {
+      std::mt19937_64& rng = rngs_[0];
+      const bool rewardable =
+          std::uniform_real_distribution<double>(0, 1)(rng) < o_.reward_fraction;
+      auto req = std::make_shared<v1::ChooseRequest>(w_->Choose(k, rng));
+      return std::function<int(Clock::time_point)>([this, i, rewardable, req, choose, reward,
+                                                     in_flight, backlog,
+                                                     delay](Clock::time_point at) {
+        // Owned by the callback, deleted when it runs (a ClientContext must not move).
+        auto* call = new AsyncCall<v1::ChooseRequest, v1::ChooseResponse>;
+        call->req = std::move(*req);
+        call->scheduled = at;
+        w_->SetDeadline(&call->ctx);
+        in_flight->Add(1);
+        Conn(i).stub->async()->Choose(
+            &call->ctx, &call->req, &call->resp,
+            [call, choose, in_flight, backlog, rewardable, i, delay](grpc::Status s) {
+              choose->Add(Clock::now() - call->scheduled, s);
+              if (s.ok()) {
+                backlog->Answered(rewardable, i + delay, std::move(*call->resp.mutable_event_id()));
+              }
+              delete call;
+              in_flight->Done();
+            });
+        int started = 1;
+        for (std::string& id : backlog->TakeDue(i)) {
+          StartReward(*w_, Conn(i + started), w_->Reward(std::move(id), rngs_[0]), at, reward,
+                      in_flight);
+          ++started;
+        }
+        return started;
+      });
+    });
+    backlog_->EndPhase();
+    r.calls.push_back(CallStats::From(cname, *choose, r.open->seconds));
+    r.calls.push_back(CallStats::From(rname, *reward, r.open->seconds));
+    return r;
+  }
+
+  // Reward alone, for decisions that got none in the Choose phases.
+  PhaseResult RewardUnary() {
+    std::vector<std::string> pool;
+    {
+      std::lock_guard<std::mutex> lock(backlog_->mu);
+      pool.swap(backlog_->unrewarded);
+    }
+    auto rec = std::make_shared<LatencyRecorder>();
+    PhaseResult r;
+    if (!o_.open) {
+      const int64_t per_thread =
+          std::min<int64_t>(o_.requests, static_cast<int64_t>(pool.size()) / o_.threads);
+      const double s = RunClosed(Closed(), [&](int) { return per_thread; }, [&](int t,
+                                                                                 int64_t i) {
+        const v1::RewardRequest req = w_->Reward(pool[t * per_thread + i], rngs_[t]);
+        Timed(*rec, [&] {
+          v1::RewardResponse resp;
+          grpc::ClientContext ctx;
+          w_->SetDeadline(&ctx);
+          return (*conns_)[t].stub->Reward(&ctx, req, &resp);
+        });
+      });
+      r.calls.push_back(CallStats::From("reward_unary", *rec, s));
+      return r;
+    }
+    auto in_flight = std::make_shared<InFlight>();
+    OpenLoop loop = Open(o_.rate, o_.duration_s);
+    loop.count = std::min<int64_t>(loop.count, static_cast<int64_t>(pool.size()));
+    r.open = RunOpen(loop, in_flight, [&](int64_t i) {
+      Connection* c = &Conn(i);
+      auto req = std::make_shared<v1::RewardRequest>(w_->Reward(pool[i], rngs_[0]));
+      return std::function<int(Clock::time_point)>([this, c, req, rec,
+                                                     in_flight](Clock::time_point at) {
+        StartReward(*w_, *c, std::move(*req), at, rec, in_flight);
+        return 1;
+      });
+    });
+    r.calls.push_back(CallStats::From("reward_unary", *rec, r.open->seconds));
+    return r;
+  }
+
+ private:
+  ClosedLoop Closed() const { return ClosedLoop{o_.threads, o_.phase_seconds}; }
+  OpenLoop Open(double rate, double seconds) const {
+    return OpenLoop{rate, std::max<int64_t>(1, static_cast<int64_t>(rate * seconds)),
+                    o_.max_in_flight, o_.rpc_timeout_ms + 1000};
+  }
+  Connection& Conn(int64_t i) { return (*conns_)[i % static_cast<int64_t>(conns_->size())]; }
+
+  LoadOptions o_;
+  const Workload* w_;
+  std::vector<Connection>* conns_;
+  std::vector<std::mt19937_64> rngs_;  // one per thread; [0] is the open-loop generator's
+  std::shared_ptr<RewardBacklog> backlog_;
+};
+
+void PrintPhase(const PhaseResult& r) {
+  for (const CallStats& c : r.calls) Print(c);
+  if (r.open) {
+    const std::vector<double>& lag = r.open->lag_us;
+    std::printf("%16s send lag p50 %.1f us, p99 %.1f us, max %.1f us%s\n", "",
+                lag.empty() ? 0.0 : lag[lag.size() / 2],
+                lag.empty() ? 0.0 : lag[std::min(lag.size() - 1, lag.size() * 99 / 100)],
+                lag.empty() ? 0.0 : lag.back(),
+                r.open->drained ? "" : "  (NOT DRAINED: answers missing at the time bound)");
+  }
   std::fflush(stdout);
+}
+
+void PrintRatios(const CallStats& empty, const std::vector<CallStats>& others, bool open) {
+  std::printf("\nratios to the empty RPC (health) of the same run, same mode and %s:\n",
+              open ? "rate" : "concurrency");
+  for (const CallStats& r : others) {
+    if (r.latency_us.empty() || empty.latency_us.empty()) continue;
+    std::printf("  %-16s p50 x%.2f  p99 x%.2f  p99.9 x%.2f", r.name.c_str(),
+                r.Quantile(0.5) / empty.Quantile(0.5), r.Quantile(0.99) / empty.Quantile(0.99),
+                r.Quantile(0.999) / empty.Quantile(0.999));
+    // Mixed-in Rewards are a fraction of their phase's calls by construction: no throughput ratio.
+    if (!open && r.name.rfind("reward_in_", 0) != 0) {
+      std::printf("  throughput x%.2f", r.Throughput() / empty.Throughput());
+    }
+    std::printf("\n");
+  }
+  std::fflush(stdout);
+}
+
+struct SearchResult {
+  double best_rate = 0;        // 0: not even the first rate passed
+  double first_fail_rate = 0;  // 0: no step failed within --max_steps
+  double first_fail_p99 = 0;
+  bool out_of_time = false;
+};
+
+// Steps the open-loop rate up geometrically until `step(rate)` fails (after retries).
+// step returns (p99 us of the call judged, errors).
+template <typename Step>
+SearchResult SearchMaxRate(const std::string& name, double start, double factor, int max_steps,
+                           int retries, double target_us, double max_seconds, Step step) {
+  SearchResult out;
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                           std::chrono::duration<double>(max_seconds));
+  double rate = start;
+  std::printf("\nfind_max_rate %s: from %.0f req/s, x%.2f per step, at most %d steps, pass if "
+              "p99 <= %.0f us and no errors\n",
+              name.c_str(), start, factor, max_steps, target_us);
+  for (int s = 0; s < max_steps && rate <= kMaxRate; ++s) {
+    if (Clock::now() > deadline) {
+      out.out_of_time = true;
+      break;
+    }
+    bool pass = false;
+    double p99 = 0;
+    int attempts = 0;
+    for (int attempt = 0; attempt <= retries && !pass && Clock::now() < deadline; ++attempt) {
+      ++attempts;
+      const auto [q, errors] = step(rate);
+      p99 = q;
+      pass = errors == 0 && q <= target_us;
+      std::printf("  step %2d  rate %8.0f  p99 %9.1f us  errors %lld  %s\n", s, rate, q,
+                  static_cast<long long>(errors), pass ? "pass" : (attempt < retries ? "fail, retry" : "FAIL"));
+      std::fflush(stdout);
+      // Let a backlog from an overloaded step clear before the next one.
+      std::this_thread::sleep_for(std::chrono::milliseconds(pass ? 100 : 500));
+    }
+    if (!pass && attempts == 0) {
+      out.out_of_time = true;
+      break;
+    }
+    if (!pass) {
+      out.first_fail_rate = rate;
+      out.first_fail_p99 = p99;
+      break;
+    }
+    out.best_rate = rate;
+    rate *= factor;
+  }
+  return out;
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
-      "server_load [--server_path=PATH] [--threads=2] [--requests=20000] [--candidates=20,100]");
+      "server_load [--mode=closed|open] [--rate=N] [--arms=20,100] [--context_dim=32] "
+      "[--find_max_rate] ...  (see the flags)");
   absl::ParseCommandLine(argc, argv);
-  const int threads = std::max(1, absl::GetFlag(FLAGS_threads));
-  const int requests = std::max(1, absl::GetFlag(FLAGS_requests));
+
+  LoadOptions o;
+  const std::string mode = absl::GetFlag(FLAGS_mode);
+  const bool find_max = absl::GetFlag(FLAGS_find_max_rate);
+  if (mode != "open" && mode != "closed") {
+    std::fprintf(stderr, "server_load: --mode must be open or closed\n");
+    return 2;
+  }
+  o.open = mode == "open" || find_max;
+  o.threads = std::clamp(absl::GetFlag(FLAGS_threads), 1, 256);
+  o.requests = std::max(1, absl::GetFlag(FLAGS_requests));
+  o.phase_seconds = std::clamp(absl::GetFlag(FLAGS_phase_seconds), 0.1, kMaxPhaseSeconds);
+  o.rate = absl::GetFlag(FLAGS_rate);
+  o.duration_s = std::clamp(absl::GetFlag(FLAGS_duration_s), 0.1, kMaxPhaseSeconds);
+  o.max_in_flight = std::clamp(absl::GetFlag(FLAGS_max_in_flight), 1, 100000);
+  o.rpc_timeout_ms = std::clamp(absl::GetFlag(FLAGS_rpc_timeout_ms), 10, 60000);
+  o.reward_fraction = std::clamp(absl::GetFlag(FLAGS_reward_fraction), 0.0, 1.0);
+  o.reward_delay = std::max(0, absl::GetFlag(FLAGS_reward_delay));
+  o.seed = absl::GetFlag(FLAGS_seed);
+  if (!(o.rate > 0 && o.rate <= kMaxRate)) {
+    std::fprintf(stderr, "server_load: --rate must be in (0, %.0f]\n", kMaxRate);
+    return 2;
+  }
+  const double start_rate = absl::GetFlag(FLAGS_start_rate);
+  const double step_factor = absl::GetFlag(FLAGS_step_factor);
+  const int max_steps = std::clamp(absl::GetFlag(FLAGS_max_steps), 1, 40);
+  const double step_seconds = std::clamp(absl::GetFlag(FLAGS_step_seconds), 0.1, 30.0);
+  const int min_step_calls = std::clamp(absl::GetFlag(FLAGS_min_step_calls), 0, 1000000);
+  // A step's schedule: --step_seconds, longer at low rates for --min_step_calls, bounded.
+  const auto step_length = [&](double rate) {
+    return std::min(4 * step_seconds, std::max(step_seconds, min_step_calls / rate));
+  };
+  const int step_retries = std::clamp(absl::GetFlag(FLAGS_step_retries), 0, 3);
+  const double target_us = absl::GetFlag(FLAGS_p99_target_us);
+  const double search_seconds = std::clamp(absl::GetFlag(FLAGS_search_seconds), 1.0, 600.0);
+  if (find_max && (!(start_rate > 0 && start_rate <= kMaxRate) ||
+                   !(step_factor > 1.0 && step_factor <= 4.0))) {
+    std::fprintf(stderr, "server_load: --start_rate in (0, %.0f], --step_factor in (1, 4]\n",
+                 kMaxRate);
+    return 2;
+  }
   const int arm_pool = std::max(1, absl::GetFlag(FLAGS_arm_pool));
+  const int context_dim = std::clamp(absl::GetFlag(FLAGS_context_dim), 1, 100000);
   std::vector<int> ks;
-  for (absl::string_view k : absl::StrSplit(absl::GetFlag(FLAGS_candidates), ',', absl::SkipEmpty())) {
+  for (absl::string_view k : absl::StrSplit(absl::GetFlag(FLAGS_arms), ',', absl::SkipEmpty())) {
     const int v = std::atoi(std::string(k).c_str());
     if (v < 1 || v > arm_pool) {
       std::fprintf(stderr, "server_load: candidate count %d must be in [1, --arm_pool]\n", v);
       return 2;
     }
     ks.push_back(v);
+  }
+  if (ks.empty()) {
+    std::fprintf(stderr, "server_load: --arms names no candidate count\n");
+    return 2;
   }
 
   ServerProcess server;
@@ -308,117 +971,127 @@ int main(int argc, char** argv) {
     return 1;
   }
 
-  std::vector<Client> clients(threads);
-  for (int t = 0; t < threads; ++t) {
-    clients[t].channel = NewChannel(server.address());
-    if (!clients[t].channel->WaitForConnected(std::chrono::system_clock::now() +
-                                              std::chrono::seconds(10))) {
+  std::vector<Connection> conns(o.threads);
+  for (Connection& c : conns) {
+    c.channel = NewChannel(server.address());
+    if (!c.channel->WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(10))) {
       std::fprintf(stderr, "server_load: cannot connect to %s\n", server.address().c_str());
       return 1;
     }
-    clients[t].stub = v1::BanditService::NewStub(clients[t].channel);
-    clients[t].health_check = std::make_unique<grpc::internal::RpcMethod>(
-        "/grpc.health.v1.Health/Check", grpc::internal::RpcMethod::NORMAL_RPC, clients[t].channel);
-    clients[t].rng.seed(absl::GetFlag(FLAGS_seed) * 7919 + t);
+    c.stub = v1::BanditService::NewStub(c.channel);
+    c.health_check = std::make_unique<grpc::internal::RpcMethod>(
+        "/grpc.health.v1.Health/Check", grpc::internal::RpcMethod::NORMAL_RPC, c.channel);
   }
 
-  const std::string model = "load";
+  const Workload workload("load", arm_pool, context_dim, absl::GetFlag(FLAGS_top_n),
+                          o.rpc_timeout_ms);
   {
     v1::CreateModelRequest req;
     v1::ModelSpec* spec = req.mutable_spec();
-    spec->set_name(model);
+    spec->set_name(workload.model());
     spec->set_policy(v1::LINUCB);
-    spec->set_context_dim(kContextDim);
+    spec->set_context_dim(context_dim);
     spec->set_bias(true);
-    spec->set_seed(absl::GetFlag(FLAGS_seed));
+    spec->set_seed(o.seed);
     v1::Model resp;
     grpc::ClientContext ctx;
-    SetDeadline(&ctx);
-    if (grpc::Status s = clients[0].stub->CreateModel(&ctx, req, &resp); !s.ok()) {
+    workload.SetDeadline(&ctx);
+    if (grpc::Status s = conns[0].stub->CreateModel(&ctx, req, &resp); !s.ok()) {
       std::fprintf(stderr, "server_load: CreateModel: %s\n", s.error_message().c_str());
       return 1;
     }
   }
-  std::vector<std::string> arm_ids(arm_pool);
-  for (int a = 0; a < arm_pool; ++a) arm_ids[a] = absl::StrCat("arm-", a);
 
-  std::printf("server_load: %s, %d threads x %d requests per phase, LinUCB d=%d+bias, top_n %d\n",
-              server.address().c_str(), threads, requests, kContextDim, absl::GetFlag(FLAGS_top_n));
+  std::printf("server_load: %s, mode %s, %d %s, LinUCB d=%d+bias, K=%s of %d arms, top_n %d, "
+              "reward_fraction %.2f after %d decisions\n",
+              server.address().c_str(), find_max ? "open (find_max_rate)" : mode.c_str(),
+              o.threads, o.open ? "connections" : "client threads", context_dim,
+              absl::GetFlag(FLAGS_arms).c_str(), arm_pool, absl::GetFlag(FLAGS_top_n),
+              o.reward_fraction, o.reward_delay);
+  if (o.open && !find_max) {
+    std::printf("open loop: %.0f req/s for %.1f s per phase, at most %d in flight; latency from "
+                "the scheduled send time\n",
+                o.rate, o.duration_s, o.max_in_flight);
+  } else if (!o.open) {
+    std::printf("closed loop: %lld requests per thread per phase, at most %.1f s per phase\n",
+                static_cast<long long>(o.requests), o.phase_seconds);
+  }
+  std::fflush(stdout);
 
-  const std::vector<int> per_thread(threads, requests);
-  RunPhase("warmup", clients, std::vector<int>(threads, std::max(0, absl::GetFlag(FLAGS_warmup))),
-           [](Client& c, int) { return HealthCheck(c); });
+  LoadGenerator gen(o, &workload, &conns);
+  gen.Warmup(std::max(0, absl::GetFlag(FLAGS_warmup)), ks[0]);
 
-  std::vector<PhaseResult> results;
-  results.push_back(
-      RunPhase("health", clients, per_thread, [](Client& c, int) { return HealthCheck(c); }));
-  Print(results.back());
-  results.push_back(RunPhase("getmodel", clients, per_thread, [&](Client& c, int) {
-    v1::GetModelRequest req;
-    req.set_name(model);
-    v1::Model resp;
-    grpc::ClientContext ctx;
-    SetDeadline(&ctx);
-    return c.stub->GetModel(&ctx, req, &resp);
-  }));
-  Print(results.back());
+  if (find_max) {
+    std::vector<std::pair<std::string, SearchResult>> found;
+    if (absl::GetFlag(FLAGS_search_health)) {
+      found.emplace_back("health", SearchMaxRate("health", start_rate, step_factor, max_steps,
+                                                 step_retries, target_us, search_seconds, [&](double rate) {
+                                                   PhaseResult r = gen.Health(rate, step_length(rate));
+                                                   return std::make_pair(r.Get(0).Quantile(0.99),
+                                                                         r.Get(0).errors);
+                                                 }));
+    }
+    for (int k : ks) {
+      const std::string name = absl::StrCat("choose_", k);
+      found.emplace_back(name, SearchMaxRate(name, start_rate, step_factor, max_steps,
+                                             step_retries, target_us, search_seconds, [&](double rate) {
+                                               PhaseResult r = gen.ChooseMix(k, rate, step_length(rate));
+                                               return std::make_pair(r.Get(0).Quantile(0.99),
+                                                                     r.Get(0).errors);
+                                             }));
+    }
+    std::printf("\nhighest open-loop rate with p99 <= %.0f us (steps x%.2f, so within %.0f%% "
+                "below the true limit):\n",
+                target_us, step_factor, 100.0 * (1.0 - 1.0 / step_factor));
+    const double health_best = absl::GetFlag(FLAGS_search_health) ? found[0].second.best_rate : 0;
+    for (const auto& [name, s] : found) {
+      std::printf("  %-12s %8.0f req/s", name.c_str(), s.best_rate);
+      if (s.first_fail_rate > 0) {
+        std::printf("   (first failing step %.0f req/s, p99 %.1f us)", s.first_fail_rate,
+                    s.first_fail_p99);
+      } else if (s.out_of_time) {
+        std::printf("   (no step failed: the bound of --search_seconds was reached)");
+      } else {
+        std::printf("   (no step failed: the bound of --max_steps was reached)");
+      }
+      if (name != "health" && health_best > 0) {
+        std::printf("   x%.2f of health", s.best_rate / health_best);
+      }
+      std::printf("\n");
+    }
+    if (health_best == 0 && absl::GetFlag(FLAGS_search_health)) {
+      std::printf("  note: the empty RPC itself misses p99 <= %.0f us at the lowest rate: the target "
+                  "is below this machine's noise floor at the moment, so a 0 for Choose says "
+                  "nothing about the server\n",
+                  target_us);
+    }
+    server.Stop();
+    return 0;
+  }
 
-  const double reward_fraction = std::clamp(absl::GetFlag(FLAGS_reward_fraction), 0.0, 1.0);
-  const int top_n = absl::GetFlag(FLAGS_top_n);
-  std::vector<PhaseResult> choose;
+  int64_t errors = 0;
+  PrintHeader();
+  const PhaseResult health = gen.Health();
+  PrintPhase(health);
+  std::vector<CallStats> others;
+  if (!o.open) {
+    PhaseResult gm = gen.GetModel();
+    PrintPhase(gm);
+    others.push_back(gm.calls[0]);
+  }
   for (int k : ks) {
-    choose.push_back(RunPhase(absl::StrCat("choose_", k), clients, per_thread, [&](Client& c, int) {
-      // Request building is inside the timed call; at d=15, K<=100 it is a few microseconds.
-      v1::ChooseRequest req;
-      req.set_model(model);
-      req.set_top_n(top_n);
-      std::normal_distribution<double> normal(0.0, 1.0);
-      for (int j = 0; j < kContextDim; ++j) req.mutable_context()->add_dense(normal(c.rng));
-      // K distinct arms: Floyd's sampling over the pool.
-      std::vector<int> picked;
-      picked.reserve(k);
-      for (int j = arm_pool - k; j < arm_pool; ++j) {
-        const int r = std::uniform_int_distribution<int>(0, j)(c.rng);
-        picked.push_back(std::find(picked.begin(), picked.end(), r) == picked.end() ? r : j);
-      }
-      for (int a : picked) req.add_candidates()->set_arm_id(arm_ids[a]);
-      v1::ChooseResponse resp;
-      grpc::ClientContext ctx;
-      SetDeadline(&ctx);
-      grpc::Status s = c.stub->Choose(&ctx, req, &resp);
-      if (s.ok() && std::uniform_real_distribution<double>(0, 1)(c.rng) < reward_fraction) {
-        c.rewardable.push_back(resp.event_id());
-      }
-      return s;
-    }));
-    Print(choose.back());
+    PhaseResult r = gen.ChooseMix(k);
+    PrintPhase(r);
+    for (CallStats& c : r.calls) others.push_back(std::move(c));
   }
-
-  std::vector<int> reward_calls(threads);
-  for (int t = 0; t < threads; ++t) reward_calls[t] = static_cast<int>(clients[t].rewardable.size());
-  PhaseResult reward = RunPhase("reward", clients, reward_calls, [&](Client& c, int i) {
-    v1::RewardRequest req;
-    req.set_event_id(c.rewardable[i]);
-    req.set_model(model);
-    req.set_reward(std::bernoulli_distribution(0.3)(c.rng) ? 1.0 : 0.0);
-    v1::RewardResponse resp;
-    grpc::ClientContext ctx;
-    SetDeadline(&ctx);
-    return c.stub->Reward(&ctx, req, &resp);
-  });
-  Print(reward);
-
-  const PhaseResult& empty = results[0];
-  std::printf("\nratios against the empty RPC (health), same run:\n");
-  for (const PhaseResult& r : choose) {
-    std::printf("  %-10s p50 latency x%.2f  throughput x%.2f  (vs getmodel: p50 x%.2f, "
-                "throughput x%.2f)\n",
-                r.name.c_str(), r.Quantile(0.5) / empty.Quantile(0.5),
-                r.Throughput() / empty.Throughput(), r.Quantile(0.5) / results[1].Quantile(0.5),
-                r.Throughput() / results[1].Throughput());
+  if (absl::GetFlag(FLAGS_reward_unary)) {
+    PhaseResult r = gen.RewardUnary();
+    PrintPhase(r);
+    others.push_back(r.calls[0]);
   }
+  PrintRatios(health.calls[0], others, o.open);
   server.Stop();
-  int64_t errors = reward.errors + empty.errors + results[1].errors;
-  for (const PhaseResult& r : choose) errors += r.errors;
+  errors += health.calls[0].errors;
+  for (const CallStats& c : others) errors += c.errors;
   return errors == 0 ? 0 : 3;
 }

@@ -43,6 +43,11 @@ std::string RenderMetrics(const BanditCore& core) {
     absl::StrAppend(&out, "bandit_errors_total{kind=\"", ErrorKindName(kind), "\"} ",
                     c.error_count(kind), "\n");
   }
+  counter("bandit_activations_total", "Deferred decisions activated.", c.activations.load());
+  gauge("bandit_learner_lag_p50_ms", "Choose to the posterior that includes it, median (ms).",
+        c.learner_lag.QuantileMicros(0.5) / 1000.0);
+  gauge("bandit_learner_lag_p99_ms", "Choose to the posterior that includes it, p99 (ms).",
+        c.learner_lag.QuantileMicros(0.99) / 1000.0);
   gauge("bandit_learner_lag_events", "Events logged but not yet applied.",
         static_cast<double>(core.learner_lag()));
   gauge("bandit_cached_arms", "Arm posteriors in the hot-arm cache.",

@@ -131,106 +131,105 @@ absl::StatusOr<RewardVerdict> EventLog::DecideLocked(std::string_view event_id,
   absl::StatusOr<Lookup> l = LookupLocked(id, models, expected_model);
   if (!l.ok()) return l.status();
   if (l->rejected.has_value()) return *l->rejected;
-  return decide(id, *l);
+  return decide(id, *std::move(l));
 }
 
 absl::StatusOr<RewardVerdict> EventLog::AppendReward(std::string_view event_id, double reward,
                                                      int64_t now_us, const ModelRegistry& models,
                                                      const ModelState* expected_model) {
   absl::MutexLock lock(&mu_);
-  return DecideLocked(
-      event_id, models, expected_model,
-      [&](const std::string& id,
-          Lookup& found) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) -> absl::StatusOr<RewardVerdict> {
-        const Lookup* l = &found;
-        const std::shared_ptr<const ModelState>& model = l->model;
-        // The range comes first, so an invalid reward is never "duplicate" or "late".
-        if (model != nullptr) {
-          const auto& spec = model->spec();
-          if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
-            return Verdict(RewardVerdictKind::kInvalid, model,
-                           absl::StrCat("reward ", reward, " is outside the model's range [",
-                                        spec.reward_min(), ", ", spec.reward_max(), "]"));
-          }
-        }
-        if (rewarded_.contains(id)) return Verdict(RewardVerdictKind::kDuplicate, model);
-        const bool learn_late =
-            model != nullptr && model->spec().late_rewards() == bandit::v1::LEARN_LATE;
-        bool late = false;
-        if (l->pending.has_value()) {
-          late = now_us > l->pending->deadline_us() || expired_.contains(id);
-          if (late && !learn_late) {
-            return Verdict(RewardVerdictKind::kLate, model,
-                           absl::StrCat("event_id \"", id, "\": the reward window expired ",
-                                        (now_us - l->pending->deadline_us()) / 1000,
-                                        " ms ago; the default reward applies"));
-          }
-        } else {
-          const auto kind = l->outcome->outcome();
-          if (kind == ::bandit::storage::v1::REWARDED ||
-              kind == ::bandit::storage::v1::LATE_REWARDED) {
-            return Verdict(RewardVerdictKind::kDuplicate, model);
-          }
-          // Only a defaulted decision can still learn its reward (a dropped one was never shown).
-          late = true;
-          if (kind != ::bandit::storage::v1::DEFAULTED || !learn_late) {
-            return Verdict(
-                RewardVerdictKind::kLate, model,
-                absl::StrCat("event_id \"", id,
-                             "\": the reward window expired; the default reward was applied"));
-          }
-        }
-        if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
-        LogEvent event;
-        event.set_type(::bandit::storage::v1::REWARD);
-        event.set_event_id(id);
-        event.set_model_id(model->id());
-        event.set_reward(reward);
-        event.set_time_us(now_us);
-        event.set_late(late);
-        if (absl::Status s = AppendLocked(event); !s.ok()) return s;
-        rewarded_.insert(id);
-        return Verdict(RewardVerdictKind::kAccepted, model);
-      });
+  return DecideLocked(event_id, models, expected_model,
+                      [&](const std::string& id, const Lookup& l) ABSL_EXCLUSIVE_LOCKS_REQUIRED(
+                          mu_) { return RewardLocked(id, l, reward, now_us); });
+}
+
+absl::StatusOr<RewardVerdict> EventLog::RewardLocked(const std::string& id, const Lookup& l,
+                                                     double reward, int64_t now_us) {
+  const std::shared_ptr<const ModelState>& model = l.model;
+  // The range comes first, so an invalid reward is never "duplicate" or "late".
+  if (model != nullptr) {
+    const auto& spec = model->spec();
+    if (!std::isfinite(reward) || reward < spec.reward_min() || reward > spec.reward_max()) {
+      return Verdict(RewardVerdictKind::kInvalid, model,
+                     absl::StrCat("reward ", reward, " is outside the model's range [",
+                                  spec.reward_min(), ", ", spec.reward_max(), "]"));
+    }
+  }
+  if (rewarded_.contains(id)) return Verdict(RewardVerdictKind::kDuplicate, model);
+  const bool learn_late = model != nullptr && model->spec().late_rewards() == bandit::v1::LEARN_LATE;
+  bool late = false;
+  if (l.pending.has_value()) {
+    late = now_us > l.pending->deadline_us() || expired_.contains(id);
+    if (late && !learn_late) {
+      return Verdict(RewardVerdictKind::kLate, model,
+                     absl::StrCat("event_id \"", id, "\": the reward window expired ",
+                                  (now_us - l.pending->deadline_us()) / 1000,
+                                  " ms ago; the default reward applies"));
+    }
+  } else {
+    const auto kind = l.outcome->outcome();
+    if (kind == ::bandit::storage::v1::REWARDED || kind == ::bandit::storage::v1::LATE_REWARDED) {
+      return Verdict(RewardVerdictKind::kDuplicate, model);
+    }
+    // Only a defaulted decision can still learn its reward (a dropped one was never shown).
+    late = true;
+    if (kind != ::bandit::storage::v1::DEFAULTED || !learn_late) {
+      return Verdict(RewardVerdictKind::kLate, model,
+                     absl::StrCat("event_id \"", id,
+                                  "\": the reward window expired; the default reward was applied"));
+    }
+  }
+  if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+  LogEvent event;
+  event.set_type(::bandit::storage::v1::REWARD);
+  event.set_event_id(id);
+  event.set_model_id(model->id());
+  event.set_reward(reward);
+  event.set_time_us(now_us);
+  event.set_late(late);
+  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
+  rewarded_.insert(id);
+  return Verdict(RewardVerdictKind::kAccepted, model);
 }
 
 absl::StatusOr<RewardVerdict> EventLog::AppendActivate(std::string_view event_id, int64_t now_us,
                                                        const ModelRegistry& models,
                                                        const ModelState* expected_model) {
   absl::MutexLock lock(&mu_);
-  return DecideLocked(
-      event_id, models, expected_model,
-      [&](const std::string& id,
-          Lookup& found) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) -> absl::StatusOr<RewardVerdict> {
-        const Lookup* l = &found;
-        const std::shared_ptr<const ModelState>& model = l->model;
-        if (!l->pending.has_value()) {
-          if (l->outcome->outcome() == ::bandit::storage::v1::DROPPED) {
-            return Verdict(RewardVerdictKind::kLate, model,
-                           absl::StrCat("event_id \"", id,
-                                        "\": the reward window ended before activation; dropped"));
-          }
-          return Verdict(RewardVerdictKind::kDuplicate, model);
-        }
-        const storage::PendingDecision& p = *l->pending;
-        if (!p.deferred() || p.activated() || activated_.contains(id) || rewarded_.contains(id)) {
-          return Verdict(RewardVerdictKind::kDuplicate, model);
-        }
-        if (now_us > p.deadline_us() || expired_.contains(id)) {
-          return Verdict(RewardVerdictKind::kLate, model,
-                         absl::StrCat("event_id \"", id, "\": the reward window ended ",
-                                      (now_us - p.deadline_us()) / 1000, " ms ago; dropped"));
-        }
-        if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
-        LogEvent event;
-        event.set_type(::bandit::storage::v1::ACTIVATE);
-        event.set_event_id(id);
-        event.set_model_id(p.model_id());
-        event.set_time_us(now_us);
-        if (absl::Status s = AppendLocked(event); !s.ok()) return s;
-        activated_.insert(id);
-        return Verdict(RewardVerdictKind::kAccepted, model);
-      });
+  return DecideLocked(event_id, models, expected_model,
+                      [&](const std::string& id, const Lookup& l) ABSL_EXCLUSIVE_LOCKS_REQUIRED(
+                          mu_) { return ActivateLocked(id, l, now_us); });
+}
+
+absl::StatusOr<RewardVerdict> EventLog::ActivateLocked(const std::string& id, const Lookup& l,
+                                                       int64_t now_us) {
+  const std::shared_ptr<const ModelState>& model = l.model;
+  if (!l.pending.has_value()) {
+    if (l.outcome->outcome() == ::bandit::storage::v1::DROPPED) {
+      return Verdict(RewardVerdictKind::kLate, model,
+                     absl::StrCat("event_id \"", id,
+                                  "\": the reward window ended before activation; dropped"));
+    }
+    return Verdict(RewardVerdictKind::kDuplicate, model);
+  }
+  const storage::PendingDecision& p = *l.pending;
+  if (!p.deferred() || p.activated() || activated_.contains(id) || rewarded_.contains(id)) {
+    return Verdict(RewardVerdictKind::kDuplicate, model);
+  }
+  if (now_us > p.deadline_us() || expired_.contains(id)) {
+    return Verdict(RewardVerdictKind::kLate, model,
+                   absl::StrCat("event_id \"", id, "\": the reward window ended ",
+                                (now_us - p.deadline_us()) / 1000, " ms ago; dropped"));
+  }
+  if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+  LogEvent event;
+  event.set_type(::bandit::storage::v1::ACTIVATE);
+  event.set_event_id(id);
+  event.set_model_id(p.model_id());
+  event.set_time_us(now_us);
+  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
+  activated_.insert(id);
+  return Verdict(RewardVerdictKind::kAccepted, model);
 }
 
 absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t model_id,

@@ -118,6 +118,11 @@ class EventLog {
   absl::StatusOr<RewardVerdict> DecideLocked(std::string_view event_id, const ModelRegistry& models,
                                              const ModelState* expected_model, Decide decide)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // The decisions of AppendReward / AppendActivate once the event is found and not rejected.
+  absl::StatusOr<RewardVerdict> RewardLocked(const std::string& id, const Lookup& l, double reward,
+                                             int64_t now_us) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  absl::StatusOr<RewardVerdict> ActivateLocked(const std::string& id, const Lookup& l,
+                                               int64_t now_us) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Appends one event at the next sequence number.
   absl::Status AppendLocked(const storage::LogEvent& event) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 

@@ -33,8 +33,8 @@ class ModelAdmin {
   // Removes the model, its arms, logs and counters; its pending decisions are dropped when they
   // expire. INVALID_ARGUMENT, NOT_FOUND, the store's error.
   absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req);
-  // Replaces (or with req.create, creates) a model's spec and arm posteriors from a snapshot,
-  // validated whole before anything is written. INVALID_ARGUMENT naming the field
+  // Replaces (or with req.create, creates) a model's spec and the posteriors of the arms the
+  // snapshot lists (other arms keep theirs), validated whole before anything is written. INVALID_ARGUMENT naming the field
   // ("snapshot.arms[3].posterior ..."); NOT_FOUND without create; the store's error.
   absl::StatusOr<bandit::v1::ImportModelResponse> ImportModel(
       const bandit::v1::ImportModelRequest& req);

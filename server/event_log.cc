@@ -56,26 +56,38 @@ absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, b
   event.set_event_id(pending.event_id());
   event.set_model_id(pending.model_id());
   event.set_time_us(pending.decision_time_us());
-  absl::MutexLock lock(&mu_);
-  if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
-  if (client_id) {
-    absl::StatusOr<std::optional<storage::PendingDecision>> p =
-        store_->GetPending(pending.event_id());
-    if (!p.ok()) return p.status();
-    absl::StatusOr<std::optional<storage::OutcomeRecord>> o =
-        store_->GetOutcome(pending.event_id());
-    if (!o.ok()) return o.status();
-    if (p->has_value() || o->has_value()) {
-      return absl::AlreadyExistsError(
-          absl::StrCat("event_id \"", pending.event_id(), "\" was already used"));
+  uint64_t seq = 0;
+  {
+    absl::MutexLock lock(&mu_);
+    if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+    if (client_id) {
+      absl::StatusOr<std::optional<storage::PendingDecision>> p =
+          store_->GetPending(pending.event_id());
+      if (!p.ok()) return p.status();
+      absl::StatusOr<std::optional<storage::OutcomeRecord>> o =
+          store_->GetOutcome(pending.event_id());
+      if (!o.ok()) return o.status();
+      if (p->has_value() || o->has_value() || in_flight_ids_.contains(pending.event_id())) {
+        return absl::AlreadyExistsError(
+            absl::StrCat("event_id \"", pending.event_id(), "\" was already used"));
+      }
+      in_flight_ids_.insert(pending.event_id());
     }
+    // Reserve the sequence number; the write happens outside the lock, so concurrent decisions
+    // share RocksDB's group commit (one WAL write, and one fsync with sync_writes, per group).
+    seq = next_seq_++;
+    in_flight_.insert(seq);
   }
   storage::Batch batch = store_->NewBatch();
-  batch.PutEvent(next_seq_, event);
+  batch.PutEvent(seq, event);
   batch.PutPending(pending);
-  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
-  ++next_seq_;
-  return absl::OkStatus();
+  const absl::Status committed = store_->Commit(batch);
+  absl::MutexLock lock(&mu_);
+  // A failed write leaves a hole in the sequence: nothing was logged under it, and the learner
+  // reads past holes below visible_seq().
+  in_flight_.erase(seq);
+  if (client_id) in_flight_ids_.erase(pending.event_id());
+  return committed;
 }
 
 namespace {
@@ -156,7 +168,8 @@ absl::StatusOr<RewardVerdict> EventLog::RewardLocked(const std::string& id, cons
     }
   }
   if (rewarded_.contains(id)) return Verdict(RewardVerdictKind::kDuplicate, model);
-  const bool learn_late = model != nullptr && model->spec().late_rewards() == bandit::v1::LEARN_LATE;
+  const bool learn_late =
+      model != nullptr && model->spec().late_rewards() == bandit::v1::LEARN_LATE;
   bool late = false;
   if (l.pending.has_value()) {
     late = now_us > l.pending->deadline_us() || expired_.contains(id);
@@ -272,11 +285,20 @@ uint64_t EventLog::applied_seq() const {
   return applied_seq_;
 }
 
+uint64_t EventLog::VisibleLocked() const {
+  return in_flight_.empty() ? next_seq_ : *in_flight_.begin();
+}
+
+uint64_t EventLog::visible_seq() const {
+  absl::MutexLock lock(&mu_);
+  return VisibleLocked();
+}
+
 uint64_t EventLog::WaitForEventsAfter(uint64_t seq, absl::Duration timeout) const {
   absl::MutexLock lock(&mu_);
-  auto ready = [this, seq]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return next_seq_ > seq; };
+  auto ready = [this, seq]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return VisibleLocked() > seq; };
   mu_.AwaitWithTimeout(absl::Condition(&ready), timeout);
-  return next_seq_;
+  return VisibleLocked();
 }
 
 }  // namespace server

@@ -10,14 +10,19 @@
 // `mu_` against one clock, so a reward accepted before the deadline is logged before any
 // EXPIRE of that decision, and an EXPIRE is never logged for a decision with a logged reward.
 //
-// Threading: thread-safe. Appends serialise on one mutex (the RocksDB write is inside it, so
-// sequence order equals commit order).
+// Threading: thread-safe. Rewards, expiries and activations are decided and written under one
+// mutex (their order is the ordering argument above). A decision only reserves its sequence
+// number under it and writes outside it, so concurrent decisions share RocksDB's group commit;
+// they may then commit out of sequence order, so the learner reads only below visible_seq(), the
+// first sequence number whose write is still in flight (a failed write leaves a hole, which the
+// learner skips).
 #ifndef SERVER_EVENT_LOG_H_
 #define SERVER_EVENT_LOG_H_
 
 #include <cstdint>
 #include <memory>
 #include <optional>
+#include <set>
 #include <string>
 #include <string_view>
 #include <unordered_set>
@@ -94,13 +99,16 @@ class EventLog {
   // ids it finalised, so they leave the in-flight sets.
   void MarkApplied(uint64_t end_seq, const std::vector<std::string>& finalized_ids);
 
-  uint64_t end_seq() const;      // next sequence number to be assigned
+  uint64_t end_seq() const;  // next sequence number to be assigned
+  // Every event below this is committed (or a hole): what the learner may apply.
+  uint64_t visible_seq() const;
   uint64_t applied_seq() const;  // learner cursor
-  // Blocks until end_seq() > seq or the timeout passes; returns end_seq().
+  // Blocks until visible_seq() > seq or the timeout passes; returns visible_seq().
   uint64_t WaitForEventsAfter(uint64_t seq, absl::Duration timeout) const;
 
  private:
   absl::Status CheckLagLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  uint64_t VisibleLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // What the store knows of an event: its pending row, else its outcome; `rejected` is set
   // when the event is unknown, belongs to another model than `expected_model`, or is pending
   // for a deleted model.
@@ -134,6 +142,10 @@ class EventLog {
   // Event ids whose reward (resp. expiry) is logged but not applied yet.
   std::unordered_set<std::string> rewarded_ ABSL_GUARDED_BY(mu_);
   std::unordered_set<std::string> expired_ ABSL_GUARDED_BY(mu_);
+  // Decisions whose write is in flight: their sequence numbers, and their client event ids (a
+  // concurrent reuse of one is ALREADY_EXISTS before either is in the store).
+  std::set<uint64_t> in_flight_ ABSL_GUARDED_BY(mu_);
+  std::unordered_set<std::string> in_flight_ids_ ABSL_GUARDED_BY(mu_);
   // Deferred decisions whose activation is logged (until they are finalised).
   std::unordered_set<std::string> activated_ ABSL_GUARDED_BY(mu_);
 };

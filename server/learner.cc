@@ -52,7 +52,7 @@ void Learner::Stop() {
 absl::Status Learner::Drain() {
   // At least one batch, which stores every model's rejection totals (also with no events).
   bool first = true;
-  while (first || log_->applied_seq() < log_->end_seq()) {
+  while (first || log_->applied_seq() < log_->visible_seq()) {
     absl::StatusOr<int> n = ApplyBatch(/*fold_all=*/first);
     if (!n.ok()) return n.status();
     first = false;
@@ -77,8 +77,12 @@ absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
   absl::MutexLock lock(&apply_mu_);
   const uint64_t cursor = log_->applied_seq();
   std::vector<std::pair<uint64_t, storage::LogEvent>> events;
+  // Only below the visible sequence: a decision written later may be committed before an
+  // earlier one still in flight.
+  const uint64_t visible = log_->visible_seq();
   absl::StatusOr<int> scanned = store_->ScanEvents(cursor, options_.batch_size,
                                                    [&](uint64_t seq, const storage::LogEvent& e) {
+                                                     if (seq >= visible) return false;
                                                      events.emplace_back(seq, e);
                                                      return true;
                                                    });
@@ -89,9 +93,14 @@ absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
     if (absl::Status s = work.Apply(e); !s.ok()) return s;
   }
   if (absl::Status s = work.FoldRuntimeCounters(fold_all); !s.ok()) return s;
-  if (events.empty() && work.empty()) return 0;
+  if (events.empty()) {
+    // No event in [cursor, visible): only holes (decision writes that failed). Step over them
+    // in memory, so the apply loop waits for the next event instead of spinning.
+    if (visible > cursor) log_->MarkApplied(visible, {});
+    if (work.empty()) return 0;
+  }
   work.Finish();
-  uint64_t end = cursor;
+  uint64_t end = std::max(cursor, events.empty() ? visible : cursor);
   if (!events.empty()) {
     end = events.back().first + 1;
     work.batch().SetLearnerCursor(end);

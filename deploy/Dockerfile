@@ -2,11 +2,11 @@
 #
 # bandit-server container image.
 #
-# NOT BUILT OR RUN HERE: the machine this was written on has no Docker daemon, so this file has
-# never been through `docker build`. What was checked instead: the same cmake commands build
-# bandit-server on Debian 12 with the same packages, and the runtime packages below provide every
-# shared library `ldd` lists for that binary (see deploy/README.md). Expect to fix small things
-# on the first real build.
+# Built and run for real with podman (no Docker daemon here): `../shared/tools/container.sh base`,
+# then `container.sh build bandit-server` (about 4 minutes of compiling on 2 cores) and
+# `container.sh run bandit-server --data_dir=/tmp/d --listen_address=127.0.0.1:50777
+# --metrics_port=0` served `banditctl models create` and `choose` (2026-12-16). Every source
+# folder of the build must be COPYed below (a new top-level folder needs a line here).
 #
 # Build from the REPOSITORY ROOT (the context must contain CMakeLists.txt, bandit/, proto/, ...):
 #   docker build -f deploy/Dockerfile -t bandit-server .
@@ -43,8 +43,10 @@ WORKDIR /src
 COPY CMakeLists.txt ./
 COPY bandit/ bandit/
 COPY proto/ proto/
+COPY spec/ spec/
 COPY storage/ storage/
 COPY server/ server/
+COPY replay/ replay/
 COPY client/ client/
 COPY tests/ tests/
 

@@ -53,6 +53,23 @@ void BanditCore::Shutdown() {
   }
 }
 
+bandit::v1::DrainResponse BanditCore::WaitForLearner(const bandit::v1::DrainRequest& req) {
+  const uint64_t logged_before = core_.log->visible_seq();
+  uint64_t target = logged_before;
+  if (req.has_after_applied()) target = std::max(target, req.after_applied() + 1);
+  absl::Duration wait = absl::Seconds(1);
+  if (req.has_max_wait()) {
+    wait = std::clamp(absl::Seconds(req.max_wait().seconds()) +
+                          absl::Nanoseconds(req.max_wait().nanos()),
+                      absl::ZeroDuration(), absl::Seconds(1));
+  }
+  bandit::v1::DrainResponse resp;
+  resp.set_applied(core_.log->WaitForApplied(target, wait));
+  resp.set_logged(core_.log->end_seq());
+  resp.set_caught_up(resp.applied() >= logged_before);
+  return resp;
+}
+
 absl::Status BanditCore::Restore() {
   CoreContext& c = core_;
   absl::StatusOr<std::vector<storage::StoredModel>> stored = c.store->ListModels();

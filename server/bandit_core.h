@@ -41,6 +41,10 @@ class BanditCore {
 
   // Applies everything logged so far (tests, shutdown); the learner's first error.
   absl::Status Drain() { return core_.learner->Drain(); }
+  // The Drain RPC: waits (at most req.max_wait, default and cap 1 s; the learner thread does
+  // the work) until every event logged before the call is applied and, with after_applied, one
+  // past it. Never fails; caught_up says whether the first condition held.
+  bandit::v1::DrainResponse WaitForLearner(const bandit::v1::DrainRequest& req);
   // Logs the expiry of every decision due by the clock (tests with a manual clock).
   absl::Status ExpireDue() { return core_.learner->ExpireDue(); }
   // Stops the learner after draining. Idempotent.

@@ -294,6 +294,15 @@ uint64_t EventLog::visible_seq() const {
   return VisibleLocked();
 }
 
+uint64_t EventLog::WaitForApplied(uint64_t target, absl::Duration timeout) const {
+  absl::MutexLock lock(&mu_);
+  auto ready = [this, target]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return applied_seq_ >= target;
+  };
+  mu_.AwaitWithTimeout(absl::Condition(&ready), timeout);
+  return applied_seq_;
+}
+
 uint64_t EventLog::WaitForEventsAfter(uint64_t seq, absl::Duration timeout) const {
   absl::MutexLock lock(&mu_);
   auto ready = [this, seq]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return VisibleLocked() > seq; };

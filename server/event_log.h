@@ -103,6 +103,8 @@ class EventLog {
   // Every event below this is committed (or a hole): what the learner may apply.
   uint64_t visible_seq() const;
   uint64_t applied_seq() const;  // learner cursor
+  // Blocks until applied_seq() >= target or the timeout passes; returns applied_seq().
+  uint64_t WaitForApplied(uint64_t target, absl::Duration timeout) const;
   // Blocks until visible_seq() > seq or the timeout passes; returns visible_seq().
   uint64_t WaitForEventsAfter(uint64_t seq, absl::Duration timeout) const;
 

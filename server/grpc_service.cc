@@ -128,6 +128,14 @@ grpc::ServerUnaryReactor* GrpcService::ImportModel(grpc::CallbackServerContext* 
   return Unary(core_, ctx, Authorize(ctx),
                [&] { return Assign(core_->admin().ImportModel(*req), resp); });
 }
+grpc::ServerUnaryReactor* GrpcService::Drain(grpc::CallbackServerContext* ctx,
+                                             const bandit::v1::DrainRequest* req,
+                                             bandit::v1::DrainResponse* resp) {
+  return Unary(core_, ctx, Authorize(ctx), [&] {
+    *resp = core_->WaitForLearner(*req);
+    return absl::OkStatus();
+  });
+}
 grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::ActivateRequest* req,
                                                 bandit::v1::ActivateResponse* resp) {

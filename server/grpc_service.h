@@ -54,6 +54,10 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
   grpc::ServerUnaryReactor* ImportModel(grpc::CallbackServerContext* ctx,
                                         const bandit::v1::ImportModelRequest* req,
                                         bandit::v1::ImportModelResponse* resp) override;
+  // Blocks a callback thread for at most 1 s (BanditCore::WaitForLearner).
+  grpc::ServerUnaryReactor* Drain(grpc::CallbackServerContext* ctx,
+                                  const bandit::v1::DrainRequest* req,
+                                  bandit::v1::DrainResponse* resp) override;
   grpc::ServerUnaryReactor* Activate(grpc::CallbackServerContext* ctx,
                                      const bandit::v1::ActivateRequest* req,
                                      bandit::v1::ActivateResponse* resp) override;

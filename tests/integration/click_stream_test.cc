@@ -308,7 +308,7 @@ void RunStream(const PolicyCase& pc, bool long_window, StreamFigures* figures) {
   // because a loaded machine may make the learner slow, and only a stalled learner should fail.
   PollPolicy flow_policy;
   flow_policy.max_polls = 20000;
-  flow_policy.max_pause = std::chrono::milliseconds(2);
+  flow_policy.max_wait = std::chrono::milliseconds(20);
   Eigen::VectorXd x(kDim);
   v1::ChooseRequest req;
   req.set_model(model);

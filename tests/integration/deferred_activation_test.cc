@@ -140,7 +140,7 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
 
   // Every window ends: the never-activated ones are dropped, the others finalised.
   PollPolicy slow;
-  slow.max_pause = std::chrono::milliseconds(50);
+  slow.max_wait = std::chrono::milliseconds(200);
   absl::StatusOr<v1::GetRegretResponse> done = WaitForRegret(
       server, "deferred", "every decision finalised or dropped",
       [](const v1::GetRegretResponse& r) { return r.pending() == 0; }, slow);

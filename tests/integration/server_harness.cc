@@ -3,7 +3,9 @@
 #include <fcntl.h>
 #include <grpcpp/generic/generic_stub.h>
 #include <signal.h>
+#include <poll.h>
 #include <spawn.h>
+#include <sys/inotify.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -121,25 +123,37 @@ absl::Status ServerHarness::Launch() {
   if (rc != 0) return absl::InternalError(absl::StrCat("posix_spawn: ", strerror(rc)));
   pid_ = pid;
 
-  // The server writes the port file under a temporary name and renames it, so a complete line
-  // means the whole address.
+  // The server writes the port file under a temporary name and renames it into place, so a
+  // complete line means the whole address. Wait for that rename with inotify (an event the
+  // kernel reports), re-checking the child between events.
   const PollPolicy policy;
+  const int inotify = inotify_init1(IN_CLOEXEC);
+  if (inotify < 0) return absl::InternalError(absl::StrCat("inotify_init1: ", strerror(errno)));
+  inotify_add_watch(inotify, root_.c_str(), IN_MOVED_TO | IN_CLOSE_WRITE);
   std::string contents;
   for (int poll = 0;; ++poll) {
-    PauseBeforePoll(poll, policy);
     contents = ReadFile(port_file_);
     if (!contents.empty() && contents.back() == '\n') break;
     int status = 0;
     if (waitpid(pid_, &status, WNOHANG) == pid_) {
       pid_ = -1;
+      close(inotify);
       return absl::UnavailableError(absl::StrCat("bandit-server exited during start-up (status ",
                                                  status, "); log:\n", LogTail()));
     }
     if (poll + 1 >= policy.max_polls) {
+      close(inotify);
       return absl::UnavailableError(absl::StrCat("bandit-server wrote no port file in ",
                                                  policy.max_polls, " polls; log:\n", LogTail()));
     }
+    // Returns at the next file event in the root (or after max_wait, to look at the child).
+    pollfd pfd{inotify, POLLIN, 0};
+    if (::poll(&pfd, 1, static_cast<int>(policy.max_wait.count())) > 0) {
+      char events[4096];
+      static_cast<void>(read(inotify, events, sizeof(events)));
+    }
   }
+  close(inotify);
   address_ = std::string(absl::StripAsciiWhitespace(contents));
   channel_ = grpc::CreateChannel(address_, grpc::InsecureChannelCredentials());
   // Ready means the health service says so. Until the channel connects a Check fails fast with
@@ -154,7 +168,12 @@ absl::Status ServerHarness::Launch() {
         return s;
       },
       [](ServingStatus s) { return s == ServingStatus::kServing; },
-      [](ServingStatus s) { return absl::StrCat("status ", static_cast<int>(s)); }, policy);
+      [](ServingStatus s) { return absl::StrCat("status ", static_cast<int>(s)); },
+      // Between checks: gRPC reports when the channel connects.
+      [&] {
+        channel_->WaitForConnected(std::chrono::system_clock::now() + policy.max_wait);
+      },
+      policy);
   if (!health.ok()) {
     return absl::UnavailableError(absl::StrCat("bandit-server at ", address_, " is not serving: ",
                                                health.status().ToString(), "; log:\n", LogTail()));
@@ -238,11 +257,13 @@ absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& 
   return absl::InternalError("unexpected health response bytes");
 }
 
-void PauseBeforePoll(int poll, const PollPolicy& policy) {
-  if (poll == 0) return;
-  const int shift = std::min(poll - 1, 20);
-  const auto pause = std::min(std::chrono::milliseconds(int64_t{1} << shift), policy.max_pause);
-  std::this_thread::sleep_for(pause);
+void ServerHarness::AwaitLearnerProgress(std::chrono::milliseconds max_wait) {
+  bandit::v1::DrainRequest req;
+  req.set_after_applied(last_applied_.load());
+  req.mutable_max_wait()->set_nanos(static_cast<int32_t>(
+      std::min<int64_t>(max_wait.count(), 999) * 1000 * 1000));
+  bandit::v1::DrainResponse resp;
+  if (stub().Drain(MakeContext().get(), req, &resp).ok()) last_applied_.store(resp.applied());
 }
 
 absl::StatusOr<bandit::v1::GetRegretResponse> GetRegret(ServerHarness& server,
@@ -280,7 +301,7 @@ absl::StatusOr<bandit::v1::GetRegretResponse> WaitForRegret(
     const PollPolicy& policy) {
   return WaitFor<bandit::v1::GetRegretResponse>(
       absl::StrCat(model, ": ", what), [&] { return GetRegret(server, model); }, done,
-      RegretCounters, policy);
+      RegretCounters, [&] { server.AwaitLearnerProgress(policy.max_wait); }, policy);
 }
 
 int64_t TotalUpdates(const std::vector<bandit::v1::GetArmResponse>& arms) {
@@ -314,7 +335,7 @@ absl::StatusOr<std::vector<bandit::v1::GetArmResponse>> WaitForArms(
         }
         return absl::StrCat(s, " (total ", TotalUpdates(got), ")");
       },
-      policy);
+      [&] { server.AwaitLearnerProgress(policy.max_wait); }, policy);
 }
 
 }  // namespace integration

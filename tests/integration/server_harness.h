@@ -8,7 +8,7 @@
 // waitpid; Restart starts it again on the same data directory, on a new port, so callers must
 // re-read stub() after a restart. The destructor kills a running server and removes the root.
 //
-// Waiting: tests never sleep for a fixed time and never assert how long something took. They
+// Waiting: tests never sleep and never assert how long something took. They
 // wait for a condition the server reports (GetRegret counters, GetArm update counts, health) with
 // WaitFor / WaitForRegret / WaitForArms below: a bounded number of polls with a short pause
 // between them, failing with the last observed values when the condition never holds.
@@ -21,6 +21,7 @@
 #include <grpcpp/grpcpp.h>
 #include <sys/types.h>
 
+#include <atomic>
 #include <chrono>
 #include <functional>
 #include <memory>
@@ -72,6 +73,11 @@ class ServerHarness {
   std::shared_ptr<grpc::Channel> channel() const { return channel_; }
   bandit::v1::BanditService::Stub& stub() const { return *stub_; }
 
+  // Blocks until the server's learner applies an event past the last one this harness saw (a
+  // Drain RPC; the server waits at most `max_wait`). What WaitForRegret / WaitForArms wait on
+  // between polls. Thread-safe.
+  void AwaitLearnerProgress(std::chrono::milliseconds max_wait);
+
   // Last `max_bytes` of the server's stdout/stderr, for failure messages.
   std::string LogTail(size_t max_bytes = 4000) const;
 
@@ -87,6 +93,7 @@ class ServerHarness {
   std::string port_file_;
   std::string log_file_;
   pid_t pid_ = -1;
+  std::atomic<uint64_t> last_applied_{0};  // from the last Drain answer
   std::string address_;
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<bandit::v1::BanditService::Stub> stub_;
@@ -106,29 +113,28 @@ enum class ServingStatus { kUnknown = 0, kServing = 1, kNotServing = 2, kService
 absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& channel,
                                           const std::string& service = "");
 
-// How WaitFor polls: at most `max_polls` probes; between two probes a pause that starts at
-// 1 ms and doubles up to `max_pause`, so a condition that holds soon is seen soon and a long wait
-// (a reward window of seconds) does not flood the server. The bound is a number of polls, not a
-// time; the defaults (4000 polls, up to ~80 s at the cap) are generous on purpose: a loaded
-// machine makes the wait longer, never the test fail.
+// How WaitFor polls: at most `max_polls` probes. Between two probes the caller's `between`
+// waits on the server, never on a client-side timer: WaitForRegret / WaitForArms call Drain,
+// which returns as soon as the learner applies an event past the last one seen (or after
+// `max_wait`, server-side, when nothing happens, e.g. while a reward window runs out). The bound
+// is a number of polls, not a time; the defaults are generous on purpose: a loaded machine makes
+// the wait longer, never the test fail.
 struct PollPolicy {
   int max_polls = 4000;
-  std::chrono::milliseconds max_pause{20};
+  std::chrono::milliseconds max_wait{50};
 };
 
-// The pause before poll number `poll` (0-based; no pause before the first).
-void PauseBeforePoll(int poll, const PollPolicy& policy);
-
-// Probes until `done(value)` holds and returns that value. Errors: the probe's own error (an RPC
-// that failed ends the wait); DeadlineExceeded after policy.max_polls probes, naming `what` and
-// describe(last value).
+// Probes until `done(value)` holds and returns that value, calling `between()` before every
+// probe but the first. Errors: the probe's own error (an RPC that failed ends the wait);
+// DeadlineExceeded after policy.max_polls probes, naming `what` and describe(last value).
 template <typename T>
 absl::StatusOr<T> WaitFor(const std::string& what, const std::function<absl::StatusOr<T>()>& probe,
                           const std::function<bool(const T&)>& done,
                           const std::function<std::string(const T&)>& describe,
+                          const std::function<void()>& between,
                           const PollPolicy& policy = PollPolicy()) {
   for (int poll = 0;; ++poll) {
-    PauseBeforePoll(poll, policy);
+    if (poll > 0) between();
     absl::StatusOr<T> value = probe();
     if (!value.ok() || done(*value)) return value;
     if (poll + 1 >= policy.max_polls) {

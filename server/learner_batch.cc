@@ -12,9 +12,11 @@ namespace {
 
 namespace records = ::bandit::storage::v1;
 
-// A stored pending decision the learner can apply: sizes match the model's layout. A row that
-// fails (a bug or a corrupt value) is dropped and counted rather than wedging the log.
-bool FitsModel(const storage::PendingDecision& p, const bandit::FeatureLayout& layout) {
+// A stored decision row (pending, or in the decision log) the learner can apply: sizes match the
+// model's layout. A row that fails (a bug or a corrupt value) is dropped and counted rather than
+// wedging the log.
+template <typename Row>
+bool FitsModel(const Row& p, const bandit::FeatureLayout& layout) {
   const int k = p.candidate_arms_size();
   return k >= 1 && p.chosen_index() >= 0 && p.chosen_index() < k &&
          p.context_size() == layout.context_dim &&
@@ -273,9 +275,7 @@ absl::Status LearnerBatch::ApplyLateReward(ModelWork& w, const storage::LogEvent
   }
   auto& [outcome, record] = *row;
   if (outcome.outcome() != records::DEFAULTED) return absl::OkStatus();  // only defaulted ones
-  if (record.context_size() != model.layout.context_dim || record.chosen_index() < 0 ||
-      record.chosen_index() >= record.candidate_arms_size() ||
-      record.arm_features_size() != record.candidate_arms_size() * model.layout.arm_feature_dim) {
+  if (!FitsModel(record, model.layout)) {
     counters_->CountError(ErrorKind::kCorruptPending);
     return absl::OkStatus();
   }

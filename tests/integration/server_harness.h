@@ -10,8 +10,9 @@
 //
 // Waiting: tests never sleep and never assert how long something took. They
 // wait for a condition the server reports (GetRegret counters, GetArm update counts, health) with
-// WaitFor / WaitForRegret / WaitForArms below: a bounded number of polls with a short pause
-// between them, failing with the last observed values when the condition never holds.
+// WaitFor / WaitForRegret / WaitForArms below: a bounded number of polls, waiting on the server
+// between them (Drain: the learner's progress), failing with the last observed values when the
+// condition never holds.
 //
 // Threading: stub() and channel() may be used from several threads while the server runs; Start,
 // Kill, Stop and Restart must not race with each other or with stub() calls on other threads.

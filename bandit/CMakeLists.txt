@@ -10,6 +10,7 @@ add_library(bandit STATIC
   linucb.cc
   off_policy.cc
   policy.cc
+  policy_sharing.cc
   posterior.cc
   regret.cc
   simulator.cc

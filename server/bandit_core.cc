@@ -84,6 +84,15 @@ absl::Status BanditCore::Restore() {
     // The rejection totals continue from what was stored (before the tail's Drain stores them).
     absl::StatusOr<storage::ModelCounters> stored_counters = c.store->GetCounters(m.model_id());
     if (!stored_counters.ok()) return stored_counters.status();
+    if (!stored_counters->has_stored_arms()) {
+      // A row from before the arm count was kept: count once (the learner has not started).
+      absl::StatusOr<int64_t> arms = c.store->CountArms(m.model_id());
+      if (!arms.ok()) return arms.status();
+      stored_counters->set_stored_arms(*arms);
+      storage::Batch batch = c.store->NewBatch();
+      batch.PutCounters(m.model_id(), *stored_counters);
+      if (absl::Status s = c.store->Commit(batch); !s.ok()) return s;
+    }
     state->runtime->duplicate = stored_counters->duplicate_rewards();
     state->runtime->unknown = stored_counters->unknown_rewards();
     state->runtime->late = stored_counters->late_rewards();

@@ -86,6 +86,7 @@ absl::StatusOr<bandit::Posterior*> LearnerBatch::Arm(const ModelState& model,
                                             "\" has a stored posterior of dimension ",
                                             (*stored)->dim()));
   }
+  if (!stored->has_value()) ++new_arms_[model.id()];  // Finish writes it: one more stored arm
   it = arms_.emplace(key, stored->has_value() ? **std::move(stored) : *model.prior).first;
   return &it->second;
 }
@@ -313,6 +314,10 @@ absl::Status LearnerBatch::FoldRuntimeCounters(bool all) {
 
 void LearnerBatch::Finish() {
   for (auto& [id, w] : work_) {
+    // Every arm read through Arm() is written below; Arm() is only reached with the model's work.
+    if (auto it = new_arms_.find(id); it != new_arms_.end()) {
+      w.counters.set_stored_arms(w.counters.stored_arms() + it->second);
+    }
     batch_.PutCounters(id, w.counters);
     // Regret slots: pure functions of (seed, index), so they can be written before Observe.
     absl::MutexLock tracker_lock(&w.model->regret->mu);

@@ -101,6 +101,8 @@ class LearnerBatch {
   storage::Batch batch_;
   std::unordered_map<uint64_t, ModelWork> work_;
   std::map<std::pair<uint64_t, std::string>, bandit::Posterior> arms_;
+  // Per model id: arms in arms_ that had no stored posterior (Finish adds them to stored_arms).
+  std::unordered_map<uint64_t, int64_t> new_arms_;
   std::unordered_map<std::string, std::optional<storage::PendingDecision>> pending_;
   // Decisions finalised in this batch (a late reward right after its expiry reads them here).
   std::unordered_map<std::string, std::pair<storage::OutcomeRecord, storage::DecisionLogRecord>>

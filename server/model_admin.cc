@@ -35,9 +35,10 @@ absl::Status NotFound(const std::string& name, std::string_view hint = "") {
 
 absl::StatusOr<Model> ModelAdmin::WithArmCount(const ModelState& state) {
   Model m = state.model;
-  absl::StatusOr<int64_t> n = core_->store->CountArms(state.id());
-  if (!n.ok()) return n.status();
-  m.set_arm_count(*n);
+  // One point read: the learner and ImportModel keep the count in the model's counters.
+  absl::StatusOr<storage::ModelCounters> c = core_->store->GetCounters(state.id());
+  if (!c.ok()) return c.status();
+  m.set_arm_count(c->stored_arms());
   return m;
 }
 
@@ -157,7 +158,19 @@ absl::StatusOr<bandit::v1::ImportModelResponse> ModelAdmin::ImportModel(
     storage::Batch batch = core_->store->NewBatch();
     if (current == nullptr) batch.SetNextModelId(id + 1);
     batch.PutModel(ToStored(id, m));
-    for (const auto& [arm, p] : *arms) batch.PutArm(id, arm, p);
+    // The learner is paused, so the stored counters are current; arms new to the store raise
+    // the arm count in the same batch.
+    absl::StatusOr<storage::ModelCounters> counters = core_->store->GetCounters(id);
+    if (!counters.ok()) return counters.status();
+    int64_t added = 0;
+    for (const auto& [arm, p] : *arms) {
+      absl::StatusOr<std::optional<bandit::Posterior>> old = core_->store->GetArm(id, arm);
+      if (!old.ok()) return old.status();
+      if (!old->has_value()) ++added;
+      batch.PutArm(id, arm, p);
+    }
+    counters->set_stored_arms(counters->stored_arms() + added);
+    batch.PutCounters(id, *counters);
     if (absl::Status c = core_->store->Commit(batch); !c.ok()) return c;
     // EraseModel also turns away reader fills that started before the import (ArmCache).
     core_->cache->EraseModel(id);

@@ -19,6 +19,7 @@
 #include "bandit/posterior.h"
 #include "bandit/v1/bandit.pb.h"
 #include "server/bandit_core.h"
+#include "storage/store.h"
 #include "tests/testutil/core_harness.h"
 #include "tests/testutil/status_matchers.h"
 
@@ -414,6 +415,60 @@ TEST_F(ModelAdminTest, ReadsAfterAnImportReturnTheImportedPosteriorNeverAnOlderO
   absl::StatusOr<bandit::v1::Model> got = admin().GetModel(GetRequest("hot"));
   ASSERT_THAT(got, IsOk());
   EXPECT_EQ(got->version(), kImports + 1);
+}
+
+}  // namespace
+}  // namespace server
+
+namespace server {
+namespace {
+
+// GetModel's arm_count is a stored counter (one point read), so it must track the arms
+// actually stored: new arms learned, arms an import adds (not those it replaces), and rows
+// written before the counter existed, which the restore counts once.
+TEST_F(ModelAdminTest, ArmCountFollowsLearningImportAndRowsWithoutTheCounter) {
+  ASSERT_THAT(admin().CreateModel(CreateRequest(BasicSpec("w"))), IsOk());
+  LearnOnce("w", {"a", "b", "c"});
+  LearnOnce("w", {"a", "b", "c"});
+  absl::StatusOr<bandit::v1::Model> got = admin().GetModel(GetRequest("w"));
+  ASSERT_THAT(got, IsOk());
+  const int64_t learned = got->arm_count();
+  EXPECT_GE(learned, 1);
+  EXPECT_LE(learned, 3);
+  // "a" is stored iff it was chosen; "z1", "z2" are new.
+  absl::StatusOr<bandit::v1::GetArmResponse> a = Arm("w", "a");
+  ASSERT_THAT(a, IsOk());
+  const int64_t expected = learned + 2 + (a->at_prior() ? 1 : 0);
+  ASSERT_THAT(admin().ImportModel(ImportRequest(BasicSpec("w"), {"a", "z1", "z2"}, 1.0)), IsOk());
+  got = admin().GetModel(GetRequest("w"));
+  ASSERT_THAT(got, IsOk());
+  EXPECT_EQ(got->arm_count(), expected);
+
+  // Strip the counter, as a row written before it existed, and restart: it is recounted.
+  h_.Close();
+  {
+    absl::StatusOr<std::unique_ptr<storage::Store>> store =
+        storage::Store::Open({.path = h_.config().data_dir()});
+    ASSERT_THAT(store, IsOk());
+    absl::StatusOr<std::optional<storage::StoredModel>> m = (*store)->GetModel("w");
+    ASSERT_THAT(m, IsOk());
+    ASSERT_TRUE(m->has_value());
+    const uint64_t id = (*m)->model_id();
+    absl::StatusOr<storage::ModelCounters> c = (*store)->GetCounters(id);
+    ASSERT_THAT(c, IsOk());
+    ASSERT_TRUE(c->has_stored_arms());
+    absl::StatusOr<int64_t> scanned = (*store)->CountArms(id);
+    ASSERT_THAT(scanned, IsOk());
+    EXPECT_EQ(c->stored_arms(), *scanned);
+    c->clear_stored_arms();
+    storage::Batch batch = (*store)->NewBatch();
+    batch.PutCounters(id, *c);
+    ASSERT_THAT((*store)->Commit(batch), IsOk());
+  }
+  ASSERT_THAT(h_.Open(), IsOk());
+  got = admin().GetModel(GetRequest("w"));
+  ASSERT_THAT(got, IsOk());
+  EXPECT_EQ(got->arm_count(), expected);
 }
 
 }  // namespace

@@ -17,3 +17,10 @@ target_link_libraries(server_load PRIVATE api_grpc absl::flags absl::flags_parse
   absl::strings Threads::Threads)
 target_compile_definitions(server_load PRIVATE BANDIT_SERVER_PATH="$<TARGET_FILE:bandit-server>")
 add_dependencies(server_load bandit-server)
+
+# Scale of the serving core, in process: a 1,000,000-arm model vs a 1,000-arm one (Choose latency
+# ratio, RSS, bytes per arm, restart time) and 5,000,000 pending decisions vs none (Choose latency
+# ratio, expiry sweep rate). Not a test: run build/bench/scale_bench (minutes, a few GB of disk).
+add_executable(scale_bench scale_bench.cc)
+target_link_libraries(scale_bench PRIVATE server_core storage absl::flags absl::flags_parse
+  absl::strings)

@@ -11,6 +11,8 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/bandit_core.h"
+#include "server/event_log.h"
+#include "server/rewards.h"
 #include "tests/testutil/core_harness.h"
 #include "tests/testutil/status_matchers.h"
 
@@ -73,6 +75,57 @@ TEST(ConcurrentDecisionsTest, EveryDecisionIsLearnedOnceAndAReusedIdIsAcceptedOn
   ASSERT_THAT(regret.status(), IsOk());
   EXPECT_EQ(regret->decisions(), kThreads * kPerThread + kPerThread);
   EXPECT_EQ(regret->pending(), kThreads * kPerThread + kPerThread);
+}
+
+// Rewards are written outside the lock too: of several callers rewarding the same decision at
+// once exactly one is accepted and the others are duplicates (a duplicate waits for the
+// accepted write's outcome), every accepted reward is applied once, and the sum the arms learned
+// equals the sum of the accepted rewards.
+TEST(ConcurrentDecisionsTest, ConcurrentRewardsOfOneDecisionAcceptOneAndLearnItOnce) {
+  testutil::CoreHarness h;
+  ASSERT_THAT(h.Open(), IsOk());
+  bandit::v1::CreateModelRequest create;
+  *create.mutable_spec() = testutil::BasicSpec("c", 1);
+  ASSERT_THAT(h->admin().CreateModel(create).status(), IsOk());
+  constexpr int kDecisions = 400, kThreads = 4;
+  std::vector<std::string> ids;
+  for (int i = 0; i < kDecisions; ++i) {
+    bandit::v1::ChooseResponse resp;
+    ASSERT_THAT(h->decisions().Choose(testutil::MakeChoose("c", {0.5}, {"a", "b"}), &resp), IsOk());
+    ids.push_back(resp.event_id());
+  }
+  std::atomic<int> accepted{0}, duplicate{0}, other{0};
+  std::vector<std::thread> threads;
+  for (int t = 0; t < kThreads; ++t) {
+    threads.emplace_back([&, t] {
+      for (int i = 0; i < kDecisions; ++i) {
+        bandit::v1::RewardRequest req;
+        req.set_event_id(ids[(i + t) % kDecisions]);  // each id rewarded by every thread
+        req.set_reward(1.0);
+        absl::StatusOr<RewardVerdict> v = h->rewards().Reward(req);
+        if (!v.ok()) {
+          other.fetch_add(1);
+        } else if (v->kind == RewardVerdictKind::kAccepted) {
+          accepted.fetch_add(1);
+        } else if (v->kind == RewardVerdictKind::kDuplicate) {
+          duplicate.fetch_add(1);
+        } else {
+          other.fetch_add(1);
+        }
+      }
+    });
+  }
+  for (std::thread& t : threads) t.join();
+  EXPECT_EQ(other.load(), 0);
+  EXPECT_EQ(accepted.load(), kDecisions) << "each decision's reward accepted exactly once";
+  EXPECT_EQ(duplicate.load(), (kThreads - 1) * kDecisions);
+  ASSERT_THAT(h->Drain(), IsOk());
+  bandit::v1::GetRegretRequest rr;
+  rr.set_model("c");
+  absl::StatusOr<bandit::v1::GetRegretResponse> regret = h->reports().GetRegret(rr);
+  ASSERT_THAT(regret.status(), IsOk());
+  EXPECT_EQ(regret->rewards_received(), kDecisions);
+  EXPECT_EQ(regret->pending(), 0);
 }
 
 }  // namespace

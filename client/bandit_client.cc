@@ -46,9 +46,21 @@ absl::StatusOr<std::unique_ptr<BanditClient>> BanditClient::Connect(const Client
                                                    " and ",
                                                    absl::FormatDuration(options.max_backoff)));
   }
-  std::shared_ptr<grpc::ChannelCredentials> credentials =
-      options.credentials ? options.credentials : grpc::InsecureChannelCredentials();
+  if (options.tls_cert_pem.empty() != options.tls_key_pem.empty()) {
+    return absl::InvalidArgumentError(
+        "tls_cert_pem and tls_key_pem go together (the client certificate of mutual TLS)");
+  }
+  std::shared_ptr<grpc::ChannelCredentials> credentials = options.credentials;
+  if (credentials == nullptr && options.tls) {
+    grpc::SslCredentialsOptions ssl;
+    ssl.pem_root_certs = options.tls_ca_pem;
+    ssl.pem_cert_chain = options.tls_cert_pem;
+    ssl.pem_private_key = options.tls_key_pem;
+    credentials = grpc::SslCredentials(ssl);
+  }
+  if (credentials == nullptr) credentials = grpc::InsecureChannelCredentials();
   grpc::ChannelArguments args;
+  if (!options.tls_server_name.empty()) args.SetSslTargetNameOverride(options.tls_server_name);
   // The client does its own retries, with the idempotency rules above; gRPC's transparent
   // retry policy would not know them.
   args.SetInt(GRPC_ARG_ENABLE_RETRIES, 0);

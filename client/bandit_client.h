@@ -61,8 +61,19 @@ struct ClientOptions {
   absl::Duration max_backoff = absl::Seconds(1);
   // When non-empty, sent on every call as "authorization: Bearer <bearer_token>" metadata.
   std::string bearer_token;
-  // Channel credentials; null means insecure (plaintext), the default for a local server.
+  // Channel credentials; null means insecure (plaintext), the default for a local server,
+  // unless `tls` is set.
   std::shared_ptr<grpc::ChannelCredentials> credentials;
+  // TLS (a server started with tls_cert), used when `credentials` is null and `tls` is true.
+  // tls_ca_pem: PEM of the CA(s) that verify the server's certificate; empty means the system's
+  // roots. tls_cert_pem + tls_key_pem: the client's certificate and key for mutual TLS (both or
+  // neither). tls_server_name: the name checked against the server's certificate instead of the
+  // target's host (e.g. connecting by IP to a certificate issued for a name); empty: the host.
+  bool tls = false;
+  std::string tls_ca_pem;
+  std::string tls_cert_pem;
+  std::string tls_key_pem;
+  std::string tls_server_name;
 };
 
 // Converts a gRPC status to an absl::Status with the same code and message.
@@ -70,7 +81,8 @@ absl::Status FromGrpcStatus(const grpc::Status& status);
 
 class BanditClient {
  public:
-  // Validates `options` (INVALID_ARGUMENT when a field is out of range) and creates the channel.
+  // Validates `options` (INVALID_ARGUMENT when a field is out of range, or when only one of
+  // tls_cert_pem / tls_key_pem is set) and creates the channel.
   // Does not wait for the server: the connection is made lazily, and a server that is down shows
   // up as UNAVAILABLE on the first call.
   static absl::StatusOr<std::unique_ptr<BanditClient>> Connect(const ClientOptions& options);

@@ -43,7 +43,8 @@ void PrintUsage(std::ostream& out) {
         << "\n";
   }
   out << "\nserver commands take --server=host:port (default localhost:50051), --timeout=2s,\n"
-         "--token (default $BANDIT_TOKEN); errors print 'banditctl: <CODE>: <message>', exit 1\n";
+         "--token (default $BANDIT_TOKEN) or --token_file, --tls_ca/--tls_cert/--tls_key for TLS;\n"
+         "errors print 'banditctl: <CODE>: <message>', exit 1\n";
 }
 
 }  // namespace

@@ -1,6 +1,7 @@
 # server_core: the behaviour (model admin, decisions, rewards, reports, event log, learner,
-# caches, config); storage and the API messages, no gRPC. server_grpc: the gRPC adapter and the
-# metrics endpoint. bandit-server: main.cc only.
+# caches, config); storage and the API messages, no gRPC. server_grpc: the gRPC adapter, the
+# metrics endpoint, bearer-token roles (auth) and the listener's TLS credentials (tls).
+# bandit-server: main.cc only.
 add_library(server_core STATIC
   arm_cache.cc
   arm_reads.cc
@@ -19,8 +20,11 @@ bandit_module(server_core server)
 target_link_libraries(server_core PUBLIC storage spec bandit api_proto config_proto
   absl::synchronization absl::strings absl::str_format absl::time absl::function_ref Threads::Threads)
 
-add_library(server_grpc STATIC grpc_service.cc metrics.cc)
-target_link_libraries(server_grpc PUBLIC server_core api_grpc)
+# auth (token roles, SHA-256 digests) and tls (PEM checks) use OpenSSL's libcrypto, which
+# libgrpc-dev already depends on (libssl-dev).
+find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+add_library(server_grpc STATIC grpc_service.cc metrics.cc auth.cc tls.cc)
+target_link_libraries(server_grpc PUBLIC server_core api_grpc absl::strings PRIVATE OpenSSL::Crypto)
 
 add_executable(bandit-server main.cc)
 target_link_libraries(bandit-server PRIVATE server_grpc gRPC::grpc++_reflection absl::flags

@@ -8,7 +8,7 @@
 namespace server {
 
 void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
-  if (c->listen_address().empty()) c->set_listen_address("0.0.0.0:50051");
+  if (c->listen_address().empty()) c->set_listen_address("127.0.0.1:50051");
   if (c->data_dir().empty()) c->set_data_dir("./data");
   if (c->arm_cache_capacity() == 0) c->set_arm_cache_capacity(100000);
   if (c->max_learner_lag() == 0) c->set_max_learner_lag(200000);
@@ -17,6 +17,28 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->decision_log_retention_s() == 0) c->set_decision_log_retention_s(7 * 86400);
   if (c->regret_reservoir() == 0) c->set_regret_reservoir(4096);
   if (c->regret_recent_window() == 0) c->set_regret_recent_window(1000);
+}
+
+bool IsLoopbackAddress(std::string_view address) {
+  // Unix-domain sockets are reachable only through the file system.
+  if (address.substr(0, 5) == "unix:" || address.substr(0, 14) == "unix-abstract:") return true;
+  const size_t colon = address.rfind(':');
+  std::string_view host = colon == std::string_view::npos ? address : address.substr(0, colon);
+  if (host.size() >= 2 && host.front() == '[' && host.back() == ']') {
+    host = host.substr(1, host.size() - 2);
+  }
+  if (host == "localhost" || host == "::1") return true;
+  // 127.0.0.0/8, written as a dotted quad; names and other forms count as non-loopback.
+  if (host.substr(0, 4) != "127.") return false;
+  int dots = 0;
+  for (char ch : host) {
+    if (ch == '.') {
+      ++dots;
+    } else if (ch < '0' || ch > '9') {
+      return false;
+    }
+  }
+  return dots == 3;
 }
 
 absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
@@ -36,6 +58,21 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
     return bad("regret_recent_window", "must be in [1, 1000000]");
   if (c.metrics_port() < 0 || c.metrics_port() > 65535)
     return bad("metrics_port", "must be a port");
+  if (c.tls_cert().empty() != c.tls_key().empty())
+    return bad(c.tls_cert().empty() ? "tls_cert" : "tls_key",
+               "must be set together with config.tls_cert / config.tls_key");
+  if (!c.tls_client_ca().empty() && c.tls_cert().empty())
+    return bad("tls_client_ca", "needs config.tls_cert and config.tls_key (mutual TLS is TLS)");
+  const bool protected_listener =
+      !c.tls_cert().empty() || !c.tokens_file().empty() || c.api_tokens_size() > 0;
+  if (!protected_listener && !c.allow_insecure() && !IsLoopbackAddress(c.listen_address())) {
+    return bad("listen_address",
+               absl::StrCat("\"", c.listen_address(),
+                            "\" is not loopback: without TLS (tls_cert/tls_key) or tokens "
+                            "(tokens_file/api_tokens) anyone who reaches it can administer every "
+                            "model; configure one, or set allow_insecure: true "
+                            "(--allow_insecure) to accept that"));
+  }
   return absl::OkStatus();
 }
 

@@ -45,93 +45,88 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
   return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
 }
 
-GrpcService::GrpcService(BanditCore* core, std::vector<std::string> tokens)
+GrpcService::GrpcService(BanditCore* core, TokenTable tokens)
     : core_(core), tokens_(std::move(tokens)) {}
 
-grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx) const {
-  if (tokens_.empty()) return grpc::Status::OK;
+grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx,
+                                    std::string_view method) const {
+  std::optional<std::string_view> authorization;
   const auto& md = ctx->client_metadata();
-  auto it = md.find("authorization");
-  if (it == md.end()) {
-    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "missing authorization metadata");
+  if (auto it = md.find("authorization"); it != md.end()) {
+    authorization.emplace(it->second.data(), it->second.size());
   }
-  const std::string_view value(it->second.data(), it->second.size());
-  constexpr std::string_view kBearer = "Bearer ";
-  if (value.substr(0, kBearer.size()) == kBearer) {
-    const std::string_view token = value.substr(kBearer.size());
-    for (const std::string& t : tokens_) {
-      if (t == token) return grpc::Status::OK;
-    }
-  }
-  return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "authorization token not accepted");
+  return ToGrpcStatus(server::Authorize(tokens_, authorization, method));
 }
 
 grpc::ServerUnaryReactor* GrpcService::CreateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::CreateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/CreateModel"),
                [&] { return Assign(core_->admin().CreateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetModel(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::GetModelRequest* req,
                                                 bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/GetModel"),
                [&] { return Assign(core_->admin().GetModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ListModels(grpc::CallbackServerContext* ctx,
                                                   const bandit::v1::ListModelsRequest*,
                                                   bandit::v1::ListModelsResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/ListModels"),
                [&] { return Assign(core_->admin().ListModels(), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::UpdateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::UpdateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/UpdateModel"),
                [&] { return Assign(core_->admin().UpdateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::DeleteModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::DeleteModelRequest* req,
                                                    bandit::v1::DeleteModelResponse*) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return core_->admin().DeleteModel(*req); });
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/DeleteModel"),
+               [&] { return core_->admin().DeleteModel(*req); });
 }
 grpc::ServerUnaryReactor* GrpcService::Choose(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::ChooseRequest* req,
                                               bandit::v1::ChooseResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return core_->decisions().Choose(*req, resp); });
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/Choose"),
+               [&] { return core_->decisions().Choose(*req, resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::RewardRequest* req,
                                               bandit::v1::RewardResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&]() -> absl::Status {
-    absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(*req);
-    if (!v.ok()) return v.status();
-    resp->set_duplicate(v->kind == RewardVerdictKind::kDuplicate);
-    return VerdictStatus(*v);
-  });
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/Reward"),
+               [&]() -> absl::Status {
+                 absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(*req);
+                 if (!v.ok()) return v.status();
+                 resp->set_duplicate(v->kind == RewardVerdictKind::kDuplicate);
+                 return VerdictStatus(*v);
+               });
 }
 grpc::ServerUnaryReactor* GrpcService::GetRegret(grpc::CallbackServerContext* ctx,
                                                  const bandit::v1::GetRegretRequest* req,
                                                  bandit::v1::GetRegretResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/GetRegret"),
                [&] { return Assign(core_->reports().GetRegret(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetArm(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::GetArmRequest* req,
                                               bandit::v1::GetArmResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/GetArm"),
                [&] { return Assign(core_->reports().GetArm(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ImportModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::ImportModelRequest* req,
                                                    bandit::v1::ImportModelResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/ImportModel"),
                [&] { return Assign(core_->admin().ImportModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Drain(grpc::CallbackServerContext* ctx,
                                              const bandit::v1::DrainRequest* req,
                                              bandit::v1::DrainResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] {
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/Drain"), [&] {
     *resp = core_->WaitForLearner(*req);
     return absl::OkStatus();
   });
@@ -139,12 +134,13 @@ grpc::ServerUnaryReactor* GrpcService::Drain(grpc::CallbackServerContext* ctx,
 grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::ActivateRequest* req,
                                                 bandit::v1::ActivateResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&]() -> absl::Status {
-    absl::StatusOr<RewardVerdict> v = core_->rewards().Activate(*req);
-    if (!v.ok()) return v.status();
-    resp->set_already_active(v->kind == RewardVerdictKind::kDuplicate);
-    return VerdictStatus(*v);
-  });
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/Activate"),
+               [&]() -> absl::Status {
+                 absl::StatusOr<RewardVerdict> v = core_->rewards().Activate(*req);
+                 if (!v.ok()) return v.status();
+                 resp->set_already_active(v->kind == RewardVerdictKind::kDuplicate);
+                 return VerdictStatus(*v);
+               });
 }
 
 // Client-streaming rewards: each message goes through the same path as Reward; the summary
@@ -203,7 +199,7 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     bandit::v1::RewardStreamSummary* summary_;
     bandit::v1::RewardRequest request_;
   };
-  return new Reactor(core_, summary, Authorize(ctx));
+  return new Reactor(core_, summary, Authorize(ctx, "/bandit.v1.BanditService/RewardStream"));
 }
 
 // Server-streaming export: records are read in chunks so memory stays bounded, and written one
@@ -281,7 +277,7 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
     google::protobuf::Timestamp last_time_;
     std::string last_id_;
   };
-  return new Reactor(core_, *req, Authorize(ctx));
+  return new Reactor(core_, *req, Authorize(ctx, "/bandit.v1.BanditService/ExportDecisions"));
 }
 
 }  // namespace server

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "bandit/v1/bandit.grpc.pb.h"
+#include "server/auth.h"
 #include "server/bandit_core.h"
 
 namespace server {
@@ -17,8 +18,9 @@ grpc::Status ToGrpcStatus(const absl::Status& s);
 
 class GrpcService final : public bandit::v1::BanditService::CallbackService {
  public:
-  // tokens: accepted bearer tokens; empty disables authentication.
-  GrpcService(BanditCore* core, std::vector<std::string> tokens);
+  // tokens: accepted bearer tokens and their roles (server/auth.h); empty disables
+  // authentication.
+  GrpcService(BanditCore* core, TokenTable tokens);
 
   grpc::ServerUnaryReactor* CreateModel(grpc::CallbackServerContext* ctx,
                                         const bandit::v1::CreateModelRequest* req,
@@ -63,11 +65,12 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
                                      bandit::v1::ActivateResponse* resp) override;
 
  private:
-  // UNAUTHENTICATED unless the call carries an accepted bearer token (or none are configured).
-  grpc::Status Authorize(grpc::CallbackServerContext* ctx) const;
+  // server::Authorize (server/auth.h) for the call's "authorization" metadata and `method`, the
+  // handler's full method name: UNAUTHENTICATED, PERMISSION_DENIED or OK.
+  grpc::Status Authorize(grpc::CallbackServerContext* ctx, std::string_view method) const;
 
   BanditCore* const core_;
-  const std::vector<std::string> tokens_;
+  const TokenTable tokens_;
 };
 
 }  // namespace server

@@ -15,21 +15,28 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "google/protobuf/text_format.h"
+#include "server/auth.h"
 #include "server/bandit_core.h"
 #include "server/config.h"
 #include "server/grpc_service.h"
 #include "server/metrics.h"
+#include "server/tls.h"
 
 ABSL_FLAG(std::string, config, "",
           "ServerConfig in protobuf text format (see deploy/server.textproto)");
 ABSL_FLAG(std::string, data_dir, "", "RocksDB directory (default ./data)");
 ABSL_FLAG(int, port, -1, "port to listen on (0: any free port; overrides listen_address's port)");
-ABSL_FLAG(std::string, listen_address, "", "host:port (default 0.0.0.0:50051)");
+ABSL_FLAG(std::string, listen_address, "", "host:port (default 127.0.0.1:50051)");
 ABSL_FLAG(std::string, port_file, "", "write the bound host:port here once serving");
 ABSL_FLAG(int, expiry_interval_ms, 0, "expiry scan period (default 100)");
 ABSL_FLAG(int64_t, max_learner_lag, 0, "learner lag before RESOURCE_EXHAUSTED (default 200000)");
 ABSL_FLAG(int, metrics_port, -1, "Prometheus /metrics port (0 disables)");
-ABSL_FLAG(std::string, api_tokens, "", "comma-separated bearer tokens; empty disables auth");
+ABSL_FLAG(std::string, api_tokens, "", "comma-separated admin bearer tokens (see --tokens_file)");
+ABSL_FLAG(std::string, tokens_file, "", "file of 'ROLE TOKEN' lines (serve|admin); enables auth");
+ABSL_FLAG(std::string, tls_cert, "", "PEM certificate chain: serve gRPC over TLS (with --tls_key)");
+ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert");
+ABSL_FLAG(std::string, tls_client_ca, "", "PEM CA of client certificates: require mutual TLS");
+ABSL_FLAG(bool, allow_insecure, false, "allow a non-loopback listen address without TLS or tokens");
 ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
 
 namespace {
@@ -57,6 +64,11 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
     for (absl::string_view t : absl::StrSplit(v, ',', absl::SkipEmpty()))
       config.add_api_tokens(std::string(t));
   }
+  if (auto v = absl::GetFlag(FLAGS_tokens_file); !v.empty()) config.set_tokens_file(v);
+  if (auto v = absl::GetFlag(FLAGS_tls_cert); !v.empty()) config.set_tls_cert(v);
+  if (auto v = absl::GetFlag(FLAGS_tls_key); !v.empty()) config.set_tls_key(v);
+  if (auto v = absl::GetFlag(FLAGS_tls_client_ca); !v.empty()) config.set_tls_client_ca(v);
+  if (absl::GetFlag(FLAGS_allow_insecure)) config.set_allow_insecure(true);
   server::ApplyConfigDefaults(&config);
   if (const int port = absl::GetFlag(FLAGS_port); port >= 0) {
     std::string host = config.listen_address();
@@ -70,6 +82,23 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   return config;
 }
 
+// The tokens of tokens_file (serve/admin) plus api_tokens (admin). Errors name the field and
+// the line, never a token.
+absl::StatusOr<server::TokenTable> LoadTokens(const bandit::server::v1::ServerConfig& config) {
+  server::TokenTable tokens;
+  if (!config.tokens_file().empty()) {
+    absl::StatusOr<server::TokenTable> loaded =
+        server::TokenTable::Load(config.tokens_file(), "config.tokens_file");
+    if (!loaded.ok()) return loaded.status();
+    tokens = *std::move(loaded);
+  }
+  for (const std::string& t : config.api_tokens()) {
+    if (t.empty()) return absl::InvalidArgumentError("config.api_tokens holds an empty token");
+    tokens.Add(server::Role::kAdmin, t);
+  }
+  return tokens;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -78,6 +107,15 @@ int main(int argc, char** argv) {
   absl::StatusOr<bandit::server::v1::ServerConfig> config = LoadConfig();
   if (!config.ok()) {
     std::fprintf(stderr, "bandit-server: %s\n", config.status().ToString().c_str());
+    return 2;
+  }
+  // Read before anything is opened, so a bad file is a config error (exit 2), like a bad field.
+  absl::StatusOr<server::TokenTable> tokens = LoadTokens(*config);
+  absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> credentials =
+      tokens.ok() ? server::ListenerCredentials(*config) : tokens.status();
+  if (!tokens.ok() || !credentials.ok()) {
+    const absl::Status& s = tokens.ok() ? credentials.status() : tokens.status();
+    std::fprintf(stderr, "bandit-server: %s\n", s.ToString().c_str());
     return 2;
   }
 
@@ -93,15 +131,15 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "bandit-server: %s\n", core.status().ToString().c_str());
     return 1;
   }
-  std::vector<std::string> tokens(config->api_tokens().begin(), config->api_tokens().end());
-  server::GrpcService service(core->get(), tokens);
+  const std::string service_auth_summary =
+      tokens->empty() ? std::string("no tokens") : absl::StrCat(tokens->size(), " bearer token(s)");
+  server::GrpcService service(core->get(), *std::move(tokens));
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int bound_port = 0;
-  builder.AddListeningPort(config->listen_address(), grpc::InsecureServerCredentials(),
-                           &bound_port);
+  builder.AddListeningPort(config->listen_address(), *credentials, &bound_port);
   builder.RegisterService(&service);
   builder.SetMaxReceiveMessageSize(64 << 20);
   std::unique_ptr<grpc::Server> grpc_server = builder.BuildAndStart();
@@ -123,8 +161,13 @@ int main(int argc, char** argv) {
 
   const std::string host = config->listen_address().substr(0, config->listen_address().rfind(':'));
   const std::string address = absl::StrCat(host == "0.0.0.0" ? "127.0.0.1" : host, ":", bound_port);
-  std::printf("bandit-server: serving on %s (data %s)\n", address.c_str(),
-              config->data_dir().c_str());
+  // What protects the listener, never the tokens themselves.
+  std::printf("bandit-server: serving on %s (data %s; %s; %s)\n", address.c_str(),
+              config->data_dir().c_str(),
+              config->tls_cert().empty()        ? "plaintext"
+              : config->tls_client_ca().empty() ? "TLS"
+                                                : "mutual TLS",
+              service_auth_summary.c_str());
   std::fflush(stdout);
   if (const std::string path = absl::GetFlag(FLAGS_port_file); !path.empty()) {
     // Write then rename, so a reader never sees a partial file.

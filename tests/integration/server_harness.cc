@@ -155,7 +155,8 @@ absl::Status ServerHarness::Launch() {
   }
   close(inotify);
   address_ = std::string(absl::StripAsciiWhitespace(contents));
-  channel_ = grpc::CreateChannel(address_, grpc::InsecureChannelCredentials());
+  channel_ = grpc::CreateChannel(address_, options_.credentials ? options_.credentials
+                                                                : grpc::InsecureChannelCredentials());
   // Ready means the health service says so. Until the channel connects a Check fails fast with
   // UNAVAILABLE, which is one more poll.
   absl::StatusOr<ServingStatus> health = WaitFor<ServingStatus>(

@@ -43,6 +43,9 @@ struct ServerOptions {
   int expiry_interval_ms = 0;
   // Further flags passed verbatim, e.g. "--max_learner_lag=10".
   std::vector<std::string> extra_flags;
+  // Credentials of channel() (and the start-up health checks); null means plaintext. A server
+  // started with --tls_cert needs grpc::SslCredentials here.
+  std::shared_ptr<grpc::ChannelCredentials> credentials;
 };
 
 // The server path the build configured, or "" when the build has no bandit-server target.

@@ -17,14 +17,24 @@ data:
     #
     # Every field is optional: an unset field (0 / empty) takes the default named in its comment,
     # and a flag given on the command line (--data_dir, --listen_address, --port, --metrics_port,
-    # --expiry_interval_ms, --max_learner_lag, --api_tokens, --sync_writes) overrides the file.
+    # --expiry_interval_ms, --max_learner_lag, --api_tokens, --tokens_file, --tls_cert, --tls_key,
+    # --tls_client_ca, --allow_insecure, --sync_writes) overrides the file.
     # The values below are the defaults except where a comment says why they differ.
     # The same text is embedded in deploy/k8s/configmap.yaml; keep the two identical.
 
-    # gRPC listen address, host:port. Default "0.0.0.0:50051". All interfaces, because in a container
-    # or behind a load balancer the clients are not on loopback. Plaintext gRPC: terminate TLS in
-    # front of the server (ingress, service mesh) if the network is not trusted.
+    # gRPC listen address, host:port. Default "127.0.0.1:50051". All interfaces here, because in a
+    # container or behind a load balancer the clients are not on loopback. A non-loopback address
+    # needs TLS (tls_cert/tls_key), tokens (tokens_file) or allow_insecure below, else the server
+    # refuses to start.
     listen_address: "0.0.0.0:50051"
+
+    # Plaintext and no tokens on all interfaces, on purpose: this example must start as it is (the
+    # Docker quick start, deploy/smoke_test.sh, the Kubernetes gRPC probes, which speak plaintext),
+    # and anyone who reaches the port can then create, delete and import models. Keep it only where
+    # the network does that job (a private network, a service mesh terminating mTLS). Otherwise set
+    # tokens_file (from a secret: --tokens_file=/etc/bandit/tokens/tokens in deploy/k8s) and/or TLS,
+    # and delete this line: see deploy/README.md, "Security". Default false.
+    allow_insecure: true
 
     # RocksDB directory, the server's only state. Default "./data". Exactly one server may use it:
     # RocksDB locks the directory, so give every replica its own volume.
@@ -75,12 +85,20 @@ data:
     regret_reservoir: 4096
     regret_recent_window: 1000
 
-    # Bearer tokens: if any are given, every RPC must send "authorization: Bearer <token>" with one
-    # of them. Default none = no authentication. Do not commit real tokens; pass them with
-    # --api_tokens=a,b from a secret, or keep this file readable by the server only. Repeat the
-    # field for several tokens (e.g. during a rotation):
-    # api_tokens: "replace-with-a-long-random-token"
-    # api_tokens: "the-previous-token-during-rotation"
+    # Bearer tokens with roles: a file of "ROLE TOKEN" lines (serve: Choose, Reward, RewardStream,
+    # Activate, GetRegret, GetArm; admin: everything). With it every BanditService RPC must send
+    # "authorization: Bearer <token>"; health and reflection stay open. Default none = no
+    # authentication. Keep the file out of this ConfigMap and readable by the server only (a k8s
+    # Secret, a systemd credential). Several lines of one role allow a rotation.
+    # tokens_file: "/etc/bandit/tokens/tokens"
+    # The older form, each an admin token (still accepted): api_tokens: "a-long-random-token"
+
+    # TLS for gRPC: PEM certificate chain and key; with tls_client_ca also mutual TLS (clients must
+    # present a certificate signed by that CA). Default none = plaintext. Unreadable or invalid
+    # files stop the server at start with a message naming the field.
+    # tls_cert: "/etc/bandit/tls/tls.crt"
+    # tls_key: "/etc/bandit/tls/tls.key"
+    # tls_client_ca: "/etc/bandit/tls/ca.crt"
 
     # Worker threads of the gRPC callback executor. Default 0 = gRPC's own default.
     rpc_threads: 0

@@ -50,13 +50,12 @@ spec:
           imagePullPolicy: IfNotPresent
           args:
             - --config=/etc/bandit/server.textproto
-            # Bearer-token auth: uncomment, and the env block below, after creating the secret:
-            #   kubectl create secret generic bandit-api-tokens --from-literal=tokens='tok1,tok2'
-            # - --api_tokens=$(BANDIT_API_TOKENS)
-          # env:
-          #   - name: BANDIT_API_TOKENS
-          #     valueFrom:
-          #       secretKeyRef: {name: bandit-api-tokens, key: tokens}
+            # Bearer-token roles (deploy/README.md, "Security"): create the secret, then uncomment
+            # this line and the "tokens" volume and volumeMount below:
+            #   kubectl create secret generic bandit-tokens --from-file=tokens=./tokens
+            # (./tokens: "serve <token>" / "admin <token>" lines). The gRPC probes stay working:
+            # health needs no token.
+            # - --tokens_file=/etc/bandit/tokens/tokens
           ports:
             - name: grpc
               containerPort: 50051
@@ -107,6 +106,9 @@ spec:
               readOnly: true
             - name: tmp
               mountPath: /tmp
+            # - name: tokens
+            #   mountPath: /etc/bandit/tokens
+            #   readOnly: true
       volumes:
         - name: config
           configMap:
@@ -114,6 +116,10 @@ spec:
         - name: tmp
           emptyDir:
             sizeLimit: 64Mi
+        # - name: tokens
+        #   secret:
+        #     secretName: bandit-tokens
+        #     defaultMode: 0400
   # Kept when the StatefulSet is deleted or scaled down, so the models are not lost by accident.
   persistentVolumeClaimRetentionPolicy:
     whenDeleted: Retain

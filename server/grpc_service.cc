@@ -1,6 +1,8 @@
 #include "server/grpc_service.h"
 
 #include <deque>
+#include <optional>
+#include <string_view>
 
 #include "server/rewards.h"
 

@@ -55,3 +55,5 @@ foreach(src ${integration_srcs})
   # Each test starts servers and waits for reward windows: minutes, not the default 1500 s cap.
   gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600 LABELS integration)
 endforeach()
+# The security test also drives BanditClient's TLS and token options.
+target_link_libraries(integration_security_test PRIVATE client_lib)

@@ -24,6 +24,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "bandit/v1/bandit.grpc.pb.h"
+#include "client/bandit_client.h"
 #include "google/protobuf/descriptor.h"
 #include "tests/integration/server_harness.h"
 
@@ -250,6 +251,50 @@ TEST_F(TlsTest, MutualTlsNeedsAClientCertificateFromTheConfiguredCa) {
   EXPECT_EQ(s.error_code(), grpc::StatusCode::UNAVAILABLE) << "client certificate of CA 2";
   s = ListModelsOver(address, Tls(pki_->ca1, pki_->client_cert, pki_->client_key));
   EXPECT_TRUE(s.ok()) << s.error_message();
+}
+
+TEST_F(TlsTest, BanditClientSpeaksMutualTlsWithATokenAndAServerNameOverride) {
+  TempDir dir;
+  WriteAll(dir.File("tokens"), absl::StrCat("serve ", kServeToken, "\nadmin ", kAdminToken, "\n"));
+  ServerOptions options;
+  options.extra_flags = TlsFlags();
+  options.extra_flags.push_back("--tls_client_ca=" + pki_->ca1);
+  options.extra_flags.push_back("--tokens_file=" + dir.File("tokens"));
+  options.credentials = Tls(pki_->ca1, pki_->client_cert, pki_->client_key);
+  absl::StatusOr<std::unique_ptr<ServerHarness>> server = ServerHarness::Start(options);
+  ASSERT_TRUE(server.ok()) << server.status();
+
+  auto connect = [&](const std::string& token, const std::string& server_name) {
+    bandit::client::ClientOptions o;
+    o.target = (*server)->address();  // 127.0.0.1:port
+    o.max_retries = 0;
+    o.bearer_token = token;
+    o.tls = true;
+    o.tls_ca_pem = ReadAll(pki_->ca1);
+    o.tls_cert_pem = ReadAll(pki_->client_cert);
+    o.tls_key_pem = ReadAll(pki_->client_key);
+    o.tls_server_name = server_name;
+    absl::StatusOr<std::unique_ptr<bandit::client::BanditClient>> client =
+        bandit::client::BanditClient::Connect(o);
+    EXPECT_TRUE(client.ok()) << client.status();
+    return *std::move(client);
+  };
+  EXPECT_TRUE(connect(kAdminToken, "")->ListModels().ok());
+  EXPECT_TRUE(connect(kAdminToken, "localhost")->ListModels().ok());  // the certificate's DNS SAN
+  EXPECT_EQ(connect(kAdminToken, "bandit.example")->ListModels().status().code(),
+            absl::StatusCode::kUnavailable);  // not a name in the certificate
+  EXPECT_EQ(connect(kServeToken, "")->ListModels().status().code(),
+            absl::StatusCode::kPermissionDenied);
+  EXPECT_EQ(connect(kServeToken, "")->GetRegret("no-such-model").status().code(),
+            absl::StatusCode::kNotFound);
+  EXPECT_EQ(connect("", "")->GetRegret("no-such-model").status().code(),
+            absl::StatusCode::kUnauthenticated);
+
+  bandit::client::ClientOptions half;
+  half.tls = true;
+  half.tls_cert_pem = ReadAll(pki_->client_cert);
+  EXPECT_EQ(bandit::client::BanditClient::Connect(half).status().code(),
+            absl::StatusCode::kInvalidArgument);  // a client certificate without its key
 }
 
 // A start that must fail: the harness reports the exit and the log.

@@ -26,6 +26,10 @@
 #     -v bandit-data:/var/lib/bandit --stop-timeout 30 bandit-server
 # --stop-timeout 30: on SIGTERM the server drains the learner before exiting; Docker's default
 # of 10 s before SIGKILL can cut that short.
+# Security: the shipped server.textproto listens on 0.0.0.0 with `allow_insecure: true`
+# (plaintext, no tokens). For anything reachable by others mount a tokens file and add
+# `--config=/etc/bandit/server.textproto --tokens_file=/run/secrets/tokens` (and/or --tls_cert,
+# --tls_key), see deploy/README.md, "Security".
 
 ########################################################################## build stage
 FROM debian:12 AS build

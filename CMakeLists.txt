@@ -34,6 +34,7 @@ find_package(Protobuf REQUIRED)
 find_package(gRPC CONFIG REQUIRED)
 find_package(RocksDB CONFIG REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
+find_package(prometheus-cpp CONFIG REQUIRED)  # Debian: prometheus-cpp-dev (server/metrics)
 
 # Layering is enforced by include paths: a module's headers are reachable as "<module>/x.h" only
 # by targets that link that module. bandit_module(<target> <folder>) gives <target> an include

@@ -19,8 +19,12 @@ bandit_module(server_core server)
 target_link_libraries(server_core PUBLIC storage spec bandit api_proto config_proto
   absl::synchronization absl::strings absl::str_format absl::time absl::function_ref Threads::Threads)
 
-add_library(server_grpc STATIC grpc_service.cc metrics.cc)
+add_library(server_grpc STATIC grpc_service.cc metrics.cc rpc_metrics.cc)
 target_link_libraries(server_grpc PUBLIC server_core api_grpc)
+# The Prometheus endpoint (metrics.cc, rpc_metrics.cc): prometheus-cpp's registry and its pull
+# Exposer (civetweb).
+target_link_libraries(server_grpc PRIVATE prometheus-cpp::core prometheus-cpp::pull
+  absl::node_hash_map)
 
 add_executable(bandit-server main.cc)
 target_link_libraries(bandit-server PRIVATE server_grpc gRPC::grpc++_reflection absl::flags

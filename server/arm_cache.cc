@@ -24,7 +24,11 @@ std::shared_ptr<const bandit::Posterior> ArmCache::Get(uint64_t model_id, std::s
   Shard& s = ShardFor(key);
   absl::MutexLock lock(&s.mu);
   auto it = s.index.find(key);
-  if (it == s.index.end()) return nullptr;
+  if (it == s.index.end()) {
+    ++s.misses;
+    return nullptr;
+  }
+  ++s.hits;
   s.lru.splice(s.lru.begin(), s.lru, it->second);
   return it->second->second;
 }
@@ -63,9 +67,11 @@ absl::StatusOr<std::shared_ptr<const bandit::Posterior>> ArmCache::GetOrLoad(
     absl::MutexLock lock(&s.mu);
     auto it = s.index.find(key);
     if (it != s.index.end()) {
+      ++s.hits;
       s.lru.splice(s.lru.begin(), s.lru, it->second);
       return it->second->second;
     }
+    ++s.misses;
     writes_before = s.writes;
   }
   absl::StatusOr<std::shared_ptr<const bandit::Posterior>> loaded = load();
@@ -112,6 +118,16 @@ int64_t ArmCache::size() const {
     n += static_cast<int64_t>(s.lru.size());
   }
   return n;
+}
+
+ArmCache::Lookups ArmCache::lookups() const {
+  Lookups total;
+  for (const Shard& s : shards_) {
+    absl::MutexLock lock(&s.mu);
+    total.hits += s.hits;
+    total.misses += s.misses;
+  }
+  return total;
 }
 
 }  // namespace server

@@ -55,6 +55,13 @@ class ArmCache {
   // Drops every entry of a model (after a delete or an import). O(entries).
   void EraseModel(uint64_t model_id);
   int64_t size() const;
+  // Lookups (Get, GetOrLoad) that found the arm cached, and those that did not (GetOrLoad then
+  // loads it), since construction. For the hit ratio in /metrics.
+  struct Lookups {
+    int64_t hits = 0;
+    int64_t misses = 0;
+  };
+  Lookups lookups() const;
 
  private:
   static constexpr int kShards = 16;
@@ -64,6 +71,9 @@ class ArmCache {
     Lru lru ABSL_GUARDED_BY(mu);  // front = most recent
     std::unordered_map<std::string_view, Lru::iterator> index ABSL_GUARDED_BY(mu);
     uint64_t writes ABSL_GUARDED_BY(mu) = 0;  // Put / Erase count: fills started before are stale
+    // Counted under the shard lock already held, so the read path adds no shared atomic.
+    int64_t hits ABSL_GUARDED_BY(mu) = 0;
+    int64_t misses ABSL_GUARDED_BY(mu) = 0;
   };
   static std::string Key(uint64_t model_id, std::string_view arm);
   Shard& ShardFor(std::string_view key);

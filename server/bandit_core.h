@@ -54,6 +54,8 @@ class BanditCore {
   const ServerCounters& counters() const { return core_.counters; }
   uint64_t learner_lag() const { return core_.log->end_seq() - core_.log->applied_seq(); }
   int64_t cached_arms() const { return core_.cache->size(); }
+  ArmCache::Lookups arm_cache_lookups() const { return core_.cache->lookups(); }
+  storage::StoreStats store_stats() const { return core_.store->Stats(); }
   std::vector<std::shared_ptr<const ModelState>> models() const { return core_.models.All(); }
 
  private:

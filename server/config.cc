@@ -6,6 +6,26 @@
 #include "bandit/absl_compat.h"
 
 namespace server {
+namespace {
+
+// "host:port", "[v6]:port": a non-empty host and a decimal port in [0, 65535].
+bool IsHostPort(std::string_view a) {
+  const size_t colon = a.rfind(':');
+  if (colon == std::string_view::npos || colon == 0) return false;
+  const std::string_view host = a.substr(0, colon), port = a.substr(colon + 1);
+  if (host.find(':') != std::string_view::npos &&
+      (host.front() != '[' || host.back() != ']' || host.size() < 3))
+    return false;
+  if (port.empty() || port.size() > 5) return false;
+  int value = 0;
+  for (char ch : port) {
+    if (ch < '0' || ch > '9') return false;
+    value = value * 10 + (ch - '0');
+  }
+  return value <= 65535;
+}
+
+}  // namespace
 
 void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->listen_address().empty()) c->set_listen_address("0.0.0.0:50051");
@@ -17,6 +37,10 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->decision_log_retention_s() == 0) c->set_decision_log_retention_s(7 * 86400);
   if (c->regret_reservoir() == 0) c->set_regret_reservoir(4096);
   if (c->regret_recent_window() == 0) c->set_regret_recent_window(1000);
+  if (c->metrics_address().empty() && c->metrics_port() > 0 && c->metrics_port() <= 65535) {
+    c->set_metrics_address(absl::StrCat("127.0.0.1:", c->metrics_port()));
+    c->clear_metrics_port();
+  }
 }
 
 absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
@@ -34,8 +58,14 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
     return bad("regret_reservoir", "must be in [1, 1000000]");
   if (c.regret_recent_window() < 1 || c.regret_recent_window() > 1000000)
     return bad("regret_recent_window", "must be in [1, 1000000]");
-  if (c.metrics_port() < 0 || c.metrics_port() > 65535)
-    return bad("metrics_port", "must be a port");
+  if (c.metrics_port() != 0) {
+    if (c.metrics_port() < 0 || c.metrics_port() > 65535)
+      return bad("metrics_port", "must be a port");
+    return bad("metrics_port",
+               "must not be set together with metrics_address (use metrics_address)");
+  }
+  if (!c.metrics_address().empty() && !IsHostPort(c.metrics_address()))
+    return bad("metrics_address", "must be host:port (port in [0, 65535], IPv6 in brackets)");
   return absl::OkStatus();
 }
 

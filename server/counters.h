@@ -34,7 +34,12 @@ class LatencyHistogram {
       if (b >= kBuckets) b = kBuckets - 1;
     }
     counts_[b].fetch_add(1, std::memory_order_relaxed);
+    sum_us_.fetch_add(us, std::memory_order_relaxed);
   }
+  // Bucket b holds durations up to BucketUpperMicros(b) (and above that of b - 1).
+  static double BucketUpperMicros(int b) { return 10.0 * std::exp2(b / 4.0); }
+  int64_t bucket_count(int b) const { return counts_[b].load(std::memory_order_relaxed); }
+  int64_t sum_micros() const { return sum_us_.load(std::memory_order_relaxed); }
   // The q-quantile in microseconds (upper edge of its bucket); 0 when empty.
   double QuantileMicros(double q) const {
     int64_t total = 0;
@@ -44,9 +49,9 @@ class LatencyHistogram {
     int64_t seen = 0;
     for (int b = 0; b < kBuckets; ++b) {
       seen += counts_[b].load(std::memory_order_relaxed);
-      if (static_cast<double>(seen) >= target) return 10.0 * std::exp2(b / 4.0);
+      if (static_cast<double>(seen) >= target) return BucketUpperMicros(b);
     }
-    return 10.0 * std::exp2((kBuckets - 1) / 4.0);
+    return BucketUpperMicros(kBuckets - 1);
   }
   int64_t count() const {
     int64_t total = 0;
@@ -56,6 +61,7 @@ class LatencyHistogram {
 
  private:
   std::atomic<int64_t> counts_[kBuckets] = {};
+  std::atomic<int64_t> sum_us_{0};  // for the Prometheus histogram's _sum
 };
 
 struct ServerCounters {

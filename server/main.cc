@@ -28,11 +28,29 @@ ABSL_FLAG(std::string, listen_address, "", "host:port (default 0.0.0.0:50051)");
 ABSL_FLAG(std::string, port_file, "", "write the bound host:port here once serving");
 ABSL_FLAG(int, expiry_interval_ms, 0, "expiry scan period (default 100)");
 ABSL_FLAG(int64_t, max_learner_lag, 0, "learner lag before RESOURCE_EXHAUSTED (default 200000)");
-ABSL_FLAG(int, metrics_port, -1, "Prometheus /metrics port (0 disables)");
+ABSL_FLAG(std::string, metrics_address, "",
+          "host:port of the Prometheus /metrics endpoint (port 0: any free port)");
+ABSL_FLAG(int, metrics_port, -1,
+          "shorthand for --metrics_address=127.0.0.1:PORT; 0 disables the endpoint");
+ABSL_FLAG(std::string, metrics_port_file, "",
+          "write the bound metrics host:port here once serving");
 ABSL_FLAG(std::string, api_tokens, "", "comma-separated bearer tokens; empty disables auth");
 ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
 
 namespace {
+
+// Writes `line` to `path` (write then rename, so a reader never sees a partial file).
+bool WriteAnnouncement(const std::string& path, const std::string& line, const char* flag) {
+  const std::string tmp = path + ".tmp";
+  std::ofstream(tmp) << line << "\n";
+  std::error_code error;
+  std::filesystem::rename(tmp, path, error);
+  if (error) {
+    std::fprintf(stderr, "bandit-server: --%s %s: %s\n", flag, path.c_str(),
+                 error.message().c_str());
+  }
+  return !error;
+}
 
 absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   bandit::server::v1::ServerConfig config;
@@ -50,7 +68,14 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   if (auto v = absl::GetFlag(FLAGS_listen_address); !v.empty()) config.set_listen_address(v);
   if (auto v = absl::GetFlag(FLAGS_expiry_interval_ms); v > 0) config.set_expiry_interval_ms(v);
   if (auto v = absl::GetFlag(FLAGS_max_learner_lag); v > 0) config.set_max_learner_lag(v);
-  if (auto v = absl::GetFlag(FLAGS_metrics_port); v >= 0) config.set_metrics_port(v);
+  if (auto v = absl::GetFlag(FLAGS_metrics_port); v >= 0) {
+    config.clear_metrics_port();
+    config.set_metrics_address(v > 0 ? absl::StrCat("127.0.0.1:", v) : "");
+  }
+  if (auto v = absl::GetFlag(FLAGS_metrics_address); !v.empty()) {
+    config.clear_metrics_port();
+    config.set_metrics_address(v);
+  }
   if (absl::GetFlag(FLAGS_sync_writes)) config.set_sync_writes(true);
   if (auto v = absl::GetFlag(FLAGS_api_tokens); !v.empty()) {
     config.clear_api_tokens();
@@ -104,6 +129,13 @@ int main(int argc, char** argv) {
                            &bound_port);
   builder.RegisterService(&service);
   builder.SetMaxReceiveMessageSize(64 << 20);
+  std::unique_ptr<server::MetricsExporter> metrics;
+  if (!config->metrics_address().empty()) {
+    metrics = std::make_unique<server::MetricsExporter>(core->get());
+    std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> creators;
+    creators.push_back(metrics->NewInterceptorFactory());
+    builder.experimental().SetInterceptorCreators(std::move(creators));
+  }
   std::unique_ptr<grpc::Server> grpc_server = builder.BuildAndStart();
   if (grpc_server == nullptr || bound_port == 0) {
     std::fprintf(stderr, "bandit-server: cannot listen on %s\n", config->listen_address().c_str());
@@ -112,13 +144,20 @@ int main(int argc, char** argv) {
   grpc_server->GetHealthCheckService()->SetServingStatus(true);
   grpc_server->GetHealthCheckService()->SetServingStatus("bandit.v1.BanditService", true);
 
-  std::unique_ptr<server::MetricsServer> metrics;
-  if (config->metrics_port() > 0) {
-    metrics = std::make_unique<server::MetricsServer>(core->get());
-    if (absl::Status s = metrics->Start(config->metrics_port()); !s.ok()) {
-      std::fprintf(stderr, "bandit-server: %s\n", s.ToString().c_str());
+  std::string metrics_address;
+  if (metrics != nullptr) {
+    absl::StatusOr<int> metrics_port = metrics->Serve(config->metrics_address());
+    if (!metrics_port.ok()) {
+      std::fprintf(stderr, "bandit-server: %s\n", metrics_port.status().ToString().c_str());
       return 1;
     }
+    // Announce an address a local scraper can dial (a wildcard host is not one).
+    std::string metrics_host =
+        config->metrics_address().substr(0, config->metrics_address().rfind(':'));
+    if (metrics_host == "0.0.0.0") metrics_host = "127.0.0.1";
+    if (metrics_host == "[::]") metrics_host = "[::1]";
+    metrics_address = absl::StrCat(metrics_host, ":", *metrics_port);
+    std::printf("bandit-server: metrics on http://%s/metrics\n", metrics_address.c_str());
   }
 
   const std::string host = config->listen_address().substr(0, config->listen_address().rfind(':'));
@@ -126,17 +165,16 @@ int main(int argc, char** argv) {
   std::printf("bandit-server: serving on %s (data %s)\n", address.c_str(),
               config->data_dir().c_str());
   std::fflush(stdout);
-  if (const std::string path = absl::GetFlag(FLAGS_port_file); !path.empty()) {
-    // Write then rename, so a reader never sees a partial file.
-    const std::string tmp = path + ".tmp";
-    std::ofstream(tmp) << address << "\n";
-    std::error_code error;
-    std::filesystem::rename(tmp, path, error);
-    if (error) {
-      std::fprintf(stderr, "bandit-server: --port_file %s: %s\n", path.c_str(),
-                   error.message().c_str());
-      return 1;
+  // The metrics file first: a reader of --port_file may then rely on both.
+  if (const std::string path = absl::GetFlag(FLAGS_metrics_port_file); !path.empty()) {
+    if (metrics_address.empty()) {
+      std::fprintf(stderr, "bandit-server: --metrics_port_file needs a metrics address\n");
+      return 2;
     }
+    if (!WriteAnnouncement(path, metrics_address, "metrics_port_file")) return 1;
+  }
+  if (const std::string path = absl::GetFlag(FLAGS_port_file); !path.empty()) {
+    if (!WriteAnnouncement(path, address, "port_file")) return 1;
   }
 
   int sig = 0;

@@ -1,123 +1,248 @@
 #include "server/metrics.h"
 
-#include <netinet/in.h>
-#include <poll.h>
-#include <sys/socket.h>
-#include <unistd.h>
+#include <prometheus/collectable.h>
+#include <prometheus/exposer.h>
+#include <prometheus/metric_family.h>
+#include <prometheus/registry.h>
+#include <prometheus/text_serializer.h>
 
-#include <cstring>
+#include <exception>
+#include <limits>
+#include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
-#include "bandit/absl_compat.h"
+#include "server/counters.h"
 
 namespace server {
+namespace {
 
-std::string RenderMetrics(const BanditCore& core) {
-  const ServerCounters& c = core.counters();
-  std::string out;
-  auto counter = [&](std::string_view name, std::string_view help, int64_t v) {
-    absl::StrAppend(&out, "# HELP ", bandit::Sv(name), " ", bandit::Sv(help), "\n# TYPE ",
-                    bandit::Sv(name), " counter\n", bandit::Sv(name), " ", v, "\n");
-  };
-  auto gauge = [&](std::string_view name, std::string_view help, double v) {
-    absl::StrAppend(&out, "# HELP ", bandit::Sv(name), " ", bandit::Sv(help), "\n# TYPE ",
-                    bandit::Sv(name), " gauge\n", bandit::Sv(name), " ", v, "\n");
-  };
-  counter("bandit_choose_total", "Choose requests answered.", c.choose.load());
-  counter("bandit_rewards_accepted_total", "Rewards accepted.", c.rewards_accepted.load());
-  counter("bandit_rewards_duplicate_total", "Rewards for an already rewarded event.",
-          c.rewards_duplicate.load());
-  counter("bandit_rewards_unknown_total", "Rewards for an unknown event id.",
-          c.rewards_unknown.load());
-  counter("bandit_rewards_late_total", "Rewards after the reward window.", c.rewards_late.load());
-  counter("bandit_rewards_invalid_total", "Rewards rejected as invalid.", c.rewards_invalid.load());
-  counter("bandit_invalid_requests_total", "Requests rejected as invalid.",
-          c.invalid_requests.load());
-  counter("bandit_resource_exhausted_total", "Requests shed because the learner lagged.",
-          c.resource_exhausted.load());
-  absl::StrAppend(&out,
-                  "# HELP bandit_errors_total Internal errors by kind (retried or dropped).\n",
-                  "# TYPE bandit_errors_total counter\n");
+using prometheus::ClientMetric;
+using prometheus::MetricFamily;
+using prometheus::MetricType;
+using Labels = std::vector<ClientMetric::Label>;
+
+// Builds the families of one scrape.
+class Families {
+ public:
+  MetricFamily& Family(std::string name, std::string help, MetricType type) {
+    out_.push_back(MetricFamily{std::move(name), std::move(help), type, {}});
+    return out_.back();
+  }
+  void Counter(std::string name, std::string help, double v) {
+    Add(Family(std::move(name), std::move(help), MetricType::Counter), {}, v);
+  }
+  void Gauge(std::string name, std::string help, double v) {
+    Add(Family(std::move(name), std::move(help), MetricType::Gauge), {}, v);
+  }
+  static void Add(MetricFamily& f, Labels labels, double v) {
+    ClientMetric m;
+    m.label = std::move(labels);
+    if (f.type == MetricType::Counter) {
+      m.counter.value = v;
+    } else {
+      m.gauge.value = v;
+    }
+    f.metric.push_back(std::move(m));
+  }
+  std::vector<MetricFamily> Take() { return std::move(out_); }
+
+ private:
+  std::vector<MetricFamily> out_;
+};
+
+// The learner-lag histogram (log buckets, 4 per doubling) as a Prometheus histogram with one
+// bucket per doubling: 10 us .. ~1.5 h, in seconds.
+ClientMetric LagHistogram(const LatencyHistogram& h) {
+  ClientMetric m;
+  uint64_t cumulative = 0;
+  for (int b = 0; b < LatencyHistogram::kBuckets; ++b) {
+    cumulative += static_cast<uint64_t>(h.bucket_count(b));
+    // The last bucket also holds everything longer; it is only counted in +Inf.
+    if (b % 4 == 0 && b < LatencyHistogram::kBuckets - 1) {
+      m.histogram.bucket.push_back({cumulative, LatencyHistogram::BucketUpperMicros(b) / 1e6});
+    }
+  }
+  m.histogram.bucket.push_back({cumulative, std::numeric_limits<double>::infinity()});
+  m.histogram.sample_count = cumulative;
+  m.histogram.sample_sum = static_cast<double>(h.sum_micros()) / 1e6;
+  return m;
+}
+
+}  // namespace
+
+// Reads the core at scrape time. Collect runs on the exposer's threads.
+class CoreCollector final : public prometheus::Collectable {
+ public:
+  explicit CoreCollector(BanditCore* core) : core_(core) {}
+  std::vector<MetricFamily> Collect() const override;
+
+ private:
+  BanditCore* const core_;
+};
+
+std::vector<MetricFamily> CoreCollector::Collect() const {
+  const ServerCounters& c = core_->counters();
+  Families f;
+  f.Counter("bandit_decisions_total", "Choose decisions answered since the server started.",
+            c.choose.load());
+  MetricFamily& rewards = f.Family(
+      "bandit_rewards_total",
+      "Reward calls since the server started, by verdict (accepted, duplicate, unknown, late, "
+      "invalid).",
+      MetricType::Counter);
+  Families::Add(rewards, {{"verdict", "accepted"}}, c.rewards_accepted.load());
+  Families::Add(rewards, {{"verdict", "duplicate"}}, c.rewards_duplicate.load());
+  Families::Add(rewards, {{"verdict", "unknown"}}, c.rewards_unknown.load());
+  Families::Add(rewards, {{"verdict", "late"}}, c.rewards_late.load());
+  Families::Add(rewards, {{"verdict", "invalid"}}, c.rewards_invalid.load());
+  f.Counter("bandit_activations_total", "Deferred decisions activated since the server started.",
+            c.activations.load());
+  MetricFamily& errors =
+      f.Family("bandit_errors_total",
+               "Internal errors of the background loops by kind (retried, or the event dropped).",
+               MetricType::Counter);
   for (int k = 0; k < static_cast<int>(ErrorKind::kNumKinds); ++k) {
     const auto kind = static_cast<ErrorKind>(k);
-    absl::StrAppend(&out, "bandit_errors_total{kind=\"", ErrorKindName(kind), "\"} ",
-                    c.error_count(kind), "\n");
+    Families::Add(errors, {{"kind", ErrorKindName(kind)}}, c.error_count(kind));
   }
-  counter("bandit_activations_total", "Deferred decisions activated.", c.activations.load());
-  gauge("bandit_learner_lag_p50_ms", "Choose to the posterior that includes it, median (ms).",
-        c.learner_lag.QuantileMicros(0.5) / 1000.0);
-  gauge("bandit_learner_lag_p99_ms", "Choose to the posterior that includes it, p99 (ms).",
-        c.learner_lag.QuantileMicros(0.99) / 1000.0);
-  gauge("bandit_learner_lag_events", "Events logged but not yet applied.",
-        static_cast<double>(core.learner_lag()));
-  gauge("bandit_cached_arms", "Arm posteriors in the hot-arm cache.",
-        static_cast<double>(core.cached_arms()));
-  absl::StrAppend(&out, "# HELP bandit_model_decisions Decisions answered per model.\n",
-                  "# TYPE bandit_model_decisions counter\n");
-  for (const auto& m : core.models()) {
-    absl::StrAppend(&out, "bandit_model_decisions{model=\"", m->name(), "\"} ",
-                    m->runtime->decisions.load(), "\n");
+
+  f.Gauge("bandit_learner_lag_events", "Events logged but not yet applied by the learner.",
+          static_cast<double>(core_->learner_lag()));
+  MetricFamily& lag = f.Family(
+      "bandit_learner_lag_seconds",
+      "Time from a decision to the posterior that includes it (when the learner applies it).",
+      MetricType::Histogram);
+  lag.metric.push_back(LagHistogram(c.learner_lag));
+
+  f.Gauge("bandit_arm_cache_entries", "Arm posteriors held in the hot-arm cache.",
+          static_cast<double>(core_->cached_arms()));
+  const ArmCache::Lookups lookups = core_->arm_cache_lookups();
+  MetricFamily& cache =
+      f.Family("bandit_arm_cache_lookups_total",
+               "Hot-arm cache lookups since the server started, by result.", MetricType::Counter);
+  Families::Add(cache, {{"result", "hit"}}, lookups.hits);
+  Families::Add(cache, {{"result", "miss"}}, lookups.misses);
+  const int64_t total = lookups.hits + lookups.misses;
+  f.Gauge("bandit_arm_cache_hit_ratio",
+          "Hits / lookups of the hot-arm cache since the server started (0 before any lookup).",
+          total > 0 ? static_cast<double>(lookups.hits) / static_cast<double>(total) : 0.0);
+
+  // Per model: the persisted totals of GetRegret (they survive restarts) and the estimate.
+  MetricFamily& decisions =
+      f.Family("bandit_model_decisions_total", "Decisions answered per model (persisted).",
+               MetricType::Counter);
+  MetricFamily& outcomes = f.Family(
+      "bandit_model_rewards_total",
+      "Per model (persisted): rewards learned (accepted), decisions finalised with the default "
+      "reward because none came within the window (defaulted), and rejected rewards "
+      "(duplicate, unknown, late).",
+      MetricType::Counter);
+  MetricFamily& dropped = f.Family(
+      "bandit_model_dropped_decisions_total",
+      "Deferred decisions never activated, dropped unlearned (persisted).", MetricType::Counter);
+  MetricFamily& pending =
+      f.Family("bandit_pending_decisions", "Decisions waiting for a reward or their window's end.",
+               MetricType::Gauge);
+  MetricFamily& regret =
+      f.Family("bandit_regret_cumulative",
+               "Estimated cumulative regret per model (bandit/regret.h: re-scored reservoir).",
+               MetricType::Gauge);
+  MetricFamily& regret_interval =
+      f.Family("bandit_regret_cumulative_interval",
+               "Bounds of the cumulative regret estimate's interval (bound=lower|upper).",
+               MetricType::Gauge);
+  MetricFamily& rate =
+      f.Family("bandit_regret_recent_rate", "Estimated regret per decision over the recent window.",
+               MetricType::Gauge);
+  MetricFamily& rate_interval = f.Family(
+      "bandit_regret_recent_rate_interval",
+      "Bounds of the recent regret rate's interval (bound=lower|upper).", MetricType::Gauge);
+  for (const auto& model : core_->models()) {
+    bandit::v1::GetRegretRequest req;
+    req.set_model(model->name());
+    absl::StatusOr<bandit::v1::GetRegretResponse> r = core_->reports().GetRegret(req);
+    if (!r.ok()) continue;  // deleted meanwhile, or a store error: absent from this scrape
+    const std::string& name = model->name();
+    Families::Add(decisions, {{"model", name}}, r->decisions());
+    Families::Add(outcomes, {{"model", name}, {"verdict", "accepted"}}, r->rewards_received());
+    Families::Add(outcomes, {{"model", name}, {"verdict", "defaulted"}}, r->defaulted());
+    Families::Add(outcomes, {{"model", name}, {"verdict", "duplicate"}}, r->duplicate_rewards());
+    Families::Add(outcomes, {{"model", name}, {"verdict", "unknown"}}, r->unknown_rewards());
+    Families::Add(outcomes, {{"model", name}, {"verdict", "late"}}, r->late_rewards());
+    Families::Add(dropped, {{"model", name}}, r->dropped());
+    Families::Add(pending, {{"model", name}}, r->pending());
+    Families::Add(regret, {{"model", name}}, r->cumulative_regret());
+    Families::Add(regret_interval, {{"bound", "lower"}, {"model", name}},
+                  r->cumulative_regret_lo());
+    Families::Add(regret_interval, {{"bound", "upper"}, {"model", name}},
+                  r->cumulative_regret_hi());
+    Families::Add(rate, {{"model", name}}, r->recent_regret_rate());
+    Families::Add(rate_interval, {{"bound", "lower"}, {"model", name}}, r->recent_regret_rate_lo());
+    Families::Add(rate_interval, {{"bound", "upper"}, {"model", name}}, r->recent_regret_rate_hi());
   }
-  return out;
+
+  const storage::StoreStats st = core_->store_stats();
+  f.Gauge("bandit_rocksdb_live_data_bytes", "RocksDB's estimate of live data.", st.live_data_bytes);
+  f.Gauge("bandit_rocksdb_sst_files_bytes", "Size of all RocksDB SST files.", st.sst_files_bytes);
+  f.Gauge("bandit_rocksdb_memtable_bytes", "Size of RocksDB's memtables.", st.memtable_bytes);
+  f.Gauge("bandit_rocksdb_pending_compaction_bytes",
+          "Bytes RocksDB estimates compaction must rewrite to reach its target shape.",
+          st.pending_compaction_bytes);
+  f.Gauge("bandit_rocksdb_writes_stopped", "1 while RocksDB stops writes (a write stall).",
+          st.writes_stopped ? 1 : 0);
+  f.Gauge("bandit_rocksdb_delayed_write_rate_bytes",
+          "Rate in bytes/s RocksDB throttles writes to during a slowdown (0: none).",
+          st.delayed_write_rate);
+  MetricFamily& stalls =
+      f.Family("bandit_rocksdb_write_stalls_total",
+               "Write stalls RocksDB entered since the server started, by kind (stop, slowdown).",
+               MetricType::Counter);
+  Families::Add(stalls, {{"kind", "stop"}}, st.write_stops);
+  Families::Add(stalls, {{"kind", "slowdown"}}, st.write_slowdowns);
+  return f.Take();
 }
 
-absl::Status MetricsServer::Start(int port) {
-  fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
-  if (fd_ < 0) return absl::InternalError(absl::StrCat("metrics socket: ", std::strerror(errno)));
-  int one = 1;
-  ::setsockopt(fd_, SOL_SOCKET, SO_REUSEADDR, &one, sizeof(one));
-  sockaddr_in addr{};
-  addr.sin_family = AF_INET;
-  addr.sin_addr.s_addr = htonl(INADDR_ANY);
-  addr.sin_port = htons(static_cast<uint16_t>(port));
-  if (::bind(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0 ||
-      ::listen(fd_, 16) != 0) {
-    const std::string err = std::strerror(errno);
-    ::close(fd_);
-    fd_ = -1;
-    return absl::UnavailableError(absl::StrCat("metrics port ", port, ": ", err));
-  }
-  thread_ = std::thread([this] { Loop(); });
-  return absl::OkStatus();
+MetricsExporter::MetricsExporter(BanditCore* core)
+    : rpc_registry_(std::make_shared<prometheus::Registry>()),
+      rpc_metrics_(std::make_unique<RpcMetrics>(*rpc_registry_)),
+      core_collector_(std::make_shared<CoreCollector>(core)) {}
+
+MetricsExporter::~MetricsExporter() { Stop(); }
+
+std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>
+MetricsExporter::NewInterceptorFactory() {
+  return rpc_metrics_->NewInterceptorFactory();
 }
 
-void MetricsServer::Stop() {
-  stop_ = true;
-  if (thread_.joinable()) thread_.join();
-  if (fd_ >= 0) ::close(fd_);
-  fd_ = -1;
+absl::StatusOr<int> MetricsExporter::Serve(const std::string& address) {
+  if (exposer_ != nullptr) return absl::FailedPreconditionError("metrics already served");
+  try {
+    // civetweb's "listening_ports" syntax: "127.0.0.1:9090", "[::1]:9090".
+    exposer_ = std::make_unique<prometheus::Exposer>(address, /*num_threads=*/2);
+  } catch (const std::exception& e) {
+    return absl::UnavailableError(
+        absl::StrCat("metrics_address ", address, " cannot be served: ", e.what()));
+  }
+  exposer_->RegisterCollectable(rpc_registry_);
+  exposer_->RegisterCollectable(core_collector_);
+  const std::vector<int> ports = exposer_->GetListeningPorts();
+  if (ports.empty()) {
+    exposer_.reset();
+    return absl::UnavailableError(
+        absl::StrCat("metrics_address ", address, ": the HTTP server reports no port"));
+  }
+  return ports.front();
 }
 
-void MetricsServer::Loop() {
-  while (!stop_) {
-    pollfd p{fd_, POLLIN, 0};
-    if (::poll(&p, 1, 200) <= 0) continue;
-    int c = ::accept(fd_, nullptr, nullptr);
-    if (c < 0) continue;
-    timeval tv{1, 0};
-    ::setsockopt(c, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
-    char buf[2048];
-    const ssize_t n = ::recv(c, buf, sizeof(buf) - 1, 0);
-    std::string_view req(buf, n > 0 ? static_cast<size_t>(n) : 0);
-    std::string resp;
-    if (req.substr(0, 13) == "GET /metrics " || req.substr(0, 13) == "GET /metrics?") {
-      const std::string body = RenderMetrics(*core_);
-      resp = absl::StrCat(
-          "HTTP/1.0 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: ",
-          body.size(), "\r\n\r\n", body);
-    } else if (req.substr(0, 12) == "GET /healthz") {
-      resp = "HTTP/1.0 200 OK\r\nContent-Length: 3\r\n\r\nok\n";
-    } else {
-      resp = "HTTP/1.0 404 Not Found\r\nContent-Length: 0\r\n\r\n";
-    }
-    size_t off = 0;
-    while (off < resp.size()) {
-      const ssize_t w = ::send(c, resp.data() + off, resp.size() - off, MSG_NOSIGNAL);
-      if (w <= 0) break;
-      off += static_cast<size_t>(w);
-    }
-    ::close(c);
-  }
+void MetricsExporter::Stop() { exposer_.reset(); }
+
+std::string MetricsExporter::Render() const {
+  std::vector<MetricFamily> families = rpc_registry_->Collect();
+  std::vector<MetricFamily> core = core_collector_->Collect();
+  families.insert(families.end(), std::make_move_iterator(core.begin()),
+                  std::make_move_iterator(core.end()));
+  return prometheus::TextSerializer().Serialize(families);
 }
 
 }  // namespace server

@@ -1,37 +1,68 @@
-// Prometheus text exposition of the server's counters, served over plain HTTP on its own port
-// (GET /metrics; anything else is 404). A deliberately tiny HTTP/1.0 responder: one thread,
-// one connection at a time, which is all a scraper needs.
+// The Prometheus endpoint of bandit-server, on prometheus-cpp (pull Exposer: civetweb, plain
+// HTTP, GET /metrics) bound to the configured metrics_address, never to more than it names.
 //
-// Threading: Start() launches the thread; Stop() ends it.
+// Two sources feed one exposition:
+//  - per-RPC counters and latency histograms, recorded as calls finish by a gRPC interceptor
+//    (server/rpc_metrics.h) that main.cc registers with the ServerBuilder;
+//  - the core's state, read only when Prometheus scrapes (a prometheus::Collectable over
+//    BanditCore): its counters, the learner lag, the hot-arm cache, each model's totals,
+//    pending decisions and regret estimate with its interval, and RocksDB's gauges. Nothing is
+//    pushed on the request path for these.
+// The metric names, types and labels are listed in README.md ("Metrics").
+//
+// A scrape costs one GetRegret per model (re-scoring its regret samples unless the estimate
+// is younger than 1 s; bandit/regret.h states that cost) and a few RocksDB property reads.
+//
+// Threading: the constructor, Serve and Stop on one thread (main); scrapes run on the
+// exposer's own threads and the interceptor on gRPC's; both only read the thread-safe core.
 #ifndef SERVER_METRICS_H_
 #define SERVER_METRICS_H_
 
-#include <atomic>
-#include <string>
-#include <thread>
+#include <grpcpp/support/server_interceptor.h>
 
-#include "absl/status/status.h"
+#include <memory>
+#include <string>
+
+#include "absl/status/statusor.h"
 #include "server/bandit_core.h"
+#include "server/rpc_metrics.h"
+
+namespace prometheus {
+class Exposer;
+class Registry;
+}  // namespace prometheus
 
 namespace server {
 
-// The exposition text for the current state.
-std::string RenderMetrics(const BanditCore& core);
+class CoreCollector;
 
-class MetricsServer {
+class MetricsExporter {
  public:
-  explicit MetricsServer(const BanditCore* core) : core_(core) {}
-  ~MetricsServer() { Stop(); }
-  // Binds 0.0.0.0:port. Fails if the port is taken.
-  absl::Status Start(int port);
+  // Registers the metrics; serves nothing until Serve. `core` must outlive this object.
+  explicit MetricsExporter(BanditCore* core);
+  ~MetricsExporter();  // Stop()
+  MetricsExporter(const MetricsExporter&) = delete;
+  MetricsExporter& operator=(const MetricsExporter&) = delete;
+
+  // The per-RPC interceptor factory, for ServerBuilder::experimental().SetInterceptorCreators.
+  // This object must outlive the gRPC server.
+  std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface> NewInterceptorFactory();
+
+  // Serves GET /metrics on `address` ("host:port", "[v6]:port"; port 0: a free port) from two
+  // HTTP threads and returns the bound port. Errors: UNAVAILABLE naming the address when it
+  // cannot be bound (in use, no such interface); FAILED_PRECONDITION when already serving.
+  absl::StatusOr<int> Serve(const std::string& address);
+  // Stops the HTTP threads (waits for a scrape in progress). Idempotent.
   void Stop();
 
+  // The exposition text a scrape returns now (tests, debugging).
+  std::string Render() const;
+
  private:
-  void Loop();
-  const BanditCore* core_;
-  int fd_ = -1;
-  std::atomic<bool> stop_{false};
-  std::thread thread_;
+  std::shared_ptr<prometheus::Registry> rpc_registry_;
+  std::unique_ptr<RpcMetrics> rpc_metrics_;
+  std::shared_ptr<CoreCollector> core_collector_;
+  std::unique_ptr<prometheus::Exposer> exposer_;
 };
 
 }  // namespace server

@@ -1,5 +1,8 @@
 #include "storage/store.h"
 
+#include <cstdlib>
+#include <map>
+
 #include <rocksdb/db.h>
 #include <rocksdb/options.h>
 #include <rocksdb/slice.h>
@@ -418,6 +421,35 @@ absl::Status Store::ScanArms(uint64_t model_id,
     if (!fn(it->key().ToStringView().substr(8), *std::move(p))) break;
   }
   return ToStatus(it->status());
+}
+
+StoreStats Store::Stats() const {
+  StoreStats st;
+  auto sum = [&](const std::string& property) -> int64_t {
+    uint64_t v = 0;
+    return db_->GetAggregatedIntProperty(property, &v) ? static_cast<int64_t>(v) : 0;
+  };
+  st.live_data_bytes = sum(rocksdb::DB::Properties::kEstimateLiveDataSize);
+  st.sst_files_bytes = sum(rocksdb::DB::Properties::kTotalSstFilesSize);
+  st.memtable_bytes = sum(rocksdb::DB::Properties::kCurSizeAllMemTables);
+  st.pending_compaction_bytes = sum(rocksdb::DB::Properties::kEstimatePendingCompactionBytes);
+  uint64_t v = 0;
+  st.writes_stopped = db_->GetIntProperty(rocksdb::DB::Properties::kIsWriteStopped, &v) && v != 0;
+  if (db_->GetIntProperty(rocksdb::DB::Properties::kActualDelayedWriteRate, &v)) {
+    st.delayed_write_rate = static_cast<int64_t>(v);
+  }
+  // Stall counts exist only in the per-family map property.
+  for (rocksdb::ColumnFamilyHandle* h : handles_) {
+    std::map<std::string, std::string> stats;
+    if (!db_->GetMapProperty(h, rocksdb::DB::Properties::kCFStats, &stats)) continue;
+    auto add = [&](const char* key, int64_t* out) {
+      auto it = stats.find(key);
+      if (it != stats.end()) *out += std::strtoll(it->second.c_str(), nullptr, 10);
+    };
+    add("io_stalls.total_stop", &st.write_stops);
+    add("io_stalls.total_slowdown", &st.write_slowdowns);
+  }
+  return st;
 }
 
 }  // namespace storage

@@ -51,6 +51,19 @@ struct StoreOptions {
   rocksdb::Env* env = nullptr;
 };
 
+// RocksDB's own gauges, summed over the column families (for the server's metrics). Sizes in
+// bytes; the stall counts are RocksDB's since the database was opened.
+struct StoreStats {
+  int64_t live_data_bytes = 0;           // rocksdb.estimate-live-data-size
+  int64_t sst_files_bytes = 0;           // rocksdb.total-sst-files-size
+  int64_t memtable_bytes = 0;            // rocksdb.cur-size-all-mem-tables
+  int64_t pending_compaction_bytes = 0;  // rocksdb.estimate-pending-compaction-bytes
+  bool writes_stopped = false;           // rocksdb.is-write-stopped
+  int64_t delayed_write_rate = 0;        // rocksdb.actual-delayed-write-rate (bytes/s; 0: none)
+  int64_t write_stops = 0;               // rocksdb.cfstats io_stalls.total_stop
+  int64_t write_slowdowns = 0;           // rocksdb.cfstats io_stalls.total_slowdown
+};
+
 // Which part of a model's regret state a slot belongs to.
 enum class RegretPart : uint8_t { kReservoir = 0, kRecent = 1 };
 
@@ -145,6 +158,9 @@ class Store {
   // Every stored arm of a model.
   absl::Status ScanArms(uint64_t model_id,
                         const std::function<bool(std::string_view, bandit::Posterior)>& fn);
+  // RocksDB's in-memory statistics; reads no data, never fails (a property RocksDB does not
+  // report stays 0). Thread-safe.
+  StoreStats Stats() const;
 
  private:
   friend class Batch;

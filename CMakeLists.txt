@@ -65,6 +65,8 @@ if(BANDIT_BUILD_TESTS)
   find_package(GTest REQUIRED)
   add_subdirectory(tests)
 endif()
+# The Python client: generated stubs, and its ctest (after enable_testing).
+add_subdirectory(client/python)
 if(BANDIT_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)

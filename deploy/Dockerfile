@@ -97,7 +97,7 @@ WORKDIR /var/lib/bandit
 
 # /healthz on the metrics port, with bash's /dev/tcp so the image needs no curl. It proves the
 # process is up and its metrics thread answers; Kubernetes (deploy/k8s) uses the gRPC health
-# service instead. If you change metrics_port, change 9090 here too. The start period covers
+# service instead. If you change metrics_address's port, change 9090 here too. The start period covers
 # opening RocksDB and restoring state, which happens before the ports are bound.
 HEALTHCHECK --interval=15s --timeout=3s --start-period=60s --retries=3 \
   CMD ["/bin/bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/9090 && printf 'GET /healthz HTTP/1.0\\r\\n\\r\\n' >&3 && head -n1 <&3 | grep -q ' 200 '"]

@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Smoke test of a bandit-server binary with deploy/server.textproto:
-#   config parses -> server serves -> /metrics and /healthz answer -> gRPC health says SERVING
+#   config parses -> server serves -> /metrics and /healthz answer (and promtool accepts the
+#   exposition, if installed) -> gRPC health says SERVING
 #   (if python3-grpcio is installed) -> the Docker HEALTHCHECK command works -> SIGTERM exits 0.
 # Usage: deploy/smoke_test.sh path/to/bandit-server [metrics_port]
 # Uses a fresh temporary data directory; loopback only; removes everything it created.
 set -euo pipefail
 
 server=${1:?usage: $0 path/to/bandit-server [metrics_port]}
-metrics_port=${2:-19090}
+metrics_port=${2:-0}
 here=$(cd "$(dirname "$0")" && pwd)
 dir=$(mktemp -d /tmp/bandit-smoke.XXXXXX)
 pid=""
@@ -18,9 +19,10 @@ cleanup() {
 trap cleanup EXIT
 fail() { echo "FAIL: $*" >&2; echo "--- server log" >&2; cat "$dir/log" >&2 || true; exit 1; }
 
+# Port 0 (the default) picks a free port; the server announces it in --metrics_port_file.
 "$server" --config="$here/server.textproto" --data_dir="$dir/data" \
-  --listen_address=127.0.0.1:0 --metrics_port="$metrics_port" --port_file="$dir/port" \
-  >"$dir/log" 2>&1 &
+  --listen_address=127.0.0.1:0 --metrics_address="127.0.0.1:$metrics_port" \
+  --metrics_port_file="$dir/metrics" --port_file="$dir/port" >"$dir/log" 2>&1 &
 pid=$!
 for _ in $(seq 1 300); do
   [[ -s "$dir/port" ]] && break
@@ -29,14 +31,18 @@ for _ in $(seq 1 300); do
 done
 [[ -s "$dir/port" ]] || fail "no port file after 30 s"
 addr=$(cat "$dir/port")
-echo "serving on $addr, metrics on :$metrics_port"
+metrics_port=$(cat "$dir/metrics") && metrics_port=${metrics_port##*:}
+echo "serving on $addr, metrics on 127.0.0.1:$metrics_port"
 
-body=$(curl -fsS --max-time 5 "http://127.0.0.1:$metrics_port/healthz") || fail "/healthz"
-[[ "$body" == "ok" ]] || fail "/healthz said '$body'"
-echo "/healthz: $body"
+curl -fsS -o /dev/null --max-time 5 "http://127.0.0.1:$metrics_port/healthz" || fail "/healthz"
+echo "/healthz: 200"
 metrics=$(curl -fsS --max-time 5 "http://127.0.0.1:$metrics_port/metrics") || fail "/metrics"
-grep -q '^# TYPE bandit_choose_total counter$' <<<"$metrics" || fail "/metrics lacks bandit_choose_total"
+grep -q '^# TYPE bandit_decisions_total counter$' <<<"$metrics" || fail "/metrics lacks bandit_decisions_total"
 echo "/metrics: $(grep -c '^# TYPE ' <<<"$metrics") metric families"
+if command -v promtool >/dev/null; then
+  promtool check metrics <<<"$metrics" || fail "promtool check metrics"
+  echo "promtool check metrics: ok"
+fi
 code=$(curl -s -o /dev/null -w '%{http_code}' --max-time 5 "http://127.0.0.1:$metrics_port/nope")
 [[ "$code" == "404" ]] || fail "unknown path answered $code, want 404"
 

@@ -206,7 +206,8 @@ std::vector<MetricFamily> CoreCollector::Collect() const {
 MetricsExporter::MetricsExporter(BanditCore* core)
     : rpc_registry_(std::make_shared<prometheus::Registry>()),
       rpc_metrics_(std::make_unique<RpcMetrics>(*rpc_registry_)),
-      core_collector_(std::make_shared<CoreCollector>(core)) {}
+      core_collector_(std::make_shared<CoreCollector>(core)),
+      health_registry_(std::make_shared<prometheus::Registry>()) {}
 
 MetricsExporter::~MetricsExporter() { Stop(); }
 
@@ -226,6 +227,9 @@ absl::StatusOr<int> MetricsExporter::Serve(const std::string& address) {
   }
   exposer_->RegisterCollectable(rpc_registry_);
   exposer_->RegisterCollectable(core_collector_);
+  // GET /healthz: 200 from the same HTTP threads without collecting the core (Docker's
+  // HEALTHCHECK); the body is only the exposer's own counters for that path.
+  exposer_->RegisterCollectable(health_registry_, "/healthz");
   const std::vector<int> ports = exposer_->GetListeningPorts();
   if (ports.empty()) {
     exposer_.reset();

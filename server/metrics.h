@@ -1,6 +1,8 @@
 // The Prometheus endpoint of bandit-server, on prometheus-cpp (pull Exposer: civetweb, plain
 // HTTP, GET /metrics) bound to the configured metrics_address, never to more than it names.
 //
+// GET /healthz answers 200 from the same threads without reading the core (Docker HEALTHCHECK).
+//
 // Two sources feed one exposition:
 //  - per-RPC counters and latency histograms, recorded as calls finish by a gRPC interceptor
 //    (server/rpc_metrics.h) that main.cc registers with the ServerBuilder;
@@ -62,6 +64,7 @@ class MetricsExporter {
   std::shared_ptr<prometheus::Registry> rpc_registry_;
   std::unique_ptr<RpcMetrics> rpc_metrics_;
   std::shared_ptr<CoreCollector> core_collector_;
+  std::shared_ptr<prometheus::Registry> health_registry_;  // empty: what /healthz serves
   std::unique_ptr<prometheus::Exposer> exposer_;
 };
 

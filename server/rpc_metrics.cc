@@ -8,6 +8,7 @@
 #include <chrono>
 
 #include "absl/status/status.h"
+#include "bandit/absl_compat.h"
 
 namespace server {
 namespace {
@@ -93,11 +94,11 @@ RpcMetrics::NewInterceptorFactory() {
 RpcMetrics::Method& RpcMetrics::For(std::string_view method, ServerRpcInfo::Type type) {
   {
     absl::ReaderMutexLock lock(&mu_);
-    auto it = methods_.find(method);
+    auto it = methods_.find(bandit::Sv(method));
     if (it != methods_.end()) return it->second;
   }
   absl::MutexLock lock(&mu_);
-  auto [it, inserted] = methods_.try_emplace(method);
+  auto [it, inserted] = methods_.try_emplace(std::string(method));
   if (!inserted) return it->second;
   // "/bandit.v1.BanditService/Choose" -> service "bandit.v1.BanditService", method "Choose".
   std::string_view service = method, name = method;

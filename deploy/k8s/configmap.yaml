@@ -16,7 +16,7 @@ data:
     # Use: bandit-server --config=/etc/bandit/server.textproto
     #
     # Every field is optional: an unset field (0 / empty) takes the default named in its comment,
-    # and a flag given on the command line (--data_dir, --listen_address, --port, --metrics_port,
+    # and a flag given on the command line (--data_dir, --listen_address, --port, --metrics_address,
     # --expiry_interval_ms, --max_learner_lag, --api_tokens, --sync_writes) overrides the file.
     # The values below are the defaults except where a comment says why they differ.
     # The same text is embedded in deploy/k8s/configmap.yaml; keep the two identical.
@@ -65,10 +65,13 @@ data:
     # seconds. Default 604800 (7 days). Disk use grows linearly with this times the decision rate.
     decision_log_retention_s: 604800
 
-    # Port of the plain-HTTP metrics endpoint (GET /metrics: Prometheus text; GET /healthz: "ok").
-    # Default 0 = disabled; 9090 here so the Prometheus annotations and health checks in deploy/
-    # work. It binds all interfaces; it serves no data beyond counters, but firewall it if needed.
-    metrics_port: 9090
+    # host:port of the plain-HTTP metrics endpoint (prometheus-cpp; GET /metrics: Prometheus text,
+    # GET /healthz: 200). Default "" = disabled. All interfaces here because in a container the
+    # scraper and the Docker/k8s checks reach it through the pod or container address; it serves
+    # counters only, no model data. On a plain host the systemd unit overrides it with
+    # --metrics_address=127.0.0.1:9090. (metrics_port: N is a deprecated shorthand for
+    # "127.0.0.1:N".)
+    metrics_address: "0.0.0.0:9090"
 
     # Decisions kept per model for regret re-scoring: a uniform reservoir sample, and a window of
     # the most recent ones. Defaults 4096 and 1000, each in [1, 1000000].

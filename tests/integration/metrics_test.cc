@@ -31,6 +31,7 @@ namespace integration {
 namespace {
 
 namespace v1 = ::bandit::v1;
+using ::testing::_;
 using ::testutil::IsOk;
 using ::testutil::StatusIs;
 
@@ -204,7 +205,7 @@ class MetricsTest : public ::testing::Test {
 TEST_F(MetricsTest, ServesOnlyTheConfiguredLoopbackAddress) {
   EXPECT_EQ(metrics_address_.rfind("127.0.0.1:", 0), 0u) << metrics_address_;
   absl::StatusOr<std::string> missing = HttpGet(metrics_address_, "/nope");
-  EXPECT_THAT(missing.status(), StatusIs(absl::StatusCode::kUnavailable));
+  EXPECT_THAT(missing.status(), StatusIs(absl::StatusCode::kUnavailable, _));
 }
 
 TEST_F(MetricsTest, ExpositionPassesPromtool) {
@@ -214,7 +215,7 @@ TEST_F(MetricsTest, ExpositionPassesPromtool) {
     ASSERT_THAT(r.status(), IsOk());
     ASSERT_THAT(Reward(r->event_id(), 1.0), IsOk());
   }
-  EXPECT_THAT(Choose("", 0).status(), StatusIs(absl::StatusCode::kInvalidArgument));
+  EXPECT_THAT(Choose("", 0).status(), StatusIs(absl::StatusCode::kInvalidArgument, _));
   const Exposition e = Scrape();
   // Every family this server promises is there (README.md, "Metrics").
   for (const char* name : {"grpc_server_handled_total",
@@ -285,7 +286,7 @@ TEST_F(MetricsTest, BadRequestMovesTheInvalidArgumentCounter) {
   CreateModel("ads");
   ASSERT_THAT(Choose("ads", 0).status(), IsOk());  // creates the Choose series
   const Exposition before = Scrape();
-  EXPECT_THAT(Choose("", 0).status(), StatusIs(absl::StatusCode::kInvalidArgument));
+  EXPECT_THAT(Choose("", 0).status(), StatusIs(absl::StatusCode::kInvalidArgument, _));
   const Exposition after = Scrape();
   EXPECT_EQ(after.Value("grpc_server_handled_total", Rpc("Choose", "INVALID_ARGUMENT")) -
                 before.Value("grpc_server_handled_total", Rpc("Choose", "INVALID_ARGUMENT")),
@@ -304,8 +305,8 @@ TEST_F(MetricsTest, RewardsAreCountedByVerdict) {
   ASSERT_THAT(Reward(a->event_id(), 1.0), IsOk());
   ASSERT_THAT(Reward(b->event_id(), 0.0), IsOk());
   ASSERT_THAT(Reward(a->event_id(), 1.0), IsOk());  // duplicate: OK, counted as such
-  EXPECT_THAT(Reward("never-chosen", 1.0), StatusIs(absl::StatusCode::kNotFound));
-  EXPECT_THAT(Reward("", 1.0), StatusIs(absl::StatusCode::kInvalidArgument));
+  EXPECT_THAT(Reward("never-chosen", 1.0), StatusIs(absl::StatusCode::kNotFound, _));
+  EXPECT_THAT(Reward("", 1.0), StatusIs(absl::StatusCode::kInvalidArgument, _));
   const Exposition e = Scrape();
   EXPECT_EQ(e.Value("bandit_rewards_total", {{"verdict", "accepted"}}), 2);
   EXPECT_EQ(e.Value("bandit_rewards_total", {{"verdict", "duplicate"}}), 1);

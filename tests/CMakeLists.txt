@@ -55,3 +55,5 @@ foreach(src ${integration_srcs})
   # Each test starts servers and waits for reward windows: minutes, not the default 1500 s cap.
   gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600 LABELS integration)
 endforeach()
+# The metrics test parses the shipped Grafana dashboard (deploy/grafana/bandit-dashboard.json).
+target_link_libraries(integration_metrics_test PRIVATE nlohmann_json::nlohmann_json)

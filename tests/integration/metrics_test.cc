@@ -16,7 +16,10 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <optional>
+#include <regex>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -129,6 +132,17 @@ class Exposition {
   std::string text_;
   std::vector<Sample> samples_;
 };
+
+// Runs `cmd` through the shell; its exit status and combined output.
+std::pair<int, std::string> RunCommand(const std::string& cmd) {
+  FILE* p = ::popen((cmd + " 2>&1").c_str(), "r");
+  if (p == nullptr) return {-1, "popen failed"};
+  std::string out;
+  char buf[4096];
+  for (size_t n; (n = std::fread(buf, 1, sizeof(buf), p)) > 0;) out.append(buf, n);
+  const int status = ::pclose(p);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+}
 
 std::map<std::string, std::string> Rpc(const std::string& method, const std::string& code) {
   return {
@@ -250,16 +264,62 @@ TEST_F(MetricsTest, ExpositionPassesPromtool) {
   }
   const std::string file = dir_ + "/exposition.txt";
   std::ofstream(file) << e.text();
-  const std::string cmd = std::string(kPromtool) + " check metrics < " + file + " 2>&1";
-  FILE* p = ::popen(cmd.c_str(), "r");
-  ASSERT_NE(p, nullptr);
-  std::string out;
-  char buf[4096];
-  for (size_t n; (n = std::fread(buf, 1, sizeof(buf), p)) > 0;) out.append(buf, n);
-  const int status = ::pclose(p);
-  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "promtool check metrics:\n"
-                                                             << out << "\non:\n"
-                                                             << e.text();
+  const auto [status, out] = RunCommand(std::string(kPromtool) + " check metrics < " + file);
+  EXPECT_EQ(status, 0) << "promtool check metrics:\n" << out << "\non:\n" << e.text();
+}
+
+// The shipped Grafana dashboard queries only metrics this server exports, its PromQL parses
+// (promtool check rules on the queries as recording rules), and it has the regret panel with
+// the interval.
+TEST_F(MetricsTest, GrafanaDashboardQueriesExportedMetrics) {
+  std::ifstream in(std::string(BANDIT_SOURCE_DIR) + "/deploy/grafana/bandit-dashboard.json");
+  ASSERT_TRUE(in) << "deploy/grafana/bandit-dashboard.json missing";
+  const nlohmann::json dash = nlohmann::json::parse(in);
+  std::vector<std::string> exprs;
+  bool regret_with_interval = false;
+  for (const auto& panel : dash.at("panels")) {
+    std::string joined;
+    for (const auto& t : panel.value("targets", nlohmann::json::array())) {
+      exprs.push_back(t.at("expr").get<std::string>());
+      joined += exprs.back() + "\n";
+    }
+    regret_with_interval |= joined.find("bandit_regret_cumulative{") != std::string::npos &&
+                            joined.find("bandit_regret_cumulative_interval{") != std::string::npos;
+  }
+  EXPECT_TRUE(regret_with_interval) << "no panel plots the regret estimate with its interval";
+  ASSERT_FALSE(exprs.empty());
+
+  CreateModel("ads");
+  ASSERT_THAT(Choose("ads", 0).status(), IsOk());
+  const Exposition e = Scrape();
+  const std::regex name_re("\\b(bandit|grpc_server)_[a-z_]+\\b");
+  std::set<std::string> names;
+  for (const std::string& expr : exprs) {
+    for (std::sregex_iterator it(expr.begin(), expr.end(), name_re), end; it != end; ++it) {
+      names.insert(it->str());
+    }
+  }
+  for (const std::string& name : names) {
+    EXPECT_TRUE(e.Get(name).has_value())
+        << "the dashboard queries " << name << ", which the server does not export";
+  }
+  if (::access(kPromtool, X_OK) != 0) GTEST_SKIP() << kPromtool << " not installed";
+  const std::string rules = dir_ + "/dashboard_rules.yml";
+  {
+    std::ofstream out(rules);
+    out << "groups:\n- name: dashboard\n  rules:\n";
+    for (size_t i = 0; i < exprs.size(); ++i) {
+      std::string q = exprs[i];
+      for (const auto& [var, value] : std::vector<std::pair<std::string, std::string>>{
+               {"$__rate_interval", "5m"}, {"$instance", ".*"}, {"$model", ".*"}}) {
+        for (size_t at; (at = q.find(var)) != std::string::npos;) q.replace(at, var.size(), value);
+      }
+      out << "  - record: dashboard:query" << i << "\n    expr: " << nlohmann::json(q).dump()
+          << "\n";
+    }
+  }
+  const auto [status, out] = RunCommand(std::string(kPromtool) + " check rules " + rules);
+  EXPECT_EQ(status, 0) << out;
 }
 
 TEST_F(MetricsTest, ChooseMovesDecisionsAndItsRpcCounterByN) {

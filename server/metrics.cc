@@ -6,6 +6,7 @@
 #include <prometheus/registry.h>
 #include <prometheus/text_serializer.h>
 
+#include <deque>
 #include <exception>
 #include <limits>
 #include <utility>
@@ -45,10 +46,13 @@ class Families {
     }
     f.metric.push_back(std::move(m));
   }
-  std::vector<MetricFamily> Take() { return std::move(out_); }
+  std::vector<MetricFamily> Take() {
+    return {std::make_move_iterator(out_.begin()), std::make_move_iterator(out_.end())};
+  }
 
  private:
-  std::vector<MetricFamily> out_;
+  // A deque: Family() hands out references that must survive later Family() calls.
+  std::deque<MetricFamily> out_;
 };
 
 // The learner-lag histogram (log buckets, 4 per doubling) as a Prometheus histogram with one

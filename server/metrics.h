@@ -10,7 +10,7 @@
 //    BanditCore): its counters, the learner lag, the hot-arm cache, each model's totals,
 //    pending decisions and regret estimate with its interval, and RocksDB's gauges. Nothing is
 //    pushed on the request path for these.
-// The metric names, types and labels are listed in README.md ("Metrics").
+// The metric names, types and labels are listed in deploy/README.md ("Metrics").
 //
 // A scrape costs one GetRegret per model (re-scoring its regret samples unless the estimate
 // is younger than 1 s; bandit/regret.h states that cost) and a few RocksDB property reads.

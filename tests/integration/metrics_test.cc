@@ -231,7 +231,7 @@ TEST_F(MetricsTest, ExpositionPassesPromtool) {
   }
   EXPECT_THAT(Choose("", 0).status(), StatusIs(absl::StatusCode::kInvalidArgument, _));
   const Exposition e = Scrape();
-  // Every family this server promises is there (README.md, "Metrics").
+  // Every family this server promises is there (deploy/README.md, "Metrics").
   for (const char* name : {"grpc_server_handled_total",
                            "grpc_server_handling_seconds_bucket",
                            "bandit_decisions_total",

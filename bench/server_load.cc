@@ -90,6 +90,9 @@
 #endif
 
 ABSL_FLAG(std::string, server_path, BANDIT_SERVER_PATH, "bandit-server executable");
+ABSL_FLAG(std::string, server_flags, "",
+          "extra bandit-server flags, comma-separated (e.g. --metrics_address=127.0.0.1:0 to "
+          "measure with the per-RPC metrics interceptor on)");
 ABSL_FLAG(std::string, mode, "closed", "closed (saturation) or open (fixed --rate)");
 ABSL_FLAG(int, threads, 2, "closed: client threads; open: connections (one per thread/connection)");
 ABSL_FLAG(int, requests, 20000, "closed: RPCs per thread per phase");
@@ -158,6 +161,10 @@ class ServerProcess {
                                      "--port=0",
                                      "--port_file=" + port_file,
                                      "--metrics_port=0"};
+    for (absl::string_view f :
+         absl::StrSplit(absl::GetFlag(FLAGS_server_flags), ',', absl::SkipEmpty())) {
+      args.emplace_back(f);
+    }
     std::vector<char*> argv;
     for (std::string& a : args) argv.push_back(a.data());
     argv.push_back(nullptr);

@@ -204,5 +204,24 @@ TEST(ArmCacheTest, EvictsTheLeastRecentlyUsedEntryOfAShard) {
   EXPECT_EQ(cache.Get(kModel, arms[2]), nullptr);
 }
 
+TEST(ArmCacheTest, LookupsCountHitsAndMissesOfGetAndGetOrLoad) {
+  ArmCache cache(1024);
+  const PosteriorPtr p = NewPosterior();
+  int loads = 0;
+  auto load = [&]() -> absl::StatusOr<PosteriorPtr> {
+    ++loads;
+    return p;
+  };
+  EXPECT_EQ(cache.Get(kModel, "a"), nullptr);                     // miss
+  ASSERT_THAT(cache.GetOrLoad(kModel, "a", load).status(), IsOk());  // miss, loads and fills
+  ASSERT_THAT(cache.GetOrLoad(kModel, "a", load).status(), IsOk());  // hit
+  EXPECT_NE(cache.Get(kModel, "a"), nullptr);                     // hit
+  cache.Put(kModel, "b", p);                                      // not a lookup
+  const ArmCache::Lookups l = cache.lookups();
+  EXPECT_EQ(l.hits, 2);
+  EXPECT_EQ(l.misses, 2);
+  EXPECT_EQ(loads, 1);
+}
+
 }  // namespace
 }  // namespace server

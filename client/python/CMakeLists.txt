@@ -2,6 +2,7 @@
 # build tree (never committed), from the same proto/bandit/v1/bandit.proto as the C++ code, with
 # protoc and Debian's grpc_python_plugin (package protobuf-compiler-grpc). Use:
 #   PYTHONPATH=<build>/client/python/gen:client/python /usr/bin/python3 ...
+# (the test runs with PYTHONDONTWRITEBYTECODE=1, so it leaves no __pycache__ in the sources)
 # Its test runs under ctest with /usr/bin/python3 (Debian's python3-grpcio, python3-protobuf);
 # it skips (exit 77) when that interpreter lacks them.
 find_program(GRPC_PYTHON_PLUGIN grpc_python_plugin)
@@ -31,7 +32,7 @@ if(BANDIT_BUILD_TESTS)
     TIMEOUT 600
     LABELS integration
     ENVIRONMENT
-      "PYTHONPATH=${PY_GEN}:${CMAKE_CURRENT_SOURCE_DIR};BANDIT_SERVER=$<TARGET_FILE:bandit-server>")
+      "PYTHONPATH=${PY_GEN}:${CMAKE_CURRENT_SOURCE_DIR};BANDIT_SERVER=$<TARGET_FILE:bandit-server>;PYTHONDONTWRITEBYTECODE=1")
   if(NOT EXISTS ${PY_INTERPRETER})
     # Registered anyway so ctest reports it skipped (77) rather than silently absent.
     set_tests_properties(python_client_test PROPERTIES DISABLED TRUE)

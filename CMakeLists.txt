@@ -34,6 +34,7 @@ find_package(Protobuf REQUIRED)
 find_package(gRPC CONFIG REQUIRED)
 find_package(RocksDB CONFIG REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
+find_package(prometheus-cpp CONFIG REQUIRED)  # Debian: prometheus-cpp-dev (server/metrics)
 
 # Layering is enforced by include paths: a module's headers are reachable as "<module>/x.h" only
 # by targets that link that module. bandit_module(<target> <folder>) gives <target> an include
@@ -64,6 +65,8 @@ if(BANDIT_BUILD_TESTS)
   find_package(GTest REQUIRED)
   add_subdirectory(tests)
 endif()
+# The Python client: generated stubs, and its ctest (after enable_testing).
+add_subdirectory(client/python)
 if(BANDIT_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)

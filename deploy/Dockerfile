@@ -39,7 +39,7 @@ RUN apt-get update \
       cmake make g++ \
       libeigen3-dev libabsl-dev \
       libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler \
-      librocksdb-dev nlohmann-json3-dev \
+      librocksdb-dev nlohmann-json3-dev prometheus-cpp-dev \
       libgtest-dev libgmock-dev libbenchmark-dev \
  && rm -rf /var/lib/apt/lists/*
 
@@ -76,6 +76,7 @@ FROM debian:12 AS runtime
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
       libgrpc++1.51 libprotobuf32 librocksdb7.8 libabsl20220623 \
+      libprometheus-cpp-core1.0 libprometheus-cpp-pull1.0 \
  && rm -rf /var/lib/apt/lists/*
 
 # Fixed non-root uid/gid 10001 so volume ownership (and k8s runAsUser/fsGroup) can match it.
@@ -101,7 +102,7 @@ WORKDIR /var/lib/bandit
 
 # /healthz on the metrics port, with bash's /dev/tcp so the image needs no curl. It proves the
 # process is up and its metrics thread answers; Kubernetes (deploy/k8s) uses the gRPC health
-# service instead. If you change metrics_port, change 9090 here too. The start period covers
+# service instead. If you change metrics_address's port, change 9090 here too. The start period covers
 # opening RocksDB and restoring state, which happens before the ports are bound.
 HEALTHCHECK --interval=15s --timeout=3s --start-period=60s --retries=3 \
   CMD ["/bin/bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/9090 && printf 'GET /healthz HTTP/1.0\\r\\n\\r\\n' >&3 && head -n1 <&3 | grep -q ' 200 '"]

@@ -23,8 +23,12 @@ target_link_libraries(server_core PUBLIC storage spec bandit api_proto config_pr
 # auth (token roles, SHA-256 digests) and tls (PEM checks) use OpenSSL's libcrypto, which
 # libgrpc-dev already depends on (libssl-dev).
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)
-add_library(server_grpc STATIC grpc_service.cc metrics.cc auth.cc tls.cc)
+add_library(server_grpc STATIC grpc_service.cc metrics.cc rpc_metrics.cc auth.cc tls.cc)
 target_link_libraries(server_grpc PUBLIC server_core api_grpc absl::strings PRIVATE OpenSSL::Crypto)
+# The Prometheus endpoint (metrics.cc, rpc_metrics.cc): prometheus-cpp's registry and its pull
+# Exposer (civetweb).
+target_link_libraries(server_grpc PRIVATE prometheus-cpp::core prometheus-cpp::pull
+  absl::node_hash_map)
 
 add_executable(bandit-server main.cc)
 target_link_libraries(bandit-server PRIVATE server_grpc gRPC::grpc++_reflection absl::flags

@@ -57,3 +57,5 @@ foreach(src ${integration_srcs})
 endforeach()
 # The security test also drives BanditClient's TLS and token options.
 target_link_libraries(integration_security_test PRIVATE client_lib)
+# The metrics test parses the shipped Grafana dashboard (deploy/grafana/bandit-dashboard.json).
+target_link_libraries(integration_metrics_test PRIVATE nlohmann_json::nlohmann_json)

@@ -8,6 +8,7 @@ add_library(bandit STATIC
   incomplete_gamma.cc
   linear_ts.cc
   linucb.cc
+  multitask_simulator.cc
   off_policy.cc
   policy.cc
   policy_sharing.cc

@@ -47,7 +47,9 @@ void ChooseShared(std::span<const TaskCandidates> tasks, std::span<const double>
   const double total = Total(weights);
   // Draw the acting task by inversion; the last task takes any rounding remainder.
   int task = num_tasks - 1;
-  if (weights.empty()) {
+  if (num_tasks == 1) {
+    // Nothing to draw: a group of one decides exactly as its task alone would on the same rng.
+  } else if (weights.empty()) {
     task = static_cast<int>(rng.Below(num_tasks));
   } else {
     double u = rng.Uniform() * total;

@@ -57,6 +57,8 @@ struct MixtureScratch {
 // tasks[i].candidates, and sets out->propensity to the mixture probability of the chosen arm.
 // REQUIRES: tasks non-empty, every task's candidates the same size K >= 1,
 // ValidateTaskWeights(weights, tasks.size()).ok(). Uses only `rng`: same rng state, same result.
+// With one task nothing is drawn for the task, so the decision (and the rng's later state) is
+// exactly that of tasks[0].policy->Choose on the same rng.
 void ChooseShared(std::span<const TaskCandidates> tasks, std::span<const double> weights, Rng& rng,
                   SharedDecision* out);
 

@@ -8,6 +8,7 @@
 #include <optional>
 #include <string>
 #include <string_view>
+#include <utility>
 
 
 namespace bandit {
@@ -37,6 +38,9 @@ Environment::Environment(const EnvironmentOptions& options)
     }
   }
 }
+
+Environment::Environment(const EnvironmentOptions& options, Eigen::MatrixXd theta)
+    : options_(options), theta_(std::move(theta)) {}
 
 void Environment::SampleContext(Rng& rng, Eigen::VectorXd* x) const {
   const int d = options_.dim;

@@ -39,6 +39,10 @@ struct EnvironmentOptions {
 class Environment {
  public:
   explicit Environment(const EnvironmentOptions& options);
+  // The same environment with the given true parameters (d x K) instead of drawn ones; the
+  // multitask simulator builds related tasks this way. options.seed is kept but unused.
+  // REQUIRES: theta.rows() == options.dim, theta.cols() == options.arms, finite.
+  Environment(const EnvironmentOptions& options, Eigen::MatrixXd theta);
 
   const EnvironmentOptions& options() const { return options_; }
   int arms() const { return options_.arms; }

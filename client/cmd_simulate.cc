@@ -2,6 +2,7 @@
 // bake-off. Flags are parsed here and copied into the replay/ library's options.
 #include <iostream>
 #include <string_view>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
@@ -11,11 +12,13 @@
 #include "client/output.h"
 #include "replay/simulate.h"
 #include "replay/simulate_multiclass.h"
+#include "replay/simulate_multitask.h"
 
 namespace bandit::client {
 namespace {
 
 using replay::MulticlassOptions;
+using replay::MultitaskSimulateOptions;
 using replay::SimulateOptions;
 
 constexpr char kMulticlassHelp[] =
@@ -63,12 +66,121 @@ int RunMulticlass(absl::Span<const std::string> args) {
   return cli::kExitOk;
 }
 
+constexpr char kMultitaskHelp[] =
+    "Task groups (README \"Task groups: when to share\"): T tasks over the same arms and\n"
+    "contexts, each with its own true parameters (diverse: independent; similar: correlation\n"
+    "--similarity), served round-robin. Strategies act with each task's own policy\n"
+    "(independent_*) or the mixture of all tasks' policies (shared_*), each with data sharing\n"
+    "off (a task learns from its own decisions) and on (every task learns from every decision).\n"
+    "Prints per strategy the regret summed over tasks and the final greedy policies' mean\n"
+    "suboptimality with 95% Student-t intervals over seeds, and each mechanism's paired effect.\n";
+
+bool ParseBoolList(const std::string& text, std::vector<bool>* out) {
+  out->clear();
+  for (const std::string& v : cli::SplitList(text)) {
+    if (v == "off" || v == "false") {
+      out->push_back(false);
+    } else if (v == "on" || v == "true") {
+      out->push_back(true);
+    } else {
+      return false;
+    }
+  }
+  return true;
+}
+
+int RunMultitask(absl::Span<const std::string> args) {
+  MultitaskSimulateOptions o;
+  std::string env = "multitask";
+  std::string reward = "logistic";
+  std::string task_set = "diverse";
+  std::string observation = "every_task";
+  std::string strategies = absl::StrJoin(o.strategies, ",");
+  std::string data_sharing = "off,on";
+  cli::FlagSet flags("banditctl simulate --env=multitask [flags]", kMultitaskHelp);
+  flags.String("env", &env, "multitask");
+  flags.String("reward", &reward, "logistic (0/1, the default) or linear (Gaussian noise 0.5)");
+  flags.Int("tasks", &o.tasks, "number of tasks T");
+  flags.String("task_set", &task_set, "diverse (independent tasks) or similar");
+  flags.Double("similarity", &o.similarity,
+               "similar tasks: correlation of two tasks' parameters, in [0, 1]");
+  flags.Int("arms", &o.arms, "number of arms K, shared by every task");
+  flags.Int("dim", &o.dim, "context dimension d (first feature constant)");
+  flags.Int64("rounds", &o.rounds, "rounds; each round serves every task once");
+  flags.Int("seeds", &o.seeds, "seeds (each a new task set and run)");
+  flags.Uint64("seed", &o.seed, "first seed");
+  flags.Double("epsilon", &o.epsilon, "epsilon-greedy rate");
+  flags.Double("alpha", &o.alpha, "LinUCB width");
+  flags.Double("ridge_lambda", &o.ridge_lambda, "prior precision of every arm's posterior");
+  flags.String("observe", &observation,
+               "every_task (each decision yields every task's reward) or served_task");
+  flags.Int("cold_tasks", &o.cold_tasks, "the last N tasks join late");
+  flags.Int64("cold_start_round", &o.cold_start_round, "the round the cold tasks join");
+  flags.Int("fresh_contexts", &o.fresh_contexts, "contexts per task scoring the final policies");
+  flags.String("strategies", &strategies, "strategies to run, in order");
+  flags.String("data_sharing", &data_sharing, "off, on, or off,on");
+  flags.Int("threads", &o.threads, "seeds in parallel (same results as 1)");
+  flags.Bool("json", &o.json, "print one JSON object");
+  flags.String("plot", &o.plot_path, "also write an SVG of the mean regret curves here");
+  int exit_code = cli::kExitOk;
+  if (!cli::ParseCommandLine(flags, args, nullptr, &exit_code)) return exit_code;
+  if (reward == "logistic") {
+    o.env = EnvironmentKind::kLogisticBernoulli;
+  } else if (reward == "linear") {
+    o.env = EnvironmentKind::kLinearGaussian;
+  } else {
+    return cli::PrintUsageError(absl::StrCat("--reward must be logistic or linear, got ", reward),
+                                flags);
+  }
+  if (task_set == "diverse") {
+    o.task_set = replay::TaskSet::kDiverse;
+  } else if (task_set == "similar") {
+    o.task_set = replay::TaskSet::kSimilar;
+  } else {
+    return cli::PrintUsageError(
+        absl::StrCat("--task_set must be diverse or similar, got ", task_set), flags);
+  }
+  if (flags.IsSet("similarity") && o.task_set != replay::TaskSet::kSimilar) {
+    return cli::PrintUsageError("--similarity needs --task_set=similar", flags);
+  }
+  if (observation == "every_task") {
+    o.observation = RewardObservation::kEveryTask;
+  } else if (observation == "served_task") {
+    o.observation = RewardObservation::kServedTaskOnly;
+  } else {
+    return cli::PrintUsageError(
+        absl::StrCat("--observe must be every_task or served_task, got ", observation), flags);
+  }
+  o.strategies = cli::SplitList(strategies);
+  if (!ParseBoolList(data_sharing, &o.data_sharing)) {
+    return cli::PrintUsageError(
+        absl::StrCat("--data_sharing must list off and/or on, got ", data_sharing), flags);
+  }
+  if (flags.IsSet("plot") && o.plot_path.empty()) {
+    return cli::PrintUsageError("--plot needs a file name", flags);
+  }
+  if (absl::Status s = replay::ValidateMultitaskSimulateOptions(o); !s.ok()) {
+    return cli::PrintUsageError(std::string(s.message()), flags);
+  }
+  if (absl::Status s = replay::RunMultitaskSimulation(o, std::cout); !s.ok()) {
+    return cli::PrintError(s);
+  }
+  return cli::kExitOk;
+}
+
 }  // namespace
 
 int RunSimulateCommand(absl::Span<const std::string> args) {
   // --data switches to the multiclass (bake-off) protocol, which has its own flags.
   for (const std::string& a : args) {
     if (a == "--data" || a.rfind("--data=", 0) == 0) return RunMulticlass(args);
+  }
+  // --env=multitask: the task-group study, with its own flags.
+  for (size_t i = 0; i < args.size(); ++i) {
+    if (args[i] == "--env=multitask" ||
+        (args[i] == "--env" && i + 1 < args.size() && args[i + 1] == "multitask")) {
+      return RunMultitask(args);
+    }
   }
   SimulateOptions o;
   std::string env = "linear";
@@ -78,8 +190,11 @@ int RunSimulateCommand(absl::Span<const std::string> args) {
   }
   cli::FlagSet flags(
       "banditctl simulate [flags]\n"
-      "       banditctl simulate --data=FILE.csv ...   (multiclass bake-off; --data --help)");
-  flags.String("env", &env, "environment: linear (Gaussian rewards) or logistic (0/1 clicks)");
+      "       banditctl simulate --data=FILE.csv ...   (multiclass bake-off; --data --help)\n"
+      "       banditctl simulate --env=multitask ...   (task groups; --env=multitask --help)");
+  flags.String("env", &env,
+               "environment: linear (Gaussian rewards), logistic (0/1 clicks), or multitask "
+               "(task groups; --env=multitask --help)");
   flags.Int("arms", &o.arms, "number of arms");
   flags.Int("dim", &o.dim, "context dimension");
   flags.Int64("rounds", &o.rounds, "rounds per policy");

@@ -18,6 +18,8 @@ namespace bandit::client {
 
 // simulate [--env --arms --dim --rounds --seed --checkpoints --plot --policies]
 // simulate --data=FILE.csv [...]: the multiclass bake-off
+// simulate --env=multitask [--tasks --task_set --arms --dim --rounds --seeds --json --plot ...]:
+//   the task-group study (replay/simulate_multitask.h)
 int RunSimulateCommand(absl::Span<const std::string> args);
 
 // replay --log=FILE [--format --policy ...] | --train=FILE --out=SNAPSHOT

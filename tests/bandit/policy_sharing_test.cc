@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <memory>
+#include <span>
 #include <vector>
 
 #include "bandit/posterior.h"
@@ -93,6 +94,22 @@ TEST_F(PolicySharingTest, ZeroWeightTaskNeverActs) {
     ASSERT_EQ(d.task, 1);
     ASSERT_NEAR(d.propensity, d.decision.propensity, 1e-12);
   }
+}
+
+TEST_F(PolicySharingTest, GroupOfOneDecidesAsItsTaskAlone) {
+  // Same rng state in, same decision and same rng state out: nothing is drawn for the task.
+  const std::span<const TaskCandidates> one(tasks_.data(), 1);
+  Rng shared_rng(11), own_rng(11);
+  SharedDecision shared;
+  Decision own;
+  for (int t = 0; t < 500; ++t) {
+    ChooseShared(one, {}, shared_rng, &shared);
+    policy_->Choose(tasks_[0].candidates, own_rng, &own);
+    ASSERT_EQ(shared.task, 0);
+    ASSERT_EQ(shared.chosen, own.chosen);
+    ASSERT_EQ(shared.propensity, own.propensity);
+  }
+  EXPECT_EQ(shared_rng(), own_rng());
 }
 
 TEST(TaskWeightsTest, RejectsBadWeightsNamingTheIndex) {

@@ -31,6 +31,8 @@ target_link_libraries(replay_warm_start_test PRIVATE model_snapshot)
 # run with the simulator's code.
 target_link_libraries(replay_simulate_test PRIVATE simulate)
 target_link_libraries(replay_digits_replay_test PRIVATE simulate)
+# banditctl simulate --env=multitask: the study driver, its JSON and plot.
+target_link_libraries(replay_simulate_multitask_test PRIVATE simulate)
 # The gRPC client library.
 bandit_add_tests(client client_lib bandit)
 

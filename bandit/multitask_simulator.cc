@@ -42,6 +42,25 @@ int GreedyArm(const std::vector<Posterior>& arms, const Eigen::VectorXd& x) {
   return best;
 }
 
+// Effective rank and covered-arm count of a block-diagonal matrix given by its blocks.
+void BlockDiversity(const std::vector<Eigen::MatrixXd>& blocks, double* effective_rank,
+                    int* covered) {
+  std::vector<double> eigenvalues;
+  *covered = 0;
+  for (const Eigen::MatrixXd& block : blocks) {
+    const Spectrum s = CovarianceSpectrum(block);
+    if (s.trace > 0.0) ++*covered;
+    eigenvalues.insert(eigenvalues.end(), s.eigenvalues.begin(), s.eigenvalues.end());
+  }
+  // The blocks' spectra together are the whole matrix's: exp(entropy of eigenvalue / trace).
+  double trace = 0.0, entropy = 0.0;
+  for (double e : eigenvalues) trace += e;
+  for (double e : eigenvalues) {
+    if (e > 0.0) entropy -= (e / trace) * std::log(e / trace);
+  }
+  *effective_rank = trace > 0.0 ? std::exp(entropy) : 0.0;
+}
+
 }  // namespace
 
 absl::Status ValidateMultitaskEnvironmentOptions(const MultitaskEnvironmentOptions& o) {
@@ -216,14 +235,27 @@ MultitaskResult SimulateMultitask(const MultitaskEnvironment& env,
   // The final greedy policies on fresh contexts (one stream, the same for every strategy).
   Rng fresh_rng(Mix(options.seed, kFreshSalt, 0));
   result.task_suboptimality.assign(num_tasks, 0.0);
+  std::vector<Eigen::MatrixXd> greedy_moment(k_arms, Eigen::MatrixXd::Zero(dim, dim));
+  std::vector<Eigen::MatrixXd> optimal_moment(k_arms, Eigen::MatrixXd::Zero(dim, dim));
+  const double share = 1.0 / (static_cast<double>(num_tasks) * options.fresh_contexts);
+  Eigen::VectorXd scores(k_arms);
   for (int n = 0; n < options.fresh_contexts; ++n) {
     env.task(0).SampleContext(fresh_rng, &context);
+    const Eigen::MatrixXd xx = share * context * context.transpose();
     for (int i = 0; i < num_tasks; ++i) {
       const Environment& truth = env.task(i);
-      result.task_suboptimality[i] += truth.BestExpectedReward(context) -
-                                      truth.ExpectedReward(context, GreedyArm(posteriors[i], context));
+      const int greedy = GreedyArm(posteriors[i], context);
+      result.task_suboptimality[i] +=
+          truth.BestExpectedReward(context) - truth.ExpectedReward(context, greedy);
+      int optimal = 0;
+      scores.noalias() = truth.theta().transpose() * context;
+      scores.maxCoeff(&optimal);
+      greedy_moment[greedy] += xx;
+      optimal_moment[optimal] += xx;
     }
   }
+  BlockDiversity(greedy_moment, &result.greedy_effective_rank, &result.greedy_arms_covered);
+  BlockDiversity(optimal_moment, &result.optimal_effective_rank, &result.optimal_arms_covered);
   for (int i = 0; i < num_tasks; ++i) {
     result.task_suboptimality[i] /= options.fresh_contexts;
     result.final_suboptimality += result.task_suboptimality[i] / num_tasks;

@@ -144,6 +144,16 @@ struct MultitaskResult {
   std::vector<double> task_suboptimality;
   double cold_final_suboptimality = 0.0;  // mean over the cold tasks (0 without)
   int64_t decisions = 0;
+  // Diversity (the paper's condition, in this model's features phi(x, a) = e_a (x) x of
+  // dimension K d): the pooled second moment (1 / (T N)) sum_i sum_x phi(x, pi_i(x)) phi^T over
+  // the fresh contexts, for the tasks' final greedy policies and for their true optimal ones.
+  // It is block-diagonal (one d x d block per arm); reported: its effective rank (of K d, see
+  // Spectrum in bandit/policy_sharing.h) and the number of arms some policy picks (a block
+  // that is not 0). Its smallest eigenvalue is 0 unless every arm is some task's choice.
+  double greedy_effective_rank = 0.0;
+  double optimal_effective_rank = 0.0;
+  int greedy_arms_covered = 0;
+  int optimal_arms_covered = 0;
   std::vector<MultitaskDecisionRecord> log;  // if record_decisions
 };
 

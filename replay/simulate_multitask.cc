@@ -75,6 +75,10 @@ std::vector<StrategyOutcome> EmptyOutcomes(const MultitaskSimulateOptions& o) {
       out.final_suboptimality.assign(o.seeds, 0.0);
       out.cold_regret.assign(o.seeds, 0.0);
       out.cold_final_suboptimality.assign(o.seeds, 0.0);
+      out.greedy_effective_rank.assign(o.seeds, 0.0);
+      out.optimal_effective_rank.assign(o.seeds, 0.0);
+      out.greedy_arms_covered.assign(o.seeds, 0.0);
+      out.optimal_arms_covered.assign(o.seeds, 0.0);
       outcomes.push_back(std::move(out));
     }
   }
@@ -148,6 +152,10 @@ absl::StatusOr<std::vector<StrategyOutcome>> RunMultitaskStudy(const MultitaskSi
       outcomes[i].final_suboptimality[k] = r.final_suboptimality;
       outcomes[i].cold_regret[k] = r.cold_regret;
       outcomes[i].cold_final_suboptimality[k] = r.cold_final_suboptimality;
+      outcomes[i].greedy_effective_rank[k] = r.greedy_effective_rank;
+      outcomes[i].optimal_effective_rank[k] = r.optimal_effective_rank;
+      outcomes[i].greedy_arms_covered[k] = r.greedy_arms_covered;
+      outcomes[i].optimal_arms_covered[k] = r.optimal_arms_covered;
       curves[i][k] = std::move(r.regret_at);
       if (k == 0 && i == 0) rounds_at = r.rounds_at;
     }
@@ -256,6 +264,10 @@ absl::Status RunMultitaskSimulation(const MultitaskSimulateOptions& o, std::ostr
         IntervalJson("cold_regret", MeanInterval(s.cold_regret), &e);
         IntervalJson("cold_final_suboptimality", MeanInterval(s.cold_final_suboptimality), &e);
       }
+      e["greedy_effective_rank_mean"] = MeanInterval(s.greedy_effective_rank).mean;
+      e["optimal_effective_rank_mean"] = MeanInterval(s.optimal_effective_rank).mean;
+      e["greedy_arms_covered_mean"] = MeanInterval(s.greedy_arms_covered).mean;
+      e["optimal_arms_covered_mean"] = MeanInterval(s.optimal_arms_covered).mean;
       e["regret_per_seed"] = s.regret;
       j["strategies"].push_back(std::move(e));
     }
@@ -281,6 +293,12 @@ absl::Status RunMultitaskSimulation(const MultitaskSimulateOptions& o, std::ostr
       out << absl::StrFormat("%d cold task(s) join at round %d\n", o.cold_tasks,
                              o.cold_start_round);
     }
+    const StrategyOutcome& first = outcomes->front();
+    out << absl::StrFormat(
+        "diversity of the tasks' optimal policies: %.1f of %d arms are some task's best, pooled "
+        "covariance effective rank %.1f of K d = %d (mean over seeds)\n",
+        MeanInterval(first.optimal_arms_covered).mean, o.arms,
+        MeanInterval(first.optimal_effective_rank).mean, o.arms * o.dim);
     out << "regret = online regret summed over tasks; final = mean suboptimality of the final\n"
            "greedy policies on fresh contexts; [lo, hi] = 95% Student-t interval over seeds.\n\n";
     out << absl::StrFormat("%-27s %-29s %-26s", "strategy", "regret", "final suboptimality");

@@ -62,6 +62,8 @@ struct StrategyOutcome {
   std::vector<double> final_suboptimality;   // per seed
   std::vector<double> cold_regret;           // per seed (0 without cold tasks)
   std::vector<double> cold_final_suboptimality;
+  std::vector<double> greedy_effective_rank, optimal_effective_rank;  // per seed (of K d)
+  std::vector<double> greedy_arms_covered, optimal_arms_covered;      // per seed
   std::vector<int64_t> rounds_at;            // the regret curve's rounds
   std::vector<double> mean_regret_at;        // mean over seeds at rounds_at
 };
@@ -86,7 +88,9 @@ std::vector<MechanismEffect> MechanismEffects(const std::vector<StrategyOutcome>
 
 // Runs the study and writes the tables (or with options.json one JSON object: settings,
 // `strategies` [{name, task_set, data_sharing, policy_sharing, policy, regret_mean, regret_lo,
-// regret_hi, regret_sd, final_suboptimality_mean, _lo, _hi, cold_regret_mean, _lo, _hi}] and
+// regret_hi, regret_sd, final_suboptimality_mean, _lo, _hi, cold_regret_mean, _lo, _hi (with cold
+// tasks), greedy_ / optimal_effective_rank_mean, greedy_ / optimal_arms_covered_mean,
+// regret_per_seed}] and
 // `effects` [{mechanism, without, with, regret_reduction_mean, _lo, _hi, ...}]) to `out`, and the
 // plot if asked. InvalidArgument for invalid options, Internal when the plot cannot be written.
 absl::Status RunMultitaskSimulation(const MultitaskSimulateOptions& options, std::ostream& out);

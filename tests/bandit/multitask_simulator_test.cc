@@ -260,6 +260,26 @@ TEST(MultitaskSimulatorTest, RegretIsTheSumOverTasksAndTheCurveEndsAtTheTotal) {
   EXPECT_GT(r.final_suboptimality, 0.0);
 }
 
+TEST(MultitaskSimulatorTest, DiversityOfIdenticalTasksIsOneTasksAndDiverseTasksSpreadMore) {
+  const MultitaskSimulationOptions o = SmallRun(6, 50);
+  const MultitaskStrategy strategy = Strategy(PolicyKind::kEpsilonGreedy, false, false);
+  const MultitaskResult one = SimulateMultitask(MultitaskEnvironment(SmallSet(1.0, 6, 1)), strategy, o);
+  const MultitaskResult same = SimulateMultitask(MultitaskEnvironment(SmallSet(1.0, 6)), strategy, o);
+  EXPECT_NEAR(same.optimal_effective_rank, one.optimal_effective_rank, 1e-9);
+  EXPECT_EQ(same.optimal_arms_covered, one.optimal_arms_covered);
+  EXPECT_LE(one.optimal_effective_rank, 4.0 * one.optimal_arms_covered + 1e-9);
+  // Five independent tasks' best arms cover more of the K = 10 arms than one task's, on
+  // average over seeds (each is a mean over 500 contexts).
+  double diverse_rank = 0.0, same_rank = 0.0;
+  for (uint64_t seed = 30; seed < 40; ++seed) {
+    diverse_rank += SimulateMultitask(MultitaskEnvironment(SmallSet(0.0, seed)), strategy, o)
+                        .optimal_effective_rank;
+    same_rank += SimulateMultitask(MultitaskEnvironment(SmallSet(1.0, seed)), strategy, o)
+                     .optimal_effective_rank;
+  }
+  EXPECT_GT(diverse_rank, same_rank);
+}
+
 TEST(SeedIntervalTest, StudentTIntervalOfKnownValues) {
   EXPECT_NEAR(StudentT975(19), 2.09302, 1e-5);
   EXPECT_NEAR(StudentT975(60), 2.00030, 1e-4);  // expansion branch

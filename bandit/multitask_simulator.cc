@@ -64,13 +64,16 @@ void BlockDiversity(const std::vector<Eigen::MatrixXd>& blocks, double* effectiv
 }  // namespace
 
 absl::Status ValidateMultitaskEnvironmentOptions(const MultitaskEnvironmentOptions& o) {
-  if (o.tasks < 1) return absl::InvalidArgumentError(absl::StrCat("tasks must be >= 1, got ", o.tasks));
+  if (o.tasks < 1)
+    return absl::InvalidArgumentError(absl::StrCat("tasks must be >= 1, got ", o.tasks));
   if (!(o.similarity >= 0.0 && o.similarity <= 1.0)) {
     return absl::InvalidArgumentError(
         absl::StrCat("similarity must be in [0, 1], got ", o.similarity));
   }
-  if (o.base.arms < 1) return absl::InvalidArgumentError(absl::StrCat("arms must be >= 1, got ", o.base.arms));
-  if (o.base.dim < 1) return absl::InvalidArgumentError(absl::StrCat("dim must be >= 1, got ", o.base.dim));
+  if (o.base.arms < 1)
+    return absl::InvalidArgumentError(absl::StrCat("arms must be >= 1, got ", o.base.arms));
+  if (o.base.dim < 1)
+    return absl::InvalidArgumentError(absl::StrCat("dim must be >= 1, got ", o.base.dim));
   return absl::OkStatus();
 }
 
@@ -110,14 +113,15 @@ std::string MultitaskStrategyName(const MultitaskStrategy& s) {
 absl::Status ValidateMultitaskSimulation(const MultitaskStrategy& strategy,
                                          const MultitaskSimulationOptions& o, int tasks) {
   if (absl::Status s = ValidatePolicyConfig(strategy.policy); !s.ok()) return s;
-  if (o.rounds < 1) return absl::InvalidArgumentError(absl::StrCat("rounds must be >= 1, got ", o.rounds));
+  if (o.rounds < 1)
+    return absl::InvalidArgumentError(absl::StrCat("rounds must be >= 1, got ", o.rounds));
   if (o.cold_tasks < 0 || o.cold_tasks >= tasks) {
-    return absl::InvalidArgumentError(absl::StrCat("cold_tasks must be in [0, tasks - 1 = ",
-                                                   tasks - 1, "], got ", o.cold_tasks));
+    return absl::InvalidArgumentError(
+        absl::StrCat("cold_tasks must be in [0, tasks - 1 = ", tasks - 1, "], got ", o.cold_tasks));
   }
   if (o.cold_start_round < 0 || o.cold_start_round >= o.rounds) {
-    return absl::InvalidArgumentError(absl::StrCat("cold_start_round must be in [0, rounds), got ",
-                                                   o.cold_start_round));
+    return absl::InvalidArgumentError(
+        absl::StrCat("cold_start_round must be in [0, rounds), got ", o.cold_start_round));
   }
   if (o.fresh_contexts < 1) {
     return absl::InvalidArgumentError(
@@ -164,7 +168,7 @@ MultitaskResult SimulateMultitask(const MultitaskEnvironment& env,
   const uint64_t decision_seed = Mix(options.seed, kDecisionSalt, 0);
   Eigen::MatrixXd x(dim, 1);
   Eigen::VectorXd context(dim);
-  Eigen::VectorXd noise(num_tasks);   // per task: a uniform (logistic) or a normal (linear)
+  Eigen::VectorXd noise(num_tasks);  // per task: a uniform (logistic) or a normal (linear)
   Eigen::VectorXd rewards(num_tasks);
   std::vector<int> active;
   std::vector<TaskCandidates> group;
@@ -180,7 +184,8 @@ MultitaskResult SimulateMultitask(const MultitaskEnvironment& env,
       // Every slot draws its context and noise, served or not, so the streams stay aligned
       // across strategies and cold-start settings.
       env.task(0).SampleContext(context_rng, &context);
-      for (int i = 0; i < num_tasks; ++i) noise(i) = logistic ? reward_rng.Uniform() : reward_rng.Normal();
+      for (int i = 0; i < num_tasks; ++i)
+        noise(i) = logistic ? reward_rng.Uniform() : reward_rng.Normal();
       if (!joined(served, round)) continue;
       x.col(0) = context;
       Rng decision_rng(decision_seed ^ (static_cast<uint64_t>(slot) * 0x9E3779B97F4A7C15ULL));
@@ -201,7 +206,8 @@ MultitaskResult SimulateMultitask(const MultitaskEnvironment& env,
       }
 
       const Environment& truth = env.task(served);
-      const double regret = truth.BestExpectedReward(context) - truth.ExpectedReward(context, chosen);
+      const double regret =
+          truth.BestExpectedReward(context) - truth.ExpectedReward(context, chosen);
       result.task_regret[served] += regret;
       result.regret += regret;
       if (served >= first_cold) result.cold_regret += regret;

@@ -45,12 +45,11 @@
 #ifndef BANDIT_MULTITASK_SIMULATOR_H_
 #define BANDIT_MULTITASK_SIMULATOR_H_
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <span>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "absl/status/status.h"
 #include "bandit/policy.h"
@@ -105,8 +104,8 @@ struct MultitaskStrategy {
 std::string MultitaskStrategyName(const MultitaskStrategy& strategy);
 
 struct MultitaskSimulationOptions {
-  int64_t rounds = 5000;  // each round every active task is served once; >= 1
-  uint64_t seed = 7;      // contexts, rewards and decisions (not the task set: its own seed)
+  int64_t rounds = 5000;       // each round every active task is served once; >= 1
+  uint64_t seed = 7;           // contexts, rewards and decisions (not the task set: its own seed)
   PosteriorOptions posterior;  // every task's per-arm ridge prior (default lambda 1)
   RewardObservation observation = RewardObservation::kEveryTask;
   int cold_tasks = 0;            // the last cold_tasks tasks join late; in [0, T)
@@ -135,11 +134,11 @@ struct MultitaskDecisionRecord {
 };
 
 struct MultitaskResult {
-  std::vector<int64_t> rounds_at;  // checkpoint rounds (cumulative regret after that round)
-  std::vector<double> regret_at;   // regret summed over tasks at rounds_at[i]
-  double regret = 0.0;             // total online regret summed over tasks
-  std::vector<double> task_regret;  // per task (served task's regret)
-  double cold_regret = 0.0;         // of the cold tasks only (0 without cold tasks)
+  std::vector<int64_t> rounds_at;    // checkpoint rounds (cumulative regret after that round)
+  std::vector<double> regret_at;     // regret summed over tasks at rounds_at[i]
+  double regret = 0.0;               // total online regret summed over tasks
+  std::vector<double> task_regret;   // per task (served task's regret)
+  double cold_regret = 0.0;          // of the cold tasks only (0 without cold tasks)
   double final_suboptimality = 0.0;  // mean over tasks and fresh contexts
   std::vector<double> task_suboptimality;
   double cold_final_suboptimality = 0.0;  // mean over the cold tasks (0 without)

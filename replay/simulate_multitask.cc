@@ -2,10 +2,9 @@
 
 #include <algorithm>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <thread>
 #include <utility>
-
-#include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -103,15 +102,19 @@ void IntervalJson(const std::string& prefix, const SeedInterval& i, nlohmann::js
 }  // namespace
 
 absl::Status ValidateMultitaskSimulateOptions(const MultitaskSimulateOptions& o) {
-  if (o.tasks < 1) return absl::InvalidArgumentError(absl::StrCat("tasks must be >= 1, got ", o.tasks));
+  if (o.tasks < 1)
+    return absl::InvalidArgumentError(absl::StrCat("tasks must be >= 1, got ", o.tasks));
   if (!(o.similarity >= 0.0 && o.similarity <= 1.0)) {
-    return absl::InvalidArgumentError(absl::StrCat("similarity must be in [0, 1], got ", o.similarity));
+    return absl::InvalidArgumentError(
+        absl::StrCat("similarity must be in [0, 1], got ", o.similarity));
   }
-  if (o.arms < 1) return absl::InvalidArgumentError(absl::StrCat("arms must be >= 1, got ", o.arms));
+  if (o.arms < 1)
+    return absl::InvalidArgumentError(absl::StrCat("arms must be >= 1, got ", o.arms));
   if (o.dim < 1 || o.dim > 4096) {
     return absl::InvalidArgumentError(absl::StrCat("dim must be in [1, 4096], got ", o.dim));
   }
-  if (o.seeds < 1) return absl::InvalidArgumentError(absl::StrCat("seeds must be >= 1, got ", o.seeds));
+  if (o.seeds < 1)
+    return absl::InvalidArgumentError(absl::StrCat("seeds must be >= 1, got ", o.seeds));
   if (o.threads < 1 || o.threads > 64) {
     return absl::InvalidArgumentError(absl::StrCat("threads must be in [1, 64], got ", o.threads));
   }
@@ -139,8 +142,8 @@ absl::StatusOr<std::vector<StrategyOutcome>> RunMultitaskStudy(const MultitaskSi
   if (absl::Status s = ValidateMultitaskSimulateOptions(o); !s.ok()) return s;
   std::vector<StrategyOutcome> outcomes = EmptyOutcomes(o);
   // regret curves per (outcome, seed), summed afterwards so threads never share a slot.
-  std::vector<std::vector<std::vector<double>>> curves(
-      outcomes.size(), std::vector<std::vector<double>>(o.seeds));
+  std::vector<std::vector<std::vector<double>>> curves(outcomes.size(),
+                                                       std::vector<std::vector<double>>(o.seeds));
   std::vector<int64_t> rounds_at;
   auto run_seed = [&](int k) {
     const uint64_t seed = o.seed + static_cast<uint64_t>(k);
@@ -320,10 +323,9 @@ absl::Status RunMultitaskSimulation(const MultitaskSimulateOptions& o, std::ostr
     if (o.cold_tasks > 0) out << " cold regret reduction";
     out << "\n";
     for (const MechanismEffect& m : effects) {
-      out << absl::StrFormat("%-15s %-49s %-26s %-29s", m.mechanism,
-                             absl::StrCat(m.without, " -> ", m.with),
-                             Interval(m.regret_reduction, "%.0f"),
-                             Interval(m.suboptimality_reduction, "%.4f"));
+      out << absl::StrFormat(
+          "%-15s %-49s %-26s %-29s", m.mechanism, absl::StrCat(m.without, " -> ", m.with),
+          Interval(m.regret_reduction, "%.0f"), Interval(m.suboptimality_reduction, "%.4f"));
       if (o.cold_tasks > 0) out << " " << Interval(m.cold_regret_reduction, "%.0f");
       out << "\n";
     }
@@ -343,8 +345,9 @@ absl::Status RunMultitaskSimulation(const MultitaskSimulateOptions& o, std::ostr
       curves.push_back(std::move(c));
     }
     PlotOptions plot;
-    plot.title = absl::StrFormat("Regret summed over %d %s tasks, %d arms, d = %d, mean of %d seeds",
-                                 o.tasks, TaskSetName(o.task_set), o.arms, o.dim, o.seeds);
+    plot.title =
+        absl::StrFormat("Regret summed over %d %s tasks, %d arms, d = %d, mean of %d seeds",
+                        o.tasks, TaskSetName(o.task_set), o.arms, o.dim, o.seeds);
     plot.x_label = "round";
     plot.y_label = "cumulative expected regret, all tasks";
     std::ofstream file(o.plot_path, std::ios::trunc);

@@ -26,29 +26,29 @@ enum class TaskSet { kDiverse, kSimilar };
 
 struct MultitaskSimulateOptions {
   EnvironmentKind env = EnvironmentKind::kLogisticBernoulli;  // or linear-Gaussian (noise 0.5)
-  int tasks = 5;                      // T >= 1
+  int tasks = 5;                                              // T >= 1
   TaskSet task_set = TaskSet::kDiverse;
-  double similarity = 0.9;            // of `similar` task sets, in [0, 1]; diverse is 0
-  int arms = 30;                      // >= 1
-  int dim = 6;                        // in [1, 4096]
-  int64_t rounds = 5000;              // each round every task is served once; >= 1
-  int seeds = 20;                     // >= 1; seed k uses seed + k for task set and run
+  double similarity = 0.9;  // of `similar` task sets, in [0, 1]; diverse is 0
+  int arms = 30;            // >= 1
+  int dim = 6;              // in [1, 4096]
+  int64_t rounds = 5000;    // each round every task is served once; >= 1
+  int seeds = 20;           // >= 1; seed k uses seed + k for task set and run
   uint64_t seed = 1;
-  double epsilon = 0.1;               // epsilon-greedy rate, in [0, 1]
-  double alpha = 0.5;                 // LinUCB width (in unscaled posterior sds), >= 0
-  double ridge_lambda = 1.0;          // every arm's prior precision, > 0
+  double epsilon = 0.1;       // epsilon-greedy rate, in [0, 1]
+  double alpha = 0.5;         // LinUCB width (in unscaled posterior sds), >= 0
+  double ridge_lambda = 1.0;  // every arm's prior precision, > 0
   RewardObservation observation = RewardObservation::kEveryTask;
-  int cold_tasks = 0;                 // the last cold_tasks tasks join late, in [0, T)
-  int64_t cold_start_round = 0;       // when they join, in [0, rounds)
-  int fresh_contexts = 1000;          // per task, for the final suboptimality; >= 1
+  int cold_tasks = 0;            // the last cold_tasks tasks join late, in [0, T)
+  int64_t cold_start_round = 0;  // when they join, in [0, rounds)
+  int fresh_contexts = 1000;     // per task, for the final suboptimality; >= 1
   // Strategy names (independent_egreedy, shared_egreedy, independent_linucb, shared_linucb), in
   // order; each runs with data sharing off, then on (as `data_sharing` lists). Not empty.
   std::vector<std::string> strategies = {"independent_egreedy", "shared_egreedy",
                                          "independent_linucb", "shared_linucb"};
   std::vector<bool> data_sharing = {false, true};  // not empty
-  bool json = false;       // one JSON object instead of the tables
-  std::string plot_path;   // also write an SVG of the mean regret curves here; empty: none
-  int threads = 1;         // seeds in parallel, in [1, 64]
+  bool json = false;                               // one JSON object instead of the tables
+  std::string plot_path;  // also write an SVG of the mean regret curves here; empty: none
+  int threads = 1;        // seeds in parallel, in [1, 64]
 };
 
 // InvalidArgument naming the first option out of range (e.g. "strategies: unknown name x").
@@ -58,14 +58,14 @@ absl::Status ValidateMultitaskSimulateOptions(const MultitaskSimulateOptions& op
 struct StrategyOutcome {
   std::string name;  // MultitaskStrategyName
   MultitaskStrategy strategy;
-  std::vector<double> regret;                // per seed
-  std::vector<double> final_suboptimality;   // per seed
-  std::vector<double> cold_regret;           // per seed (0 without cold tasks)
+  std::vector<double> regret;               // per seed
+  std::vector<double> final_suboptimality;  // per seed
+  std::vector<double> cold_regret;          // per seed (0 without cold tasks)
   std::vector<double> cold_final_suboptimality;
   std::vector<double> greedy_effective_rank, optimal_effective_rank;  // per seed (of K d)
   std::vector<double> greedy_arms_covered, optimal_arms_covered;      // per seed
-  std::vector<int64_t> rounds_at;            // the regret curve's rounds
-  std::vector<double> mean_regret_at;        // mean over seeds at rounds_at
+  std::vector<int64_t> rounds_at;                                     // the regret curve's rounds
+  std::vector<double> mean_regret_at;  // mean over seeds at rounds_at
 };
 
 // Every (strategy, data sharing) pair in the order of options.strategies x options.data_sharing.
@@ -76,7 +76,7 @@ absl::StatusOr<std::vector<StrategyOutcome>> RunMultitaskStudy(
 // The effect of one mechanism on one strategy, paired over seeds: reduction = without - with
 // (positive: the mechanism lowers regret / suboptimality).
 struct MechanismEffect {
-  std::string mechanism;  // "data_sharing" or "policy_sharing"
+  std::string mechanism;      // "data_sharing" or "policy_sharing"
   std::string without, with;  // labels of the two runs, e.g. "independent_egreedy"
   SeedInterval regret_reduction;
   SeedInterval suboptimality_reduction;

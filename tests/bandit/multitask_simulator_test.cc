@@ -99,8 +99,8 @@ TEST(MultitaskEnvironmentTest, SimilarityIsTheCorrelationOfTwoTasksParameters) {
     const double n = static_cast<double>(a.size());
     const double ma = a.sum() / n, mb = b.sum() / n;
     const double cov = ((a.array() - ma) * (b.array() - mb)).sum();
-    const double corr = cov / std::sqrt((a.array() - ma).square().sum() *
-                                        (b.array() - mb).square().sum());
+    const double corr =
+        cov / std::sqrt((a.array() - ma).square().sum() * (b.array() - mb).square().sum());
     EXPECT_NEAR(corr, s, 0.06) << "similarity " << s;
   }
 }
@@ -183,8 +183,8 @@ void ExpectPropensitiesAreMixtureProbabilities(bool data_sharing, RewardObservat
     const double t = static_cast<double>(d.round);
     if (data_sharing) {
       for (int i : active) {
-        const double reward = observation == RewardObservation::kEveryTask ? d.rewards(i)
-                                                                           : d.rewards(d.served);
+        const double reward =
+            observation == RewardObservation::kEveryTask ? d.rewards(i) : d.rewards(d.served);
         ref[i][d.chosen].Update(d.context, reward, 1.0, t);
       }
     } else {
@@ -241,8 +241,7 @@ TEST(MultitaskSimulatorTest, SameSeedSameResultAndEveryStrategySeesTheSameContex
   ASSERT_EQ(a.log.size(), c.log.size());
   for (size_t n = 0; n < a.log.size(); ++n) ASSERT_EQ(a.log[n].context, c.log[n].context) << n;
   o.seed = 9;
-  EXPECT_NE(SimulateMultitask(env, Strategy(PolicyKind::kLinUcb, true, true), o).regret,
-            a.regret);
+  EXPECT_NE(SimulateMultitask(env, Strategy(PolicyKind::kLinUcb, true, true), o).regret, a.regret);
 }
 
 TEST(MultitaskSimulatorTest, RegretIsTheSumOverTasksAndTheCurveEndsAtTheTotal) {
@@ -250,7 +249,8 @@ TEST(MultitaskSimulatorTest, RegretIsTheSumOverTasksAndTheCurveEndsAtTheTotal) {
   MultitaskSimulationOptions o = SmallRun(4, 400);
   o.cold_tasks = 1;
   o.cold_start_round = 200;
-  const MultitaskResult r = SimulateMultitask(env, Strategy(PolicyKind::kEpsilonGreedy, true, true), o);
+  const MultitaskResult r =
+      SimulateMultitask(env, Strategy(PolicyKind::kEpsilonGreedy, true, true), o);
   double sum = 0.0;
   for (double v : r.task_regret) sum += v;
   EXPECT_NEAR(r.regret, sum, 1e-9 * r.regret);
@@ -263,8 +263,10 @@ TEST(MultitaskSimulatorTest, RegretIsTheSumOverTasksAndTheCurveEndsAtTheTotal) {
 TEST(MultitaskSimulatorTest, DiversityOfIdenticalTasksIsOneTasksAndDiverseTasksSpreadMore) {
   const MultitaskSimulationOptions o = SmallRun(6, 50);
   const MultitaskStrategy strategy = Strategy(PolicyKind::kEpsilonGreedy, false, false);
-  const MultitaskResult one = SimulateMultitask(MultitaskEnvironment(SmallSet(1.0, 6, 1)), strategy, o);
-  const MultitaskResult same = SimulateMultitask(MultitaskEnvironment(SmallSet(1.0, 6)), strategy, o);
+  const MultitaskResult one =
+      SimulateMultitask(MultitaskEnvironment(SmallSet(1.0, 6, 1)), strategy, o);
+  const MultitaskResult same =
+      SimulateMultitask(MultitaskEnvironment(SmallSet(1.0, 6)), strategy, o);
   EXPECT_NEAR(same.optimal_effective_rank, one.optimal_effective_rank, 1e-9);
   EXPECT_EQ(same.optimal_arms_covered, one.optimal_arms_covered);
   EXPECT_LE(one.optimal_effective_rank, 4.0 * one.optimal_arms_covered + 1e-9);

@@ -10,11 +10,10 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
 #include <string>
-
-#include <nlohmann/json.hpp>
 
 #include "tests/testutil/status_matchers.h"
 
@@ -109,9 +108,9 @@ TEST(MultitaskSimulateTest, ThreadsGiveTheSameResultAsOne) {
 
 TEST(MultitaskSimulateTest, TableAndPlotNameEveryStrategy) {
   MultitaskSimulateOptions o = Tiny();
-  o.plot_path = (std::filesystem::temp_directory_path() /
-                 ("multitask_" + std::to_string(getpid()) + ".svg"))
-                    .string();
+  o.plot_path =
+      (std::filesystem::temp_directory_path() / ("multitask_" + std::to_string(getpid()) + ".svg"))
+          .string();
   std::ostringstream out;
   ASSERT_THAT(RunMultitaskSimulation(o, out), IsOk());
   EXPECT_THAT(out.str(), HasSubstr("shared_linucb +data"));

@@ -8,13 +8,15 @@ add_library(server_core STATIC
   config.cc
   decisions.cc
   event_log.cc
+  group_admin.cc
   learner.cc
   learner_batch.cc
   model_admin.cc
   model_registry.cc
   reports.cc
   rewards.cc
-  stored_records.cc)
+  stored_records.cc
+  task_groups.cc)
 bandit_module(server_core server)
 target_link_libraries(server_core PUBLIC storage spec bandit api_proto config_proto
   absl::synchronization absl::strings absl::str_format absl::time absl::function_ref Threads::Threads)

@@ -37,6 +37,7 @@ absl::StatusOr<std::unique_ptr<BanditCore>> BanditCore::Create(
   core->decisions_ = std::make_unique<Decisions>(&c, salt);
   core->rewards_ = std::make_unique<Rewards>(&c);
   core->reports_ = std::make_unique<Reports>(&c);
+  core->groups_ = std::make_unique<GroupAdmin>(&c, core->reports_.get());
   if (absl::Status s = core->Restore(); !s.ok()) return s;
   c.learner->Start();
   return core;
@@ -89,6 +90,7 @@ absl::Status BanditCore::Restore() {
     state->runtime->late = stored_counters->late_rewards();
     c.models.Put(std::move(state));
   }
+  if (absl::Status s = groups_->Restore(); !s.ok()) return s;
   if (absl::Status s = c.log->Recover(); !s.ok()) return s;
   // Apply the unapplied tail before serving, so counters and posteriors are current.
   if (absl::Status s = c.learner->Drain(); !s.ok()) return s;

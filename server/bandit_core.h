@@ -1,6 +1,7 @@
 // The server's behaviour, independent of gRPC, wired in one place. Each concept has its own
 // class and file: ModelAdmin (model_admin.h), Decisions (decisions.h, Choose), Rewards
-// (rewards.h), Reports (reports.h: regret, arms, the decision log). server/grpc_service.cc adapts
+// (rewards.h), Reports (reports.h: regret, arms, the decision log), GroupAdmin (group_admin.h:
+// task groups). server/grpc_service.cc adapts
 // them to the wire.
 //
 // Threading: every method is thread-safe.
@@ -17,6 +18,7 @@
 #include "server/clock.h"
 #include "server/core_context.h"
 #include "server/decisions.h"
+#include "server/group_admin.h"
 #include "server/model_admin.h"
 #include "server/reports.h"
 #include "server/rewards.h"
@@ -38,6 +40,7 @@ class BanditCore {
   Decisions& decisions() { return *decisions_; }
   Rewards& rewards() { return *rewards_; }
   Reports& reports() { return *reports_; }
+  GroupAdmin& groups() { return *groups_; }
 
   // Applies everything logged so far (tests, shutdown); the learner's first error.
   absl::Status Drain() { return core_.learner->Drain(); }
@@ -65,6 +68,7 @@ class BanditCore {
   std::unique_ptr<Decisions> decisions_;
   std::unique_ptr<Rewards> rewards_;
   std::unique_ptr<Reports> reports_;
+  std::unique_ptr<GroupAdmin> groups_;
   std::atomic<bool> shut_down_{false};
 };
 

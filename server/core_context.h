@@ -3,11 +3,13 @@
 // pointer to it.
 //
 // Threading: the members are thread-safe objects (see each); the struct itself is immutable
-// after Create.
+// after Create (admin_mu is a lock, not state).
 #ifndef SERVER_CORE_CONTEXT_H_
 #define SERVER_CORE_CONTEXT_H_
 
 #include <memory>
+
+#include "absl/synchronization/mutex.h"
 
 #include "bandit/server/v1/server_config.pb.h"
 #include "server/arm_cache.h"
@@ -16,6 +18,7 @@
 #include "server/event_log.h"
 #include "server/learner.h"
 #include "server/model_registry.h"
+#include "server/task_groups.h"
 #include "storage/store.h"
 
 namespace server {
@@ -29,6 +32,10 @@ struct CoreContext {
   std::unique_ptr<EventLog> log;
   std::unique_ptr<Learner> learner;
   ServerCounters counters;
+  TaskGroupRegistry groups;
+  // Serialises model and group administration (ModelAdmin, GroupAdmin), so a model cannot be
+  // deleted while a group that names it is being created.
+  absl::Mutex admin_mu;
 };
 
 }  // namespace server

@@ -12,9 +12,11 @@
 #include "absl/types/span.h"
 #include "bandit/features.h"
 #include "bandit/policy.h"
+#include "bandit/policy_sharing.h"
 #include "bandit/random.h"
 #include "server/arm_reads.h"
 #include "server/stored_records.h"
+#include "server/task_groups.h"
 #include "spec/request_validation.h"
 
 namespace server {
@@ -37,6 +39,141 @@ ChooseScratch& Scratch() {
   return scratch;
 }
 
+// The reward a decision is learned with at once, for `model` (stored, so the correction is
+// exact; see learner_batch.h).
+double ImputedReward(const ModelState& model, const bandit::Posterior& chosen,
+                     const Eigen::Ref<const Eigen::VectorXd>& x) {
+  const bandit::v1::ModelSpec& spec = model.spec();
+  if (spec.imputation() != bandit::v1::IMPUTE_PREDICTED_MEAN) return spec.default_reward();
+  return std::clamp(chosen.Mean(x), spec.reward_min(), spec.reward_max());
+}
+
+void FillRanking(const bandit::v1::ChooseRequest& req, const std::vector<bandit::ArmScore>& ranking,
+                 bandit::v1::ChooseResponse* resp) {
+  const int k = req.candidates_size();
+  const int n = req.top_n() > 0 ? std::min(req.top_n(), k) : k;
+  for (int i = 0; i < n; ++i) {
+    const bandit::ArmScore& s = ranking[i];
+    bandit::v1::ArmRanking* r = resp->add_ranking();
+    r->set_arm_id(req.candidates(s.index).arm_id());
+    r->set_mean(s.mean);
+    r->set_sd(s.sd);
+    r->set_score(s.score);
+  }
+}
+
+// Choose on behalf of `requester`, a task of `group`: the requester's own policy (OWN) or the
+// mixture of every task's policy (POLICY_SHARING) picks the arm, and every task gets its own
+// pending row of the one decision (server/task_groups.h). `scratch` holds the validated request
+// and the requester's posteriors; x its feature matrix.
+absl::Status ChooseForGroup(CoreContext* core, const bandit::v1::ChooseRequest& req,
+                            const ModelState& requester, const TaskGroupState& group,
+                            ChooseScratch& scratch, const Eigen::Ref<const Eigen::MatrixXd>& x,
+                            int64_t now, std::string event_id, bool client_id,
+                            bandit::v1::ChooseResponse* resp) {
+  const int k = req.candidates_size();
+  const int n = static_cast<int>(group.task_ids.size());
+  const bandit::FeatureLayout& layout = requester.layout;
+  std::vector<std::shared_ptr<const ModelState>> tasks(n);
+  std::vector<std::vector<std::shared_ptr<const bandit::Posterior>>> holders(n);
+  std::vector<std::vector<const bandit::Posterior*>> posteriors(n);
+  int self = -1;
+  for (int t = 0; t < n; ++t) {
+    if (group.task_ids[t] == requester.id()) {
+      self = t;
+      tasks[t] = nullptr;  // the requester's own snapshot is used below
+      posteriors[t] = scratch.posteriors;
+      continue;
+    }
+    tasks[t] = core->models.ById(group.task_ids[t]);
+    // Members cannot be deleted while in a group; a concurrent DeleteGroup + DeleteModel can.
+    if (tasks[t] == nullptr) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "model: task \"", group.tasks[t], "\" of task group \"", group.name, "\" is gone"));
+    }
+    holders[t].resize(k);
+    posteriors[t].resize(k);
+    for (int i = 0; i < k; ++i) {
+      absl::StatusOr<std::shared_ptr<const bandit::Posterior>> p =
+          ReadArm(*core->store, *core->cache, *tasks[t], req.candidates(i).arm_id(), now);
+      if (!p.ok()) return p.status();
+      holders[t][i] = *std::move(p);
+      posteriors[t][i] = holders[t][i].get();
+    }
+  }
+  if (self < 0) return absl::InternalError("the requesting task is not in its group");
+  auto task = [&](int t) -> const ModelState& { return t == self ? requester : *tasks[t]; };
+
+  const bandit::v1::ExplorationMode mode = req.exploration() != bandit::v1::EXPLORATION_MODE_UNSPECIFIED
+                                               ? req.exploration()
+                                               : group.default_exploration;
+  bandit::Rng rng(requester.spec().seed(), event_id);
+  int acting = self;
+  int chosen = 0;
+  double propensity = 0.0;
+  bandit::Decision& own = scratch.decision;
+  bandit::SharedDecision shared;
+  const std::vector<bandit::ArmScore>* ranking = nullptr;
+  if (mode == bandit::v1::POLICY_SHARING) {
+    std::vector<bandit::TaskCandidates> candidates;
+    candidates.reserve(n);
+    for (int t = 0; t < n; ++t) {
+      candidates.push_back({task(t).policy.get(),
+                            bandit::Candidates{x, posteriors[t], task(t).runtime->decisions.load()}});
+    }
+    bandit::ChooseShared(candidates, group.weights, rng, &shared);
+    acting = shared.task;
+    chosen = shared.chosen;
+    propensity = shared.propensity;  // the exact mixture probability: the behaviour policy's
+    ranking = &shared.decision.ranking;
+  } else {
+    bandit::Candidates candidates{x, posteriors[self], requester.runtime->decisions.load()};
+    requester.policy->Choose(candidates, rng, &own);
+    chosen = own.chosen;
+    propensity = own.propensity;
+    ranking = &own.ranking;
+  }
+
+  const auto chosen_x = x.col(bandit::FeatureColumn(layout, chosen));
+  std::vector<storage::PendingDecision> rows(n);
+  for (int t = 0; t < n; ++t) {
+    const ModelState& m = task(t);
+    storage::PendingDecision& p = rows[t];
+    p.set_model_id(m.id());
+    p.set_model(m.name());
+    p.set_event_id(GroupRowId(event_id, m.id()));
+    p.set_decision_time_us(now);
+    p.set_deadline_us(now + m.reward_window_us);
+    p.mutable_context()->Add(scratch.context.data(), scratch.context.data() + layout.context_dim);
+    for (int i = 0; i < k; ++i) p.add_candidate_arms(req.candidates(i).arm_id());
+    p.mutable_arm_features()->Add(scratch.arm_features.begin(), scratch.arm_features.end());
+    p.set_chosen_index(chosen);
+    p.set_propensity(propensity);
+    p.set_policy(ToStoredPolicy(task(acting).spec().policy()));
+    p.set_model_version(m.version());
+    p.set_imputed_reward(ImputedReward(m, *posteriors[t][chosen], chosen_x));
+    p.set_deferred(req.defer_learning());
+  }
+  if (absl::Status s = core->log->AppendGroupDecision(rows, client_id ? event_id : "");
+      !s.ok())
+    return s;
+  for (int t = 0; t < n; ++t) task(t).runtime->decisions.fetch_add(1);
+  core->counters.choose.fetch_add(1);
+  group.recent->Add(RecentDecision{
+      std::vector<double>(scratch.context.data(), scratch.context.data() + layout.context_dim),
+      std::vector<std::string>(rows[0].candidate_arms().begin(), rows[0].candidate_arms().end()),
+      scratch.arm_features});
+
+  resp->set_event_id(std::move(event_id));
+  resp->set_arm_id(req.candidates(chosen).arm_id());
+  resp->set_propensity(propensity);
+  resp->set_model_version(requester.version());
+  resp->set_group(group.name);
+  resp->set_acting_task(task(acting).name());
+  FillRanking(req, *ranking, resp);
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 std::string Decisions::NewEventId() {
@@ -55,6 +192,16 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   const bandit::v1::ModelSpec& spec = model.spec();
   const bandit::FeatureLayout& layout = model.layout;
   ChooseScratch& scratch = Scratch();
+  std::shared_ptr<const TaskGroupState> group = core_->groups.OfModel(model.id());
+  if (!bandit::v1::ExplorationMode_IsValid(req.exploration())) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("exploration ", req.exploration(), " is not a known mode"));
+  }
+  if (group == nullptr && req.exploration() == bandit::v1::POLICY_SHARING) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "exploration: POLICY_SHARING needs a task group, and model \"", model.name(),
+        "\" is a task of none"));
+  }
 
   // ---- validation, and the request's features into scratch buffers
   scratch.context.resize(layout.context_dim);
@@ -123,6 +270,10 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
 
   // ---- the policy
   std::string event_id = client_id ? req.event_id() : NewEventId();
+  if (group != nullptr) {
+    return ChooseForGroup(core_, req, model, *group, scratch, x, now, std::move(event_id),
+                          client_id, resp);
+  }
   bandit::Candidates candidates{x, scratch.posteriors, model.runtime->decisions.load()};
   bandit::Rng rng(spec.seed(), event_id);
   bandit::Decision& d = scratch.decision;
@@ -143,14 +294,8 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   pending.set_propensity(d.propensity);
   pending.set_policy(ToStoredPolicy(spec.policy()));
   pending.set_model_version(model.version());
-  // Learned at once with this reward (stored, so the correction is exact; see learner_batch.h).
-  double imputed = spec.default_reward();
-  if (spec.imputation() == bandit::v1::IMPUTE_PREDICTED_MEAN) {
-    const double mean =
-        scratch.posteriors[d.chosen]->Mean(x.col(bandit::FeatureColumn(layout, d.chosen)));
-    imputed = std::clamp(mean, spec.reward_min(), spec.reward_max());
-  }
-  pending.set_imputed_reward(imputed);
+  pending.set_imputed_reward(ImputedReward(model, *scratch.posteriors[d.chosen],
+                                           x.col(bandit::FeatureColumn(layout, d.chosen))));
   pending.set_deferred(req.defer_learning());
   if (absl::Status s = core_->log->AppendDecision(pending, client_id); !s.ok()) return s;
   model.runtime->decisions.fetch_add(1);
@@ -160,15 +305,7 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   resp->set_arm_id(req.candidates(d.chosen).arm_id());
   resp->set_propensity(d.propensity);
   resp->set_model_version(model.version());
-  const int n = req.top_n() > 0 ? std::min(req.top_n(), k) : k;
-  for (int i = 0; i < n; ++i) {
-    const bandit::ArmScore& s = d.ranking[i];
-    bandit::v1::ArmRanking* r = resp->add_ranking();
-    r->set_arm_id(req.candidates(s.index).arm_id());
-    r->set_mean(s.mean);
-    r->set_sd(s.sd);
-    r->set_score(s.score);
-  }
+  FillRanking(req, d.ranking, resp);
   return absl::OkStatus();
 }
 

@@ -90,6 +90,53 @@ absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, b
   return committed;
 }
 
+absl::Status EventLog::AppendGroupDecision(const std::vector<storage::PendingDecision>& rows,
+                                           std::string_view client_event_id) {
+  const std::string client_id(client_event_id);
+  uint64_t first_seq = 0;
+  {
+    absl::MutexLock lock(&mu_);
+    if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
+    if (!client_id.empty()) {
+      std::vector<std::string> keys = {client_id};
+      for (const storage::PendingDecision& p : rows) keys.push_back(p.event_id());
+      bool used = in_flight_ids_.contains(client_id);
+      for (size_t i = 0; i < keys.size() && !used; ++i) {
+        absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(keys[i]);
+        if (!p.ok()) return p.status();
+        absl::StatusOr<std::optional<storage::OutcomeRecord>> o = store_->GetOutcome(keys[i]);
+        if (!o.ok()) return o.status();
+        used = p->has_value() || o->has_value();
+      }
+      if (used) {
+        return absl::AlreadyExistsError(
+            absl::StrCat("event_id \"", client_id, "\" was already used"));
+      }
+      in_flight_ids_.insert(client_id);
+    }
+    // Consecutive sequence numbers, written together outside the lock (as AppendDecision).
+    first_seq = next_seq_;
+    next_seq_ += rows.size();
+    for (size_t i = 0; i < rows.size(); ++i) in_flight_.insert(first_seq + i);
+  }
+  storage::Batch batch = store_->NewBatch();
+  for (size_t i = 0; i < rows.size(); ++i) {
+    const storage::PendingDecision& p = rows[i];
+    LogEvent event;
+    event.set_type(::bandit::storage::v1::DECISION);
+    event.set_event_id(p.event_id());
+    event.set_model_id(p.model_id());
+    event.set_time_us(p.decision_time_us());
+    batch.PutEvent(first_seq + i, event);
+    batch.PutPending(p);
+  }
+  const absl::Status committed = store_->Commit(batch);
+  absl::MutexLock lock(&mu_);
+  for (size_t i = 0; i < rows.size(); ++i) in_flight_.erase(first_seq + i);
+  if (!client_id.empty()) in_flight_ids_.erase(client_id);
+  return committed;
+}
+
 namespace {
 
 RewardVerdict Verdict(RewardVerdictKind kind, std::shared_ptr<const ModelState> model,

@@ -67,6 +67,12 @@ class EventLog {
   // the client, so a reuse is ALREADY_EXISTS. Errors: RESOURCE_EXHAUSTED when the learner lags;
   // the store's (UNAVAILABLE, DATA_LOSS). Nothing is logged on error.
   absl::Status AppendDecision(const storage::PendingDecision& pending, bool client_id);
+  // A task-group decision: one DECISION event and one pending row per task (`rows`, each keyed
+  // by its row id, server/task_groups.h), all in one WriteBatch. `client_event_id`: the
+  // client-visible id when the client chose it (then a reuse, as a plain event id or as any of
+  // the rows, is ALREADY_EXISTS), empty when generated. Errors as AppendDecision.
+  absl::Status AppendGroupDecision(const std::vector<storage::PendingDecision>& rows,
+                                   std::string_view client_event_id);
 
   // Decides a reward and logs it when accepted. Returns the verdict: kAccepted once logged
   // durably; kDuplicate when a reward was already accepted; kUnknown for an unknown event or

@@ -146,6 +146,31 @@ grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx
     return VerdictStatus(*v);
   });
 }
+grpc::ServerUnaryReactor* GrpcService::CreateGroup(grpc::CallbackServerContext* ctx,
+                                                   const bandit::v1::CreateGroupRequest* req,
+                                                   bandit::v1::TaskGroup* resp) {
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->groups().CreateGroup(*req), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::GetGroup(grpc::CallbackServerContext* ctx,
+                                                const bandit::v1::GetGroupRequest* req,
+                                                bandit::v1::GetGroupResponse* resp) {
+  return Unary(core_, ctx, Authorize(ctx),
+               [&] { return Assign(core_->groups().GetGroup(*req), resp); });
+}
+grpc::ServerUnaryReactor* GrpcService::ListGroups(grpc::CallbackServerContext* ctx,
+                                                  const bandit::v1::ListGroupsRequest*,
+                                                  bandit::v1::ListGroupsResponse* resp) {
+  return Unary(core_, ctx, Authorize(ctx), [&] {
+    *resp = core_->groups().ListGroups();
+    return absl::OkStatus();
+  });
+}
+grpc::ServerUnaryReactor* GrpcService::DeleteGroup(grpc::CallbackServerContext* ctx,
+                                                   const bandit::v1::DeleteGroupRequest* req,
+                                                   bandit::v1::DeleteGroupResponse*) {
+  return Unary(core_, ctx, Authorize(ctx), [&] { return core_->groups().DeleteGroup(*req); });
+}
 
 // Client-streaming rewards: each message goes through the same path as Reward; the summary
 // counts the outcomes.

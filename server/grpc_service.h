@@ -61,6 +61,18 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
   grpc::ServerUnaryReactor* Activate(grpc::CallbackServerContext* ctx,
                                      const bandit::v1::ActivateRequest* req,
                                      bandit::v1::ActivateResponse* resp) override;
+  grpc::ServerUnaryReactor* CreateGroup(grpc::CallbackServerContext* ctx,
+                                        const bandit::v1::CreateGroupRequest* req,
+                                        bandit::v1::TaskGroup* resp) override;
+  grpc::ServerUnaryReactor* GetGroup(grpc::CallbackServerContext* ctx,
+                                     const bandit::v1::GetGroupRequest* req,
+                                     bandit::v1::GetGroupResponse* resp) override;
+  grpc::ServerUnaryReactor* ListGroups(grpc::CallbackServerContext* ctx,
+                                       const bandit::v1::ListGroupsRequest* req,
+                                       bandit::v1::ListGroupsResponse* resp) override;
+  grpc::ServerUnaryReactor* DeleteGroup(grpc::CallbackServerContext* ctx,
+                                        const bandit::v1::DeleteGroupRequest* req,
+                                        bandit::v1::DeleteGroupResponse* resp) override;
 
  private:
   // UNAUTHENTICATED unless the call carries an accepted bearer token (or none are configured).

@@ -45,7 +45,7 @@ absl::StatusOr<Model> ModelAdmin::CreateModel(const bandit::v1::CreateModelReque
   ModelSpec spec = req.spec();
   spec::ApplySpecDefaults(&spec);
   if (absl::Status s = spec::ValidateSpec(spec); !s.ok()) return s;
-  absl::MutexLock lock(&mu_);
+  absl::MutexLock lock(&core_->admin_mu);
   if (core_->models.ByName(spec.name()) != nullptr) return AlreadyExists(spec.name());
   absl::StatusOr<uint64_t> id = core_->store->GetNextModelId();
   if (!id.ok()) return id.status();
@@ -82,7 +82,7 @@ absl::StatusOr<Model> ModelAdmin::UpdateModel(const bandit::v1::UpdateModelReque
   ModelSpec spec = req.spec();
   if (absl::Status s = spec::ValidateModelName(spec.name(), "spec.name"); !s.ok()) return s;
   spec::ApplySpecDefaults(&spec);
-  absl::MutexLock lock(&mu_);
+  absl::MutexLock lock(&core_->admin_mu);
   std::shared_ptr<const ModelState> current = core_->models.ByName(spec.name());
   if (current == nullptr) return NotFound(spec.name());
   if (absl::Status s = spec::CheckImmutableFields(current->spec(), spec); !s.ok()) return s;
@@ -100,10 +100,15 @@ absl::StatusOr<Model> ModelAdmin::UpdateModel(const bandit::v1::UpdateModelReque
 }
 
 absl::Status ModelAdmin::DeleteModel(const bandit::v1::DeleteModelRequest& req) {
-  absl::MutexLock lock(&mu_);
+  absl::MutexLock lock(&core_->admin_mu);
   absl::StatusOr<std::shared_ptr<const ModelState>> m = core_->models.Find(req.name(), "name");
   if (!m.ok()) return m.status();
   const uint64_t id = (*m)->id();
+  if (std::shared_ptr<const TaskGroupState> g = core_->groups.OfModel(id); g != nullptr) {
+    return absl::FailedPreconditionError(absl::StrCat("name: model \"", (*m)->name(),
+                                                      "\" is a task of task group \"", g->name,
+                                                      "\"; delete the group first"));
+  }
   return core_->learner->RunExclusive([&]() -> absl::Status {
     storage::Batch batch = core_->store->NewBatch();
     batch.DeleteModelRow((*m)->name());
@@ -134,7 +139,7 @@ absl::StatusOr<bandit::v1::ImportModelResponse> ModelAdmin::ImportModel(
       spec::DecodeSnapshotArms(snap, spec);
   if (!arms.ok()) return arms.status();
 
-  absl::MutexLock lock(&mu_);
+  absl::MutexLock lock(&core_->admin_mu);
   std::shared_ptr<const ModelState> current = core_->models.ByName(spec.name());
   uint64_t id = 0;
   Model m;

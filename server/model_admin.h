@@ -4,7 +4,8 @@
 // (name, dimensions, bias, ridge_lambda, forgetting_half_life) cannot change. Delete and import
 // run while the learner applies no batch, and drop the model's cached arms.
 //
-// Threading: thread-safe; create, update, delete and import serialise on one mutex.
+// Threading: thread-safe; create, update, delete and import serialise on one mutex (shared
+// with group administration).
 #ifndef SERVER_MODEL_ADMIN_H_
 #define SERVER_MODEL_ADMIN_H_
 
@@ -31,7 +32,8 @@ class ModelAdmin {
   // immutable field that differs); NOT_FOUND; the store's error, nothing changed.
   absl::StatusOr<bandit::v1::Model> UpdateModel(const bandit::v1::UpdateModelRequest& req);
   // Removes the model, its arms, logs and counters; its pending decisions are dropped when they
-  // expire. INVALID_ARGUMENT, NOT_FOUND, the store's error.
+  // expire. INVALID_ARGUMENT, NOT_FOUND, FAILED_PRECONDITION naming the group when the model is
+  // a task of a task group (delete the group first), the store's error.
   absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req);
   // Replaces (or with req.create, creates) a model's spec and the posteriors of the arms the
   // snapshot lists (other arms keep theirs), validated whole before anything is written. INVALID_ARGUMENT naming the field
@@ -41,8 +43,7 @@ class ModelAdmin {
 
  private:
   absl::StatusOr<bandit::v1::Model> WithArmCount(const ModelState& state);
-  CoreContext* const core_;
-  absl::Mutex mu_;  // serialises create / update / delete / import
+  CoreContext* const core_;  // core_->admin_mu serialises create / update / delete / import
 };
 
 }  // namespace server

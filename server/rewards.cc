@@ -4,6 +4,9 @@
 #include <string>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_replace.h"
+#include "bandit/absl_compat.h"
 #include "spec/model_spec.h"
 #include "spec/request_validation.h"
 
@@ -28,6 +31,64 @@ std::optional<RewardVerdict> Rewards::CheckRequest(std::string_view event_id,
   return std::nullopt;
 }
 
+absl::StatusOr<bool> Rewards::Known(const std::string& id) {
+  absl::StatusOr<std::optional<storage::PendingDecision>> p = core_->store->GetPending(id);
+  if (!p.ok()) return p.status();
+  if (p->has_value()) return true;
+  absl::StatusOr<std::optional<storage::OutcomeRecord>> o = core_->store->GetOutcome(id);
+  if (!o.ok()) return o.status();
+  return o->has_value();
+}
+
+absl::StatusOr<std::optional<Rewards::GroupEvent>> Rewards::FindGroupEvent(
+    std::string_view event_id, const ModelState* model) {
+  std::vector<std::shared_ptr<const TaskGroupState>> groups;
+  if (model != nullptr) {
+    if (auto g = core_->groups.OfModel(model->id()); g != nullptr) groups.push_back(std::move(g));
+  } else {
+    groups = core_->groups.All();
+  }
+  for (auto& g : groups) {
+    GroupEvent e;
+    bool any = false;
+    for (uint64_t id : g->task_ids) {
+      e.rows.push_back(GroupRowId(event_id, id));
+      if (any) continue;
+      absl::StatusOr<bool> known = Known(e.rows.back());
+      if (!known.ok()) return known.status();
+      any = *known;
+    }
+    if (any) {
+      e.group = std::move(g);
+      return std::optional<GroupEvent>(std::move(e));
+    }
+  }
+  return std::optional<GroupEvent>();
+}
+
+absl::StatusOr<RewardVerdict> Rewards::RewardNamed(std::string_view event_id, double reward,
+                                                   const std::shared_ptr<const ModelState>& model) {
+  const std::string row = GroupRowId(event_id, model->id());
+  // A task of a group is asked for its row first; another model (or a task whose group was
+  // deleted) for its plain event id first. The other key is tried when the first is unknown.
+  const bool grouped = core_->groups.OfModel(model->id()) != nullptr;
+  const std::string first = grouped ? row : std::string(event_id);
+  const std::string second = grouped ? std::string(event_id) : row;
+  absl::StatusOr<RewardVerdict> v =
+      core_->log->AppendReward(first, reward, core_->clock(), core_->models, model.get());
+  if (v.ok() && v->kind == RewardVerdictKind::kUnknown) {
+    absl::StatusOr<RewardVerdict> other =
+        core_->log->AppendReward(second, reward, core_->clock(), core_->models, model.get());
+    if (!other.ok() || other->kind != RewardVerdictKind::kUnknown) v = std::move(other);
+  }
+  if (v.ok()) {
+    // Name the client's id and the task, not the internal row id.
+    v->message = absl::StrReplaceAll(
+        v->message, {{row, absl::StrCat(bandit::Sv(event_id), "\" of task \"", model->name())}});
+  }
+  return v;
+}
+
 absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& req) {
   std::shared_ptr<const ModelState> named_model;
   if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
@@ -40,9 +101,25 @@ absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& r
     Count(v);
     return v;
   }
-  absl::StatusOr<RewardVerdict> v = core_->log->AppendReward(
-      req.event_id(), req.reward(), core_->clock(), core_->models, named_model.get());
+  absl::StatusOr<RewardVerdict> v =
+      named_model != nullptr
+          ? RewardNamed(req.event_id(), req.reward(), named_model)
+          : core_->log->AppendReward(req.event_id(), req.reward(), core_->clock(), core_->models,
+                                     nullptr);
   if (!v.ok()) return v.status();
+  if (v->kind == RewardVerdictKind::kUnknown && named_model == nullptr) {
+    // Each task of a group decision has its own reward: the request must say whose.
+    absl::StatusOr<std::optional<GroupEvent>> g = FindGroupEvent(req.event_id(), nullptr);
+    if (!g.ok()) return g.status();
+    if (g->has_value()) {
+      v = RewardVerdict{
+          RewardVerdictKind::kInvalid,
+          absl::StrCat("model: event_id \"", req.event_id(), "\" is a decision of task group \"",
+                       (*g)->group->name, "\", whose tasks each take their own reward; name the task (",
+                       absl::StrJoin((*g)->group->tasks, ", "), ")"),
+          nullptr};
+    }
+  }
   // An unknown event id cannot be attributed to a model except through the name given.
   if (v->kind == RewardVerdictKind::kUnknown && v->model == nullptr) v->model = named_model;
   Count(*v);
@@ -54,10 +131,38 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
   if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
     return *std::move(bad);
   }
-  absl::StatusOr<RewardVerdict> v =
-      core_->log->AppendActivate(req.event_id(), core_->clock(), core_->models, named_model.get());
-  if (v.ok() && v->kind == RewardVerdictKind::kAccepted) core_->counters.activations.fetch_add(1);
-  return v;
+  absl::StatusOr<std::optional<GroupEvent>> g = FindGroupEvent(req.event_id(), named_model.get());
+  if (!g.ok()) return g.status();
+  if (!g->has_value()) {
+    absl::StatusOr<RewardVerdict> v = core_->log->AppendActivate(req.event_id(), core_->clock(),
+                                                                 core_->models, named_model.get());
+    if (v.ok() && v->kind == RewardVerdictKind::kAccepted) core_->counters.activations.fetch_add(1);
+    return v;
+  }
+  // The item was shown for every task of the group: activate each task's row.
+  const TaskGroupState& group = *(*g)->group;
+  std::optional<RewardVerdict> first, accepted;
+  for (size_t t = 0; t < group.task_ids.size(); ++t) {
+    std::shared_ptr<const ModelState> task = core_->models.ById(group.task_ids[t]);
+    if (task == nullptr) continue;
+    absl::StatusOr<RewardVerdict> v =
+        core_->log->AppendActivate((*g)->rows[t], core_->clock(), core_->models, task.get());
+    if (!v.ok()) return v.status();
+    v->message = absl::StrReplaceAll(
+        v->message, {{(*g)->rows[t], absl::StrCat(req.event_id(), "\" of task \"", task->name())}});
+    if (v->kind == RewardVerdictKind::kAccepted && !accepted.has_value()) accepted = *v;
+    if (!first.has_value()) first = *std::move(v);
+  }
+  if (accepted.has_value()) {
+    core_->counters.activations.fetch_add(1);
+    return *std::move(accepted);
+  }
+  if (!first.has_value()) {
+    return RewardVerdict{RewardVerdictKind::kUnknown,
+                         absl::StrCat("event_id \"", req.event_id(), "\": its tasks were deleted"),
+                         nullptr};
+  }
+  return *std::move(first);
 }
 
 void Rewards::Count(const RewardVerdict& v) {

@@ -8,13 +8,16 @@
 
 #include <memory>
 #include <optional>
+#include <string>
 #include <string_view>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "bandit/v1/bandit.pb.h"
 #include "server/core_context.h"
 #include "server/event_log.h"
+#include "server/task_groups.h"
 
 namespace server {
 
@@ -24,11 +27,18 @@ class Rewards {
 
   // The verdict for one reward (see RewardVerdictKind), counted. Request errors are verdicts
   // too: kInvalid for a malformed event_id, a non-finite reward or a malformed model name,
-  // kUnknown for a model name that does not exist. Errors (nothing logged, nothing counted as a
-  // verdict): RESOURCE_EXHAUSTED when the learner lags; the store's (UNAVAILABLE, DATA_LOSS).
+  // kUnknown for a model name that does not exist. A task-group decision takes one reward per
+  // task: req.model names the task (its row, server/task_groups.h, gets the verdict, decided
+  // like any decision's); without req.model it is kInvalid naming `model` and the group.
+  // Errors (nothing logged, nothing counted as a verdict): RESOURCE_EXHAUSTED when the learner
+  // lags; the store's (UNAVAILABLE, DATA_LOSS).
   absl::StatusOr<RewardVerdict> Reward(const bandit::v1::RewardRequest& req);
   // The verdict for an activation of a deferred decision (EventLog::AppendActivate), with the
-  // same request checks as Reward. Not counted as a reward. Errors as Reward.
+  // same request checks as Reward. Not counted as a reward. A task-group decision (found
+  // through req.model's group, or through any group when req.model is empty) is activated for
+  // every task of the group, one ACTIVATE event per task (not one batch: a failure part way
+  // returns the error, and a retry activates the rest while the done ones answer duplicate);
+  // kAccepted if any task's row was activated, else the first task's verdict. Errors as Reward.
   absl::StatusOr<RewardVerdict> Activate(const bandit::v1::ActivateRequest& req);
 
  private:
@@ -37,6 +47,20 @@ class Rewards {
   // named model, or null when none was named), else the kInvalid / kUnknown verdict.
   std::optional<RewardVerdict> CheckRequest(std::string_view event_id, std::string_view model_name,
                                             std::shared_ptr<const ModelState>* model);
+  // Whether the store has a pending row or an outcome under `id`.
+  absl::StatusOr<bool> Known(const std::string& id);
+  // The group whose decision `event_id` is, with its rows' ids: through `model`'s current group
+  // when given, else by probing every group's tasks. nullopt when it is no group decision.
+  struct GroupEvent {
+    std::shared_ptr<const TaskGroupState> group;
+    std::vector<std::string> rows;  // in group.tasks order
+  };
+  absl::StatusOr<std::optional<GroupEvent>> FindGroupEvent(std::string_view event_id,
+                                                           const ModelState* model);
+  // AppendReward for `model`'s row of `event_id` when it has one (else the plain event id),
+  // with messages naming the client's id and the task.
+  absl::StatusOr<RewardVerdict> RewardNamed(std::string_view event_id, double reward,
+                                            const std::shared_ptr<const ModelState>& model);
   CoreContext* const core_;
 };
 

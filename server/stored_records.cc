@@ -2,6 +2,8 @@
 
 #include <string>
 
+#include "server/task_groups.h"
+
 namespace server {
 namespace {
 
@@ -30,7 +32,13 @@ bandit::storage::v1::ModelRecord ToModelRecord(const bandit::v1::Model& model) {
   return r;
 }
 bandit::v1::DecisionRecord ToApiDecisionRecord(const bandit::storage::v1::DecisionLogRecord& r) {
-  return Rewire<bandit::v1::DecisionRecord>(r);
+  bandit::v1::DecisionRecord out = Rewire<bandit::v1::DecisionRecord>(r);
+  // A task's row of a group decision is stored under its row id; the API shows the client's id
+  // (unique within the task's log, and sorted alike: the separator sorts below every id byte).
+  if (std::string_view id = ClientEventId(out.event_id()); id.size() != out.event_id().size()) {
+    out.set_event_id(std::string(id));
+  }
+  return out;
 }
 
 bandit::storage::v1::PolicyKind ToStoredPolicy(bandit::v1::Policy policy) {

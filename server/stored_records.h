@@ -23,6 +23,7 @@ bandit::storage::v1::SpecRecord ToSpecRecord(const bandit::v1::ModelSpec& spec);
 bandit::v1::ModelSpec ToApiSpec(const bandit::storage::v1::SpecRecord& record);
 bandit::v1::Model ToApiModel(const bandit::storage::v1::ModelRecord& record);
 bandit::storage::v1::ModelRecord ToModelRecord(const bandit::v1::Model& model);
+// The event id is the client's: a task's row of a group decision drops its row suffix.
 bandit::v1::DecisionRecord ToApiDecisionRecord(const bandit::storage::v1::DecisionLogRecord& r);
 
 bandit::storage::v1::PolicyKind ToStoredPolicy(bandit::v1::Policy policy);

@@ -27,11 +27,12 @@ enum Cf {
   kCounters,
   kRegret,
   kMeta,
+  kGroups,  // added after format 1: opening an older directory creates it empty
   kNumCf
 };
 const char* const kCfNames[kNumCf] = {"default",  "models",   "arms",      "pending",
                                       "deadlines", "events",  "outcomes",  "decisions",
-                                      "counters", "regret",   "meta"};
+                                      "counters", "regret",   "meta",      "groups"};
 
 constexpr char kValueVersion = 1;
 constexpr std::string_view kCursorKey = "learner_cursor";
@@ -162,6 +163,10 @@ void Batch::PutRegretSlot(uint64_t model_id, RegretPart part, int slot,
                           const bandit::RegretSample& sample) {
   batch_->Put(store_->cf(kRegret), RegretKey(model_id, part, slot), sample.Encode());
 }
+void Batch::PutGroup(const StoredGroup& group) {
+  batch_->Put(store_->cf(kGroups), group.name(), Encode(group));
+}
+void Batch::DeleteGroup(std::string_view name) { batch_->Delete(store_->cf(kGroups), S(name)); }
 void Batch::SetLearnerCursor(uint64_t seq) {
   batch_->Put(store_->cf(kMeta), S(kCursorKey), Be64(seq));
 }
@@ -227,6 +232,18 @@ absl::StatusOr<std::vector<StoredModel>> Store::ListModels() {
     StoredModel m;
     if (auto s = Decode(it->value().ToStringView(), &m, "model"); !s.ok()) return s;
     out.push_back(std::move(m));
+  }
+  if (auto s = ToStatus(it->status()); !s.ok()) return s;
+  return out;
+}
+
+absl::StatusOr<std::vector<StoredGroup>> Store::ListGroups() {
+  std::vector<StoredGroup> out;
+  std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(rocksdb::ReadOptions(), cf(kGroups)));
+  for (it->SeekToFirst(); it->Valid(); it->Next()) {
+    StoredGroup g;
+    if (auto s = Decode(it->value().ToStringView(), &g, "group"); !s.ok()) return s;
+    out.push_back(std::move(g));
   }
   if (auto s = ToStatus(it->status()); !s.ok()) return s;
   return out;

@@ -40,6 +40,7 @@ using bandit::storage::v1::LogEvent;
 using bandit::storage::v1::ModelCounters;
 using bandit::storage::v1::OutcomeRecord;
 using bandit::storage::v1::PendingDecision;
+using bandit::storage::v1::StoredGroup;
 using bandit::storage::v1::StoredModel;
 
 struct StoreOptions {
@@ -76,6 +77,8 @@ class Batch {
   void PutCounters(uint64_t model_id, const ModelCounters& counters);
   void PutRegretSlot(uint64_t model_id, RegretPart part, int slot,
                      const bandit::RegretSample& sample);
+  void PutGroup(const StoredGroup& group);  // column family "groups", keyed by name
+  void DeleteGroup(std::string_view name);
   void SetLearnerCursor(uint64_t seq);
   void SetNextModelId(uint64_t id);
   // Deletes the applied events with seq in [begin, end), one point delete each. Not a range
@@ -110,6 +113,8 @@ class Store {
 
   absl::StatusOr<std::vector<StoredModel>> ListModels();
   absl::StatusOr<std::optional<StoredModel>> GetModel(std::string_view name);
+  // Every task group, by name. DATA_LOSS for an undecodable row.
+  absl::StatusOr<std::vector<StoredGroup>> ListGroups();
   // nullopt: no stored posterior (the arm is at its prior).
   absl::StatusOr<std::optional<bandit::Posterior>> GetArm(uint64_t model_id, std::string_view arm);
   // Number of stored arms of a model (a prefix scan; O(arms)).

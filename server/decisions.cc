@@ -104,9 +104,9 @@ absl::Status ChooseForGroup(CoreContext* core, const bandit::v1::ChooseRequest& 
   if (self < 0) return absl::InternalError("the requesting task is not in its group");
   auto task = [&](int t) -> const ModelState& { return t == self ? requester : *tasks[t]; };
 
-  const bandit::v1::ExplorationMode mode = req.exploration() != bandit::v1::EXPLORATION_MODE_UNSPECIFIED
-                                               ? req.exploration()
-                                               : group.default_exploration;
+  const bandit::v1::ExplorationMode mode =
+      req.exploration() != bandit::v1::EXPLORATION_MODE_UNSPECIFIED ? req.exploration()
+                                                                    : group.default_exploration;
   bandit::Rng rng(requester.spec().seed(), event_id);
   int acting = self;
   int chosen = 0;
@@ -118,8 +118,9 @@ absl::Status ChooseForGroup(CoreContext* core, const bandit::v1::ChooseRequest& 
     std::vector<bandit::TaskCandidates> candidates;
     candidates.reserve(n);
     for (int t = 0; t < n; ++t) {
-      candidates.push_back({task(t).policy.get(),
-                            bandit::Candidates{x, posteriors[t], task(t).runtime->decisions.load()}});
+      candidates.push_back(
+          {task(t).policy.get(),
+           bandit::Candidates{x, posteriors[t], task(t).runtime->decisions.load()}});
     }
     bandit::ChooseShared(candidates, group.weights, rng, &shared);
     acting = shared.task;
@@ -154,8 +155,7 @@ absl::Status ChooseForGroup(CoreContext* core, const bandit::v1::ChooseRequest& 
     p.set_imputed_reward(ImputedReward(m, *posteriors[t][chosen], chosen_x));
     p.set_deferred(req.defer_learning());
   }
-  if (absl::Status s = core->log->AppendGroupDecision(rows, client_id ? event_id : "");
-      !s.ok())
+  if (absl::Status s = core->log->AppendGroupDecision(rows, client_id ? event_id : ""); !s.ok())
     return s;
   for (int t = 0; t < n; ++t) task(t).runtime->decisions.fetch_add(1);
   core->counters.choose.fetch_add(1);
@@ -198,9 +198,9 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
         absl::StrCat("exploration ", req.exploration(), " is not a known mode"));
   }
   if (group == nullptr && req.exploration() == bandit::v1::POLICY_SHARING) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "exploration: POLICY_SHARING needs a task group, and model \"", model.name(),
-        "\" is a task of none"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("exploration: POLICY_SHARING needs a task group, and model \"", model.name(),
+                     "\" is a task of none"));
   }
 
   // ---- validation, and the request's features into scratch buffers

@@ -45,8 +45,8 @@ absl::StatusOr<bandit::v1::TaskGroup> GroupAdmin::CreateGroup(
     return absl::InvalidArgumentError(absl::StrCat("group.weights: ", s.message()));
   }
   if (!bandit::v1::ExplorationMode_IsValid(in.default_exploration())) {
-    return absl::InvalidArgumentError(absl::StrCat("group.default_exploration ",
-                                                   in.default_exploration(), " is not known"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("group.default_exploration ", in.default_exploration(), " is not known"));
   }
   for (int i = 0; i < n; ++i) {
     if (absl::Status s = spec::ValidateModelName(in.tasks(i), absl::StrCat("group.tasks[", i, "]"));
@@ -94,10 +94,11 @@ absl::StatusOr<bandit::v1::TaskGroup> GroupAdmin::CreateGroup(
       const bandit::FeatureLayout& b = m->layout;
       auto mismatch = [&](std::string_view what, auto va, auto vb) {
         return absl::InvalidArgumentError(absl::StrCat(
-            field, ": model \"", name, "\" has ", bandit::Sv(what), " ", vb, " but model \"", first->name(),
-            "\" has ", va, " (the tasks of a group share one feature layout)"));
+            field, ": model \"", name, "\" has ", bandit::Sv(what), " ", vb, " but model \"",
+            first->name(), "\" has ", va, " (the tasks of a group share one feature layout)"));
       };
-      if (a.context_dim != b.context_dim) return mismatch("context_dim", a.context_dim, b.context_dim);
+      if (a.context_dim != b.context_dim)
+        return mismatch("context_dim", a.context_dim, b.context_dim);
       if (a.arm_feature_dim != b.arm_feature_dim) {
         return mismatch("arm_feature_dim", a.arm_feature_dim, b.arm_feature_dim);
       }

@@ -102,22 +102,21 @@ absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& r
     return v;
   }
   absl::StatusOr<RewardVerdict> v =
-      named_model != nullptr
-          ? RewardNamed(req.event_id(), req.reward(), named_model)
-          : core_->log->AppendReward(req.event_id(), req.reward(), core_->clock(), core_->models,
-                                     nullptr);
+      named_model != nullptr ? RewardNamed(req.event_id(), req.reward(), named_model)
+                             : core_->log->AppendReward(req.event_id(), req.reward(),
+                                                        core_->clock(), core_->models, nullptr);
   if (!v.ok()) return v.status();
   if (v->kind == RewardVerdictKind::kUnknown && named_model == nullptr) {
     // Each task of a group decision has its own reward: the request must say whose.
     absl::StatusOr<std::optional<GroupEvent>> g = FindGroupEvent(req.event_id(), nullptr);
     if (!g.ok()) return g.status();
     if (g->has_value()) {
-      v = RewardVerdict{
-          RewardVerdictKind::kInvalid,
-          absl::StrCat("model: event_id \"", req.event_id(), "\" is a decision of task group \"",
-                       (*g)->group->name, "\", whose tasks each take their own reward; name the task (",
-                       absl::StrJoin((*g)->group->tasks, ", "), ")"),
-          nullptr};
+      v = RewardVerdict{RewardVerdictKind::kInvalid,
+                        absl::StrCat("model: event_id \"", req.event_id(),
+                                     "\" is a decision of task group \"", (*g)->group->name,
+                                     "\", whose tasks each take their own reward; name the task (",
+                                     absl::StrJoin((*g)->group->tasks, ", "), ")"),
+                        nullptr};
     }
   }
   // An unknown event id cannot be attributed to a model except through the name given.

@@ -28,6 +28,7 @@ add_library(client_commands STATIC
   cmd_arm.cc
   cmd_choose.cc
   cmd_export.cc
+  cmd_groups.cc
   cmd_models.cc
   cmd_regret.cc
   cmd_reward.cc)

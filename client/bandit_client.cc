@@ -161,6 +161,49 @@ absl::StatusOr<v1::ListModelsResponse> BanditClient::ListModels() const {
   return response;
 }
 
+absl::StatusOr<v1::TaskGroup> BanditClient::CreateGroup(const v1::TaskGroup& group) const {
+  v1::CreateGroupRequest request;
+  *request.mutable_group() = group;
+  v1::TaskGroup response;
+  absl::Status status = Call(/*retryable=*/false, [&](grpc::ClientContext& context) {
+    return stub_->CreateGroup(&context, request, &response);
+  });
+  if (!status.ok()) return status;
+  return response;
+}
+
+absl::Status BanditClient::DeleteGroup(const std::string& name) const {
+  v1::DeleteGroupRequest request;
+  request.set_name(name);
+  v1::DeleteGroupResponse response;
+  return Call(/*retryable=*/false, [&](grpc::ClientContext& context) {
+    return stub_->DeleteGroup(&context, request, &response);
+  });
+}
+
+absl::StatusOr<v1::GetGroupResponse> BanditClient::GetGroup(const std::string& name) const {
+  v1::GetGroupRequest request;
+  request.set_name(name);
+  v1::GetGroupResponse response;
+  absl::Status status = Call(/*retryable=*/true, [&](grpc::ClientContext& context) {
+    response.Clear();
+    return stub_->GetGroup(&context, request, &response);
+  });
+  if (!status.ok()) return status;
+  return response;
+}
+
+absl::StatusOr<v1::ListGroupsResponse> BanditClient::ListGroups() const {
+  v1::ListGroupsRequest request;
+  v1::ListGroupsResponse response;
+  absl::Status status = Call(/*retryable=*/true, [&](grpc::ClientContext& context) {
+    response.Clear();
+    return stub_->ListGroups(&context, request, &response);
+  });
+  if (!status.ok()) return status;
+  return response;
+}
+
 absl::StatusOr<v1::GetRegretResponse> BanditClient::GetRegret(const std::string& model) const {
   v1::GetRegretRequest request;
   request.set_model(model);

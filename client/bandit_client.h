@@ -87,6 +87,12 @@ class BanditClient {
   absl::StatusOr<bandit::v1::ImportModelResponse> ImportModel(
       const bandit::v1::ModelSnapshot& snapshot, bool create) const;
 
+  // Task groups. Create and delete are not retried; get and list are.
+  absl::StatusOr<bandit::v1::TaskGroup> CreateGroup(const bandit::v1::TaskGroup& group) const;
+  absl::Status DeleteGroup(const std::string& name) const;
+  absl::StatusOr<bandit::v1::GetGroupResponse> GetGroup(const std::string& name) const;
+  absl::StatusOr<bandit::v1::ListGroupsResponse> ListGroups() const;
+
   // Reads. Retried.
   absl::StatusOr<bandit::v1::Model> GetModel(const std::string& name) const;
   absl::StatusOr<bandit::v1::ListModelsResponse> ListModels() const;

@@ -39,9 +39,10 @@ absl::StatusOr<std::map<std::string, std::vector<double>>> ParseArmFeatures(
 int RunChooseCommand(absl::Span<const std::string> args) {
   cli::FlagSet flags(
       "banditctl choose --model=NAME (--context=1,2,3 | --named=a:1,b:2) --arms=a,b,c "
-      "[--arm_features='a=1,2;b=3,4'] [--event_id=ID] [--top_n=N] [--defer_learning] [--json]");
+      "[--arm_features='a=1,2;b=3,4'] [--event_id=ID] [--top_n=N] [--defer_learning] "
+      "[--exploration=own|policy_sharing] [--json]");
   cli::ConnectionFlags connection;
-  std::string model, context, named, arms, arm_features, event_id;
+  std::string model, context, named, arms, arm_features, event_id, exploration;
   int64_t top_n = 0;
   bool json = false, defer_learning = false;
   flags.String("model", &model, "model name");
@@ -53,6 +54,8 @@ int RunChooseCommand(absl::Span<const std::string> args) {
   flags.Int64("top_n", &top_n, "ranking entries to return, 0 = all");
   flags.Bool("defer_learning", &defer_learning,
              "learn only once activated (banditctl activate) or rewarded; else dropped");
+  flags.String("exploration", &exploration,
+               "task groups: own|policy_sharing (default: the group's default_exploration)");
   flags.Bool("json", &json, "print the ChooseResponse as JSON");
   int exit_code = 0;
   auto client = cli::ParseAndConnect(flags, connection, args, nullptr, &exit_code);
@@ -66,6 +69,13 @@ int RunChooseCommand(absl::Span<const std::string> args) {
   request.set_event_id(event_id);
   request.set_top_n(static_cast<int32_t>(top_n));
   request.set_defer_learning(defer_learning);
+  if (exploration == "own") {
+    request.set_exploration(bandit::v1::OWN);
+  } else if (exploration == "policy_sharing") {
+    request.set_exploration(bandit::v1::POLICY_SHARING);
+  } else if (!exploration.empty()) {
+    return cli::PrintUsageError("--exploration must be own or policy_sharing", flags);
+  }
   absl::StatusOr<bandit::v1::Features> features = cli::ParseFeatures(context, named);
   if (!features.ok()) return cli::PrintUsageError(std::string(features.status().message()), flags);
   *request.mutable_context() = *std::move(features);
@@ -96,6 +106,10 @@ int RunChooseCommand(absl::Span<const std::string> args) {
             << "arm            " << response->arm_id() << "\n"
             << "propensity     " << absl::StrFormat("%.6g", response->propensity()) << "\n"
             << "model_version  " << response->model_version() << "\n";
+  if (!response->group().empty()) {
+    std::cout << "group          " << response->group() << "\n"
+              << "acting_task    " << response->acting_task() << "\n";
+  }
   if (response->ranking_size() > 0) {
     std::vector<std::vector<std::string>> rows = {{"ARM", "SCORE", "MEAN", "SD"}};
     for (const bandit::v1::ArmRanking& r : response->ranking()) {

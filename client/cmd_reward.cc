@@ -13,7 +13,8 @@
 namespace bandit::client {
 namespace {
 
-// Lines "event_id,reward" (comma, tab or space separated); blank lines and '#' comments skipped.
+// Lines "event_id,reward[,model]" (comma, tab or space separated; the model names the task of a
+// task-group decision); blank lines and '#' comments skipped.
 // The whole file is parsed before anything is sent, so a typo on line 900 sends nothing.
 absl::StatusOr<std::vector<bandit::v1::RewardRequest>> ParseRewardFile(const std::string& text,
                                                                        const std::string& path) {
@@ -26,13 +27,14 @@ absl::StatusOr<std::vector<bandit::v1::RewardRequest>> ParseRewardFile(const std
     std::vector<absl::string_view> fields =
         absl::StrSplit(line, absl::ByAnyChar(", \t"), absl::SkipEmpty());
     double reward = 0;
-    if (fields.size() != 2 || !absl::SimpleAtod(fields[1], &reward)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(path, ":", line_number, ": expected 'event_id,reward', got '", line, "'"));
+    if (fields.size() < 2 || fields.size() > 3 || !absl::SimpleAtod(fields[1], &reward)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          path, ":", line_number, ": expected 'event_id,reward[,model]', got '", line, "'"));
     }
     bandit::v1::RewardRequest& request = out.emplace_back();
     request.set_event_id(std::string(fields[0]));
     request.set_reward(reward);
+    if (fields.size() == 3) request.set_model(std::string(fields[2]));
   }
   return out;
 }
@@ -48,8 +50,11 @@ int RunRewardCommand(absl::Span<const std::string> args) {
   bool json = false;
   flags.String("event_id", &event_id, "event id from choose");
   flags.Double("reward", &reward, "observed reward");
-  flags.String("model", &model, "model the event belongs to (optional; checked by the server)");
-  flags.String("file", &file, "stream 'event_id,reward' lines from a file (- = stdin)");
+  flags.String("model", &model,
+               "model the event belongs to; required for a task-group decision (names the task)");
+  flags.String("file", &file,
+               "stream 'event_id,reward[,model]' lines from a file (- = stdin); --model fills in "
+               "lines without one");
   flags.Bool("json", &json, "print the response as JSON");
   int exit_code = 0;
   auto client = cli::ParseAndConnect(flags, connection, args, nullptr, &exit_code);
@@ -63,7 +68,9 @@ int RunRewardCommand(absl::Span<const std::string> args) {
     if (!text.ok()) return cli::PrintError(text.status());
     absl::StatusOr<std::vector<bandit::v1::RewardRequest>> rewards = ParseRewardFile(*text, file);
     if (!rewards.ok()) return cli::PrintError(rewards.status());
-    for (bandit::v1::RewardRequest& r : *rewards) r.set_model(model);
+    for (bandit::v1::RewardRequest& r : *rewards) {
+      if (r.model().empty()) r.set_model(model);
+    }
     absl::StatusOr<bandit::v1::RewardStreamSummary> summary = client->RewardStream(*rewards);
     if (!summary.ok()) return cli::PrintError(summary.status());
     if (json) {

@@ -10,6 +10,7 @@ absl::Span<const RpcCommand> RpcCommands() {
       {"activate", "mark a deferred decision (choose --defer_learning) as shown", RunActivateCommand},
       {"regret", "show a model's regret estimate", RunRegretCommand},
       {"arm", "show one arm's posterior", RunArmCommand},
+      {"groups", "create|get|list|delete task groups (tasks learning together)", RunGroupsCommand},
       {"export", "write a model's decision log as JSON lines", RunExportCommand},
   };
   return kCommands;

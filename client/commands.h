@@ -28,6 +28,8 @@ int RunActivateCommand(absl::Span<const std::string> args);
 int RunRegretCommand(absl::Span<const std::string> args);
 // arm --model --arm [--context | --named] [--arm_features]
 int RunArmCommand(absl::Span<const std::string> args);
+// groups create|get|list|delete: task groups
+int RunGroupsCommand(absl::Span<const std::string> args);
 // export --model [--start --end --out]: decision log as JSON lines
 int RunExportCommand(absl::Span<const std::string> args);
 

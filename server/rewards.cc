@@ -135,6 +135,13 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
   if (!g->has_value()) {
     absl::StatusOr<RewardVerdict> v = core_->log->AppendActivate(req.event_id(), core_->clock(),
                                                                  core_->models, named_model.get());
+    // The task's own row of a decision of a group deleted since.
+    if (v.ok() && v->kind == RewardVerdictKind::kUnknown && named_model != nullptr) {
+      const std::string row = GroupRowId(req.event_id(), named_model->id());
+      absl::StatusOr<RewardVerdict> own =
+          core_->log->AppendActivate(row, core_->clock(), core_->models, named_model.get());
+      if (!own.ok() || own->kind != RewardVerdictKind::kUnknown) v = std::move(own);
+    }
     if (v.ok() && v->kind == RewardVerdictKind::kAccepted) core_->counters.activations.fetch_add(1);
     return v;
   }

@@ -38,7 +38,8 @@ class Rewards {
   // through req.model's group, or through any group when req.model is empty) is activated for
   // every task of the group, one ACTIVATE event per task (not one batch: a failure part way
   // returns the error, and a retry activates the rest while the done ones answer duplicate);
-  // kAccepted if any task's row was activated, else the first task's verdict. Errors as Reward.
+  // kAccepted if any task's row was activated, else the first task's verdict. After the group is
+  // deleted, Activate naming a task activates that task's row only. Errors as Reward.
   absl::StatusOr<RewardVerdict> Activate(const bandit::v1::ActivateRequest& req);
 
  private:

@@ -435,6 +435,22 @@ TEST_F(TaskGroupsTest, ActivateReachesEveryTask) {
   v = h_->rewards().Activate(activate);
   ASSERT_THAT(v, IsOk());
   EXPECT_EQ(v->kind, RewardVerdictKind::kDuplicate);
+
+  // After the group is deleted, naming a task activates that task's row only.
+  req.set_event_id("later");
+  req.mutable_candidates(0)->set_arm_id("y");
+  ASSERT_THAT(h_->decisions().Choose(req, &resp), IsOk());
+  v1::DeleteGroupRequest del;
+  del.set_name("pq");
+  ASSERT_THAT(h_->groups().DeleteGroup(del), IsOk());
+  activate.set_event_id("later");
+  activate.set_model("q");
+  v = h_->rewards().Activate(activate);
+  ASSERT_THAT(v, IsOk());
+  EXPECT_EQ(v->kind, RewardVerdictKind::kAccepted) << v->message;
+  ASSERT_THAT(h_->Drain(), IsOk());
+  EXPECT_EQ(Arm("q", "y").update_count(), 1);
+  EXPECT_EQ(Arm("p", "y").update_count(), 0);
 }
 
 }  // namespace

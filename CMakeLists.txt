@@ -12,7 +12,6 @@ set(CMAKE_CXX_EXTENSIONS OFF)
 set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 
 option(BANDIT_AVX2 "Compile for x86-64-v3 (AVX2, FMA): every server CPU since 2015; off for baseline x86-64" ON)
-option(BANDIT_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(BANDIT_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(BANDIT_BUILD_BENCH "Build the Google Benchmark programs" ON)
 
@@ -20,10 +19,8 @@ add_compile_options(-Wall -Wextra)
 if(BANDIT_AVX2)
   add_compile_options(-march=x86-64-v3)
 endif()
-if(BANDIT_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer)
-  add_link_options(-fsanitize=address,undefined)
-endif()
+# -DBANDIT_SANITIZE=address,undefined | thread (README, "Development").
+include(cmake/sanitizers.cmake)
 
 # Every dependency is required: a missing one stops configure with its name (README's command
 # installs them all).
@@ -68,3 +65,5 @@ if(BANDIT_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)
 endif()
+# Every executable gets the sanitizer runtime defaults (a no-op without BANDIT_SANITIZE).
+bandit_sanitizer_hooks(${PROJECT_SOURCE_DIR})

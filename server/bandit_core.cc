@@ -10,6 +10,25 @@
 #include "spec/model_spec.h"
 
 namespace server {
+namespace {
+
+void CountStoreFault(ServerCounters& c, storage::StoreFault fault) {
+  switch (fault) {
+    case storage::StoreFault::kWriteFailed:
+      return c.CountError(ErrorKind::kStorageWrite);
+    case storage::StoreFault::kReadFailed:
+      return c.CountError(ErrorKind::kStorageRead);
+    case storage::StoreFault::kCorruption:
+      return c.CountError(ErrorKind::kStorageCorruption);
+    case storage::StoreFault::kBackground:
+      return c.CountError(ErrorKind::kStorageBackground);
+    case storage::StoreFault::kResumed:
+      c.storage_resumes.fetch_add(1);
+      return;
+  }
+}
+
+}  // namespace
 
 absl::StatusOr<std::unique_ptr<BanditCore>> BanditCore::Create(
     const bandit::server::v1::ServerConfig& config, Clock clock,
@@ -18,8 +37,12 @@ absl::StatusOr<std::unique_ptr<BanditCore>> BanditCore::Create(
   CoreContext& c = core->core_;
   c.config = config;
   c.clock = std::move(clock);
-  absl::StatusOr<std::unique_ptr<storage::Store>> store =
-      storage::Store::Open(store_options != nullptr ? *store_options : StoreOptionsOf(config));
+  storage::StoreOptions so = store_options != nullptr ? *store_options : StoreOptionsOf(config);
+  so.on_fault = [counters = &c.counters, also = so.on_fault](storage::StoreFault fault) {
+    CountStoreFault(*counters, fault);
+    if (also) also(fault);
+  };
+  absl::StatusOr<std::unique_ptr<storage::Store>> store = storage::Store::Open(so);
   if (!store.ok()) return store.status();
   c.store = *std::move(store);
   c.cache = std::make_unique<ArmCache>(config.arm_cache_capacity());

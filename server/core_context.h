@@ -23,12 +23,12 @@ namespace server {
 struct CoreContext {
   bandit::server::v1::ServerConfig config;  // validated, defaults applied
   Clock clock;
+  ServerCounters counters;  // before the store: its fault hook counts here until it is closed
   std::unique_ptr<storage::Store> store;
   ModelRegistry models;
   std::unique_ptr<ArmCache> cache;
   std::unique_ptr<EventLog> log;
   std::unique_ptr<Learner> learner;
-  ServerCounters counters;
 };
 
 }  // namespace server

@@ -18,6 +18,12 @@ enum class ErrorKind : int {
   kRetentionSweep,    // the decision-log retention sweep failed; retried
   kCorruptPending,    // a pending decision failed its checks when applied; dropped
   kRegretObserve,     // the regret estimator refused a sample (out of order)
+  // Storage faults (storage::StoreFault, counted by bandit_core.cc for every store call that
+  // failed, whoever made it; the call itself answered UNAVAILABLE or DATA_LOSS):
+  kStorageWrite,       // a commit failed (I/O error, ENOSPC, failed sync, writes stopped)
+  kStorageRead,        // a read failed with an I/O error
+  kStorageCorruption,  // a checksum or value check failed
+  kStorageBackground,  // a RocksDB flush or compaction failed; writes stop until resumed
   kNumKinds
 };
 const char* ErrorKindName(ErrorKind kind);
@@ -69,6 +75,8 @@ struct ServerCounters {
   std::atomic<int64_t> invalid_requests{0};    // grpc_service.cc (INVALID_ARGUMENT answers)
   std::atomic<int64_t> resource_exhausted{0};  // grpc_service.cc (RESOURCE_EXHAUSTED answers)
   std::atomic<int64_t> errors[static_cast<int>(ErrorKind::kNumKinds)] = {};  // CountError
+  // Storage writes resumed after a fault (bandit_core.cc, storage::StoreFault::kResumed).
+  std::atomic<int64_t> storage_resumes{0};
   // Choose to the posterior that includes the decision (learner_batch.cc, when learned).
   LatencyHistogram learner_lag;
 
@@ -88,6 +96,14 @@ inline const char* ErrorKindName(ErrorKind kind) {
       return "corrupt_pending";
     case ErrorKind::kRegretObserve:
       return "regret_observe";
+    case ErrorKind::kStorageWrite:
+      return "storage_write";
+    case ErrorKind::kStorageRead:
+      return "storage_read";
+    case ErrorKind::kStorageCorruption:
+      return "storage_corruption";
+    case ErrorKind::kStorageBackground:
+      return "storage_background";
     case ErrorKind::kNumKinds:
       break;
   }

@@ -3,4 +3,4 @@
 add_library(storage STATIC store.cc)
 bandit_module(storage storage)
 target_link_libraries(storage PUBLIC bandit storage_proto RocksDB::rocksdb-shared absl::status
-  absl::statusor absl::strings)
+  absl::statusor absl::strings absl::synchronization)

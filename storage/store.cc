@@ -1,13 +1,22 @@
 #include "storage/store.h"
 
+#include <rocksdb/cache.h>
 #include <rocksdb/db.h>
+#include <rocksdb/env.h>
+#include <rocksdb/listener.h>
 #include <rocksdb/options.h>
 #include <rocksdb/slice.h>
 #include <rocksdb/table.h>
-#include <rocksdb/cache.h>
 #include <rocksdb/write_batch.h>
 
+#include <atomic>
+#include <cstdarg>
+#include <cstdio>
+#include <cstring>
+
+#include "absl/base/thread_annotations.h"
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/mutex.h"
 #include "bandit/absl_compat.h"
 #include "google/protobuf/message_lite.h"
 
@@ -110,7 +119,122 @@ absl::Status ToStatus(const rocksdb::Status& s) {
 
 rocksdb::Slice S(std::string_view v) { return rocksdb::Slice(v.data(), v.size()); }
 
+// RocksDB's info log (the LOG file in the directory, as RocksDB would write it) with one
+// addition: it keeps the first corruption report of the WAL replay at open. RocksDB's status for
+// a damaged WAL record says only "checksum mismatch"; its log line names the file:
+// "<dir>/000004.log: dropping 1234 bytes; Corruption: checksum mismatch".
+class RecoveryLogTap : public rocksdb::Logger {
+ public:
+  explicit RecoveryLogTap(std::shared_ptr<rocksdb::Logger> base)
+      : rocksdb::Logger(base->GetInfoLogLevel()), base_(std::move(base)) {}
+
+  using rocksdb::Logger::Logv;
+  void Logv(const char* format, va_list ap) override {
+    Logv(rocksdb::InfoLogLevel::INFO_LEVEL, format, ap);
+  }
+  void Logv(const rocksdb::InfoLogLevel level, const char* format, va_list ap) override {
+    if (level >= rocksdb::InfoLogLevel::WARN_LEVEL) {
+      char line[1024];
+      va_list copy;
+      va_copy(copy, ap);
+      std::vsnprintf(line, sizeof(line), format, copy);
+      va_end(copy);
+      if (std::strstr(line, ": dropping ") != nullptr) {
+        // Without the "[db/db_impl/db_impl_open.cc:982] " source-location prefix.
+        const char* text = line;
+        if (const char* end = std::strstr(line, "] "); line[0] == '[' && end != nullptr) {
+          text = end + 2;
+        }
+        absl::MutexLock lock(&mu_);
+        if (first_dropped_.empty()) first_dropped_ = text;
+      }
+    }
+    base_->Logv(level, format, ap);
+  }
+  void LogHeader(const char* format, va_list ap) override { base_->LogHeader(format, ap); }
+  void Flush() override { base_->Flush(); }
+  size_t GetLogFileSize() const override { return base_->GetLogFileSize(); }
+  void SetInfoLogLevel(const rocksdb::InfoLogLevel level) override {
+    rocksdb::Logger::SetInfoLogLevel(level);
+    base_->SetInfoLogLevel(level);
+  }
+
+  std::string first_dropped() const {
+    absl::MutexLock lock(&mu_);
+    return first_dropped_;
+  }
+
+ protected:
+  rocksdb::Status CloseImpl() override { return base_->Close(); }
+
+ private:
+  const std::shared_ptr<rocksdb::Logger> base_;
+  mutable absl::Mutex mu_;
+  std::string first_dropped_ ABSL_GUARDED_BY(mu_);
+};
+
 }  // namespace
+
+const char* StoreFaultName(StoreFault fault) {
+  switch (fault) {
+    case StoreFault::kWriteFailed:
+      return "write_failed";
+    case StoreFault::kReadFailed:
+      return "read_failed";
+    case StoreFault::kCorruption:
+      return "corruption";
+    case StoreFault::kBackground:
+      return "background";
+    case StoreFault::kResumed:
+      return "resumed";
+  }
+  return "unknown";
+}
+
+// Whether writes are stopped, and RocksDB's background-error hooks. Shared with the DB (its
+// listener list), so it lives as long as either.
+//
+// Why the downgrade: with paranoid_checks (which the corruption checks need) RocksDB 7.8 rates a
+// plain I/O error on the write path, in a flush or in a compaction as *fatal*, and DB::Resume
+// refuses fatal errors, so one transient EIO would stop writes until a restart. ResumeImpl
+// flushes every memtable to new SST files and starts a new WAL, which is exactly what recovering
+// from a failed WAL or SST write needs (the damaged file is never written again and becomes
+// obsolete), so I/O errors are rated *hard* instead: writes stop, and Resume may clear them.
+// ENOSPC is hard already. Corruption stays unrecoverable.
+class Store::Health : public rocksdb::EventListener {
+ public:
+  explicit Health(std::function<void(StoreFault)> on_fault) : on_fault_(std::move(on_fault)) {}
+
+  const char* Name() const override { return "BanditStoreHealth"; }
+
+  // Runs on the failing thread, without the DB mutex.
+  void OnBackgroundError(rocksdb::BackgroundErrorReason reason, rocksdb::Status* error) override {
+    if (error->ok()) return;
+    stopped.store(true);
+    // A failed commit is reported by Commit; everything else only here.
+    if (reason != rocksdb::BackgroundErrorReason::kWriteCallback) Report(StoreFault::kBackground);
+    if (error->IsIOError() && !error->IsIOFenced() &&
+        error->severity() > rocksdb::Status::Severity::kHardError) {
+      *error = rocksdb::Status(*error, rocksdb::Status::Severity::kHardError);
+    }
+  }
+  // No automatic recovery thread (it retries on RocksDB's own timer, e.g. every 5 s for ENOSPC);
+  // the next Commit resumes instead, which also makes recovery testable without waiting.
+  void OnErrorRecoveryBegin(rocksdb::BackgroundErrorReason, rocksdb::Status,
+                            bool* auto_recovery) override {
+    *auto_recovery = false;
+  }
+
+  void Report(StoreFault fault) const {
+    if (on_fault_) on_fault_(fault);
+  }
+
+  std::atomic<bool> stopped{false};  // a failure stopped writes; the next Commit resumes
+  absl::Mutex resume_mu;             // one resume at a time
+
+ private:
+  const std::function<void(StoreFault)> on_fault_;
+};
 
 // ---------------------------------------------------------------- Batch
 
@@ -180,13 +304,38 @@ void Batch::DeleteModelData(uint64_t model_id) {
 
 // ---------------------------------------------------------------- Store
 
+Store::Store() = default;
+
 absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) {
   if (options.path.empty()) return absl::InvalidArgumentError("data_dir must not be empty");
+  auto store = std::unique_ptr<Store>(new Store());
+  store->options_ = options;
+  store->health_ = std::make_shared<Health>(options.on_fault);
+
   rocksdb::Options db_options;
   db_options.create_if_missing = true;
   db_options.create_missing_column_families = true;
   db_options.IncreaseParallelism(2);
   if (options.env != nullptr) db_options.env = options.env;
+  // Corruption is reported, never skipped (storage/FORMAT.md, "Faults and corruption"): the
+  // MANIFEST and every SST footer are checked at open, a failed write stops writes (resumed by
+  // Commit) instead of being ignored, and a damaged WAL record fails the open. An incomplete
+  // record at the very end of the last WAL (a crash in the middle of a write; never
+  // acknowledged) is dropped; kPointInTimeRecovery, the default, would also drop every commit
+  // after a damaged record without a word, and kAbsoluteConsistency would refuse to open after
+  // a crash that tore the last record.
+  db_options.paranoid_checks = true;
+  db_options.wal_recovery_mode = rocksdb::WALRecoveryMode::kTolerateCorruptedTailRecords;
+  db_options.max_bgerror_resume_count = 0;  // Commit resumes (Health)
+  db_options.listeners.push_back(store->health_);
+  std::shared_ptr<rocksdb::Logger> base_log;
+  if (rocksdb::Status s = rocksdb::CreateLoggerFromOptions(options.path, db_options, &base_log);
+      !s.ok()) {
+    return absl::Status(ToStatus(s).code(), absl::StrCat("open ", options.path, ": ", s.ToString()));
+  }
+  auto log_tap = std::make_shared<RecoveryLogTap>(std::move(base_log));
+  db_options.info_log = log_tap;
+
   rocksdb::ColumnFamilyOptions cf_options;
   rocksdb::BlockBasedTableOptions table;
   table.block_cache = rocksdb::NewLRUCache(static_cast<size_t>(options.block_cache_bytes));
@@ -194,30 +343,83 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
 
   std::vector<rocksdb::ColumnFamilyDescriptor> cfs;
   for (const char* name : kCfNames) cfs.emplace_back(name, cf_options);
-  auto store = std::unique_ptr<Store>(new Store());
-  store->options_ = options;
   rocksdb::DB* db = nullptr;
   rocksdb::Status s = rocksdb::DB::Open(rocksdb::DBOptions(db_options), options.path, cfs,
                                         &store->handles_, &db);
-  if (!s.ok()) {
-    const absl::Status mapped = ToStatus(s);
-    return absl::Status(mapped.code(), absl::StrCat("open ", options.path, ": ", s.ToString()));
+  if (s.ok()) {
+    store->db_.reset(db);
+    // ReadOptions verify checksums by default; this reads every block once.
+    if (options.verify_checksums_on_open) s = db->VerifyChecksum();
   }
-  store->db_.reset(db);
+  if (!s.ok()) {
+    const absl::Status mapped = store->Check(s, StoreFault::kReadFailed);
+    std::string where;
+    if (s.IsCorruption()) {
+      if (std::string wal = log_tap->first_dropped(); !wal.empty()) {
+        where = absl::StrCat(" (WAL replay: ", wal, ")");
+      }
+    }
+    return absl::Status(mapped.code(),
+                        absl::StrCat("open ", options.path, ": ", s.ToString(), where));
+  }
   return store;
 }
 
 Store::~Store() {
-  for (auto* h : handles_) db_->DestroyColumnFamilyHandle(h);
+  for (auto* h : handles_) {
+    if (db_) db_->DestroyColumnFamilyHandle(h);
+  }
   if (db_) db_->Close().PermitUncheckedError();
 }
 
+absl::Status Store::Check(const rocksdb::Status& s, StoreFault io_kind) const {
+  if (s.ok() || s.IsNotFound()) return ToStatus(s);
+  health_->Report(s.IsCorruption() ? StoreFault::kCorruption : io_kind);
+  return ToStatus(s);
+}
+
+absl::Status Store::Corrupt(absl::Status s) const {
+  if (absl::IsDataLoss(s)) health_->Report(StoreFault::kCorruption);
+  return s;
+}
+
+bool Store::writes_stopped() const { return health_->stopped.load(); }
+
+absl::Status Store::ResumeWrites() {
+  if (!health_->resume_mu.TryLock()) {
+    health_->Report(StoreFault::kWriteFailed);
+    return absl::UnavailableError("storage writes are being resumed after a failure; retry");
+  }
+  absl::Status result;
+  if (health_->stopped.load()) {
+    const rocksdb::Status s = db_->Resume();
+    if (s.ok()) {
+      health_->stopped.store(false);
+      health_->Report(StoreFault::kResumed);
+    } else {
+      result = Check(s, StoreFault::kWriteFailed);
+      result = absl::Status(result.code(),
+                            absl::StrCat("storage writes are stopped by an earlier failure and "
+                                         "could not be resumed: ",
+                                         result.message()));
+    }
+  }
+  health_->resume_mu.Unlock();
+  return result;
+}
 Batch Store::NewBatch() { return Batch(this); }
 
 absl::Status Store::Commit(Batch& batch) {
+  if (health_->stopped.load()) {
+    if (absl::Status s = ResumeWrites(); !s.ok()) return s;
+  }
   rocksdb::WriteOptions wo;
   wo.sync = options_.sync_writes;
-  return ToStatus(db_->Write(wo, batch.batch_.get()));
+  const rocksdb::Status s = db_->Write(wo, batch.batch_.get());
+  // Any failure may have stopped writes (RocksDB sets its background error on the failing write);
+  // the next Commit resumes, and DB::Resume is a no-op when nothing is stopped.
+  if (!s.ok() && !s.IsBusy() && !s.IsTryAgain()) health_->stopped.store(true);
+  return Check(s, StoreFault::kWriteFailed);
 }
 
 absl::StatusOr<std::vector<StoredModel>> Store::ListModels() {
@@ -225,29 +427,27 @@ absl::StatusOr<std::vector<StoredModel>> Store::ListModels() {
   std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(rocksdb::ReadOptions(), cf(kModels)));
   for (it->SeekToFirst(); it->Valid(); it->Next()) {
     StoredModel m;
-    if (auto s = Decode(it->value().ToStringView(), &m, "model"); !s.ok()) return s;
+    if (auto s = Decode(it->value().ToStringView(), &m, "model"); !s.ok()) return Corrupt(s);
     out.push_back(std::move(m));
   }
-  if (auto s = ToStatus(it->status()); !s.ok()) return s;
+  if (auto s = Check(it->status(), StoreFault::kReadFailed); !s.ok()) return s;
   return out;
 }
 
-namespace {
 template <typename T>
-absl::StatusOr<std::optional<T>> GetProto(rocksdb::DB* db, rocksdb::ColumnFamilyHandle* cf,
-                                          std::string_view key, std::string_view what) {
+absl::StatusOr<std::optional<T>> Store::GetProto(int cf_index, std::string_view key,
+                                                 std::string_view what) {
   std::string value;
-  rocksdb::Status s = db->Get(rocksdb::ReadOptions(), cf, S(key), &value);
+  rocksdb::Status s = db_->Get(rocksdb::ReadOptions(), cf(cf_index), S(key), &value);
   if (s.IsNotFound()) return std::optional<T>();
-  if (!s.ok()) return ToStatus(s);
+  if (!s.ok()) return Check(s, StoreFault::kReadFailed);
   T m;
-  if (auto st = Decode(value, &m, what); !st.ok()) return st;
+  if (auto st = Decode(value, &m, what); !st.ok()) return Corrupt(st);
   return std::optional<T>(std::move(m));
 }
-}  // namespace
 
 absl::StatusOr<std::optional<StoredModel>> Store::GetModel(std::string_view name) {
-  return GetProto<StoredModel>(db_.get(), cf(kModels), name, "model");
+  return GetProto<StoredModel>(kModels, name, "model");
 }
 
 absl::StatusOr<std::optional<bandit::Posterior>> Store::GetArm(uint64_t model_id,
@@ -255,9 +455,9 @@ absl::StatusOr<std::optional<bandit::Posterior>> Store::GetArm(uint64_t model_id
   std::string value;
   rocksdb::Status s = db_->Get(rocksdb::ReadOptions(), cf(kArms), ModelKey(model_id, arm), &value);
   if (s.IsNotFound()) return std::optional<bandit::Posterior>();
-  if (!s.ok()) return ToStatus(s);
+  if (!s.ok()) return Check(s, StoreFault::kReadFailed);
   absl::StatusOr<bandit::Posterior> p = bandit::Posterior::Decode(value);
-  if (!p.ok()) return absl::DataLossError(p.status().message());
+  if (!p.ok()) return Corrupt(absl::DataLossError(p.status().message()));
   return std::optional<bandit::Posterior>(*std::move(p));
 }
 
@@ -269,48 +469,45 @@ absl::StatusOr<int64_t> Store::CountArms(uint64_t model_id) {
   std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(ro, cf(kArms)));
   int64_t n = 0;
   for (it->Seek(lo); it->Valid(); it->Next()) ++n;
-  if (auto s = ToStatus(it->status()); !s.ok()) return s;
+  if (auto s = Check(it->status(), StoreFault::kReadFailed); !s.ok()) return s;
   return n;
 }
 
 absl::StatusOr<std::optional<PendingDecision>> Store::GetPending(std::string_view event_id) {
-  return GetProto<PendingDecision>(db_.get(), cf(kPending), event_id, "pending decision");
+  return GetProto<PendingDecision>(kPending, event_id, "pending decision");
 }
 
 absl::StatusOr<std::optional<DecisionLogRecord>> Store::GetDecisionRecord(
     uint64_t model_id, int64_t finalize_time_us, std::string_view event_id) {
-  return GetProto<DecisionLogRecord>(db_.get(), cf(kDecisions),
+  return GetProto<DecisionLogRecord>(kDecisions,
                                      DecisionKey(model_id, finalize_time_us, event_id),
                                      "decision record");
 }
 
 absl::StatusOr<std::optional<OutcomeRecord>> Store::GetOutcome(std::string_view event_id) {
-  return GetProto<OutcomeRecord>(db_.get(), cf(kOutcomes), event_id, "outcome");
+  return GetProto<OutcomeRecord>(kOutcomes, event_id, "outcome");
 }
 
 absl::StatusOr<ModelCounters> Store::GetCounters(uint64_t model_id) {
-  auto c = GetProto<ModelCounters>(db_.get(), cf(kCounters), Be64(model_id), "counters");
+  auto c = GetProto<ModelCounters>(kCounters, Be64(model_id), "counters");
   if (!c.ok()) return c.status();
   return c->has_value() ? **c : ModelCounters();
 }
 
-namespace {
-absl::StatusOr<uint64_t> GetU64(rocksdb::DB* db, rocksdb::ColumnFamilyHandle* cf,
-                                std::string_view key, uint64_t fallback) {
+absl::StatusOr<uint64_t> Store::GetU64(std::string_view key, uint64_t fallback) {
   std::string value;
-  rocksdb::Status s = db->Get(rocksdb::ReadOptions(), cf, S(key), &value);
+  rocksdb::Status s = db_->Get(rocksdb::ReadOptions(), cf(kMeta), S(key), &value);
   if (s.IsNotFound()) return fallback;
-  if (!s.ok()) return ToStatus(s);
-  if (value.size() != 8) return absl::DataLossError(absl::StrCat("meta ", bandit::Sv(key), ": bad size"));
+  if (!s.ok()) return Check(s, StoreFault::kReadFailed);
+  if (value.size() != 8) return Corrupt(absl::DataLossError(absl::StrCat("meta ", bandit::Sv(key), ": bad size")));
   return ReadBe64(value);
 }
-}  // namespace
 
 absl::StatusOr<uint64_t> Store::GetLearnerCursor() {
-  return GetU64(db_.get(), cf(kMeta), kCursorKey, 0);
+  return GetU64(kCursorKey, 0);
 }
 absl::StatusOr<uint64_t> Store::GetNextModelId() {
-  return GetU64(db_.get(), cf(kMeta), kNextModelIdKey, 1);
+  return GetU64(kNextModelIdKey, 1);
 }
 
 absl::StatusOr<int> Store::ScanEvents(uint64_t from, int limit,
@@ -319,11 +516,11 @@ absl::StatusOr<int> Store::ScanEvents(uint64_t from, int limit,
   int n = 0;
   for (it->Seek(Be64(from)); it->Valid() && n < limit; it->Next()) {
     LogEvent e;
-    if (auto s = Decode(it->value().ToStringView(), &e, "event"); !s.ok()) return s;
+    if (auto s = Decode(it->value().ToStringView(), &e, "event"); !s.ok()) return Corrupt(s);
     ++n;
     if (!fn(ReadBe64(it->key().ToStringView()), e)) break;
   }
-  if (auto s = ToStatus(it->status()); !s.ok()) return s;
+  if (auto s = Check(it->status(), StoreFault::kReadFailed); !s.ok()) return s;
   return n;
 }
 
@@ -331,7 +528,7 @@ absl::StatusOr<uint64_t> Store::EndOfEvents() {
   std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(rocksdb::ReadOptions(), cf(kEvents)));
   it->SeekToLast();
   if (!it->Valid()) {
-    if (auto s = ToStatus(it->status()); !s.ok()) return s;
+    if (auto s = Check(it->status(), StoreFault::kReadFailed); !s.ok()) return s;
     return uint64_t{0};
   }
   return ReadBe64(it->key().ToStringView()) + 1;
@@ -347,12 +544,12 @@ absl::StatusOr<int> Store::ScanDeadlines(
   int n = 0;
   for (it->SeekToFirst(); it->Valid() && n < limit; it->Next()) {
     std::string_view k = it->key().ToStringView();
-    if (k.size() < 8) return absl::DataLossError("deadline key too short");
+    if (k.size() < 8) return Corrupt(absl::DataLossError("deadline key too short"));
     ++n;
     const int64_t us = static_cast<int64_t>(ReadBe64(k) ^ (1ULL << 63));
     if (!fn(us, k.substr(8))) break;
   }
-  if (auto s = ToStatus(it->status()); !s.ok()) return s;
+  if (auto s = Check(it->status(), StoreFault::kReadFailed); !s.ok()) return s;
   return n;
 }
 
@@ -360,10 +557,10 @@ absl::Status Store::ScanPending(const std::function<bool(const PendingDecision&)
   std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(rocksdb::ReadOptions(), cf(kPending)));
   for (it->SeekToFirst(); it->Valid(); it->Next()) {
     PendingDecision p;
-    if (auto s = Decode(it->value().ToStringView(), &p, "pending decision"); !s.ok()) return s;
+    if (auto s = Decode(it->value().ToStringView(), &p, "pending decision"); !s.ok()) return Corrupt(s);
     if (!fn(p)) break;
   }
-  return ToStatus(it->status());
+  return Check(it->status(), StoreFault::kReadFailed);
 }
 
 absl::Status Store::ScanDecisions(
@@ -378,10 +575,10 @@ absl::Status Store::ScanDecisions(
   std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(ro, cf(kDecisions)));
   for (it->Seek(lo); it->Valid(); it->Next()) {
     DecisionLogRecord r;
-    if (auto s = Decode(it->value().ToStringView(), &r, "decision record"); !s.ok()) return s;
+    if (auto s = Decode(it->value().ToStringView(), &r, "decision record"); !s.ok()) return Corrupt(s);
     if (!fn(r)) break;
   }
-  return ToStatus(it->status());
+  return Check(it->status(), StoreFault::kReadFailed);
 }
 
 absl::Status Store::ScanRegretSlots(uint64_t model_id, RegretPart part,
@@ -396,13 +593,13 @@ absl::Status Store::ScanRegretSlots(uint64_t model_id, RegretPart part,
   std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(ro, cf(kRegret)));
   for (it->Seek(lo); it->Valid(); it->Next()) {
     std::string_view k = it->key().ToStringView();
-    if (k.size() != 13) return absl::DataLossError("regret key has the wrong size");
+    if (k.size() != 13) return Corrupt(absl::DataLossError("regret key has the wrong size"));
     absl::StatusOr<bandit::RegretSample> sample =
         bandit::RegretSample::Decode(it->value().ToStringView());
-    if (!sample.ok()) return absl::DataLossError(sample.status().message());
+    if (!sample.ok()) return Corrupt(absl::DataLossError(sample.status().message()));
     if (!fn(static_cast<int>(ReadBe32(k.substr(9))), *std::move(sample))) break;
   }
-  return ToStatus(it->status());
+  return Check(it->status(), StoreFault::kReadFailed);
 }
 
 absl::Status Store::ScanArms(uint64_t model_id,
@@ -414,10 +611,10 @@ absl::Status Store::ScanArms(uint64_t model_id,
   std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(ro, cf(kArms)));
   for (it->Seek(lo); it->Valid(); it->Next()) {
     absl::StatusOr<bandit::Posterior> p = bandit::Posterior::Decode(it->value().ToStringView());
-    if (!p.ok()) return absl::DataLossError(p.status().message());
+    if (!p.ok()) return Corrupt(absl::DataLossError(p.status().message()));
     if (!fn(it->key().ToStringView().substr(8), *std::move(p))) break;
   }
-  return ToStatus(it->status());
+  return Check(it->status(), StoreFault::kReadFailed);
 }
 
 }  // namespace storage

@@ -8,6 +8,25 @@
 // Durability: with sync_writes the WAL is fsynced per commit; without it a commit survives a
 // process crash (the WAL write reached the OS) but a power loss may drop the last writes.
 //
+// Faults (storage/FORMAT.md, "Faults and corruption", says what each costs):
+//   - A failed commit (an I/O error or ENOSPC on the WAL, a failed WAL sync) returns UNAVAILABLE;
+//     RocksDB then refuses writes (a background error), and so does a failed background flush or
+//     compaction. The next Commit first calls DB::Resume(), which flushes the memtables to new
+//     files and starts a new WAL, then commits: once the disk is healthy the store writes again
+//     on its own, no reopen. I/O errors are made resumable (RocksDB would call a plain I/O error
+//     on the write path fatal; the store downgrades it to a hard error, see store.cc). Reads keep
+//     working throughout. A failed synced commit means "outcome unknown": the batch had reached
+//     the OS and may be replayed, whole, by a later open; a failed unsynced one is never visible.
+//   - A read that fails with an I/O error is UNAVAILABLE, never "absent"; it succeeds once the
+//     fault clears.
+//   - Corruption is DATA_LOSS, never served: block checksums are verified on every read and, at
+//     Open, over every SST file (verify_checksums_on_open); a damaged WAL record fails Open
+//     (WALRecoveryMode::kTolerateCorruptedTailRecords), except an incomplete record at the very
+//     end of the last WAL, which is what a crash in the middle of a write leaves and was never
+//     acknowledged. Messages name the damaged file. Corruption RocksDB meets in the background
+//     stops writes for good (DATA_LOSS) until the directory is restored.
+//   - Every failed call is reported once to StoreOptions::on_fault, by kind.
+//
 // Threading: a Store is thread-safe (RocksDB is); a Batch is not (build it on one thread).
 #ifndef STORAGE_STORE_H_
 #define STORAGE_STORE_H_
@@ -30,6 +49,7 @@ namespace rocksdb {
 class DB;
 class Env;
 class ColumnFamilyHandle;
+class Status;
 class WriteBatch;
 }  // namespace rocksdb
 
@@ -42,13 +62,31 @@ using bandit::storage::v1::OutcomeRecord;
 using bandit::storage::v1::PendingDecision;
 using bandit::storage::v1::StoredModel;
 
+// What a failed store call was (StoreOptions::on_fault; the server counts them by kind).
+enum class StoreFault : uint8_t {
+  kWriteFailed,  // a commit failed: I/O error, ENOSPC, failed sync, or writes stopped after one
+  kReadFailed,   // a read failed with an I/O error
+  kCorruption,   // a checksum, format or value check failed (DATA_LOSS)
+  kBackground,   // a background flush or compaction failed; writes stop until resumed
+  kResumed,      // not a fault: writes resumed (DB::Resume succeeded) after one
+};
+const char* StoreFaultName(StoreFault fault);
+
 struct StoreOptions {
   std::string path;          // data directory; created if missing. Required.
   bool sync_writes = false;  // fsync the WAL on every commit
   int64_t block_cache_bytes = 64 << 20;  // RocksDB block cache
+  // Open reads every block of every SST file to check its checksum (DB::VerifyChecksum), so a
+  // damaged file stops the start instead of failing the first read of it. Costs one read of the
+  // directory at start (about a second per GB).
+  bool verify_checksums_on_open = true;
   // Environment (file system, clock) under the database; null = RocksDB's default. Tests pass
   // a fault-injecting one. Not owned; must outlive the Store.
   rocksdb::Env* env = nullptr;
+  // Called once per failed call, on the failing thread (a caller's, or one of RocksDB's
+  // background threads for kBackground), and once per successful resume. Must be cheap, must not
+  // call the Store, and what it captures must outlive the Store. Empty: not reported.
+  std::function<void(StoreFault)> on_fault;
 };
 
 // Which part of a model's regret state a slot belongs to.
@@ -102,10 +140,18 @@ class Store {
   // empty path; DATA_LOSS when RocksDB reports corruption (a damaged WAL, SST or MANIFEST: the
   // directory is not served); UNAVAILABLE for I/O errors and a directory locked by another
   // process; INTERNAL otherwise. The message names the path.
+  // Corruption found at Open names the damaged file: a WAL record (kTolerateCorruptedTailRecords
+  // reports any damage but an incomplete last record), a MANIFEST, or an SST block (every block
+  // is checked when verify_checksums_on_open).
   static absl::StatusOr<std::unique_ptr<Store>> Open(const StoreOptions& options);
   ~Store();
 
   Batch NewBatch();
+  // Commits the batch atomically. If an earlier failure stopped writes, first resumes them
+  // (DB::Resume). Errors: UNAVAILABLE (I/O error, ENOSPC, failed sync, or the resume failed or
+  // is in progress on another thread: retry later); DATA_LOSS when RocksDB met corruption (writes
+  // stay stopped). On error nothing of the batch is visible, but after a failed *synced* write
+  // the batch may reappear, whole, after a reopen.
   absl::Status Commit(Batch& batch);
 
   absl::StatusOr<std::vector<StoredModel>> ListModels();
@@ -146,11 +192,28 @@ class Store {
   absl::Status ScanArms(uint64_t model_id,
                         const std::function<bool(std::string_view, bandit::Posterior)>& fn);
 
+  // Every read method above returns UNAVAILABLE for an I/O error and DATA_LOSS for corruption
+  // (a failed checksum, or a value that does not decode), never a default value.
+
+  // Whether writes are stopped by an earlier failure (the next Commit tries to resume them).
+  bool writes_stopped() const;
+
  private:
   friend class Batch;
-  Store() = default;
+  class Health;
+  Store();
+
+  // Maps a RocksDB status and reports a failure to on_fault (`io_kind` for I/O errors).
+  absl::Status Check(const rocksdb::Status& s, StoreFault io_kind) const;
+  // Reports a value that failed to decode (a DATA_LOSS status) and passes it on.
+  absl::Status Corrupt(absl::Status s) const;
+  template <typename T>
+  absl::StatusOr<std::optional<T>> GetProto(int cf, std::string_view key, std::string_view what);
+  absl::StatusOr<uint64_t> GetU64(std::string_view key, uint64_t fallback);
+  absl::Status ResumeWrites();
 
   StoreOptions options_;
+  std::shared_ptr<Health> health_;            // shared with RocksDB's listener
   std::unique_ptr<rocksdb::DB> db_;
   std::vector<rocksdb::ColumnFamilyHandle*> handles_;
   rocksdb::ColumnFamilyHandle* cf(int i) const { return handles_[i]; }

@@ -156,6 +156,8 @@ TEST_F(LearnerFaultsTest, ReadErrorFailsTheBatchAndNothingIsOverwritten) {
   EXPECT_THAT(c.reports().GetArm(arm_req).status(),
               StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
   EXPECT_GT(faults.read_faults(), 0);
+  // And the error counter by kind says so (every failed store read counts once).
+  EXPECT_GE(c.counters().error_count(ErrorKind::kStorageRead), 2);
 
   // Decisions and rewards still log (writes are healthy); the learner's batch fails on reading
   // the arms and commits nothing.

@@ -1,31 +1,33 @@
 // storage::Store over a failing disk (testutil::FaultInjectionEnv) and over damaged files: which
 // status each failure surfaces as, that reads keep working while writes fail, that a failed
-// commit leaves no trace, what it takes to write again once the fault clears, and that a
-// corrupted SST or WAL is reported as DATA_LOSS rather than served.
+// commit leaves no trace, that the same Store writes again once the fault clears (DB::Resume, no
+// reopen), that every failure is reported to StoreOptions::on_fault by kind, and that a
+// corrupted SST or WAL is reported as DATA_LOSS naming the file rather than served, while the
+// torn tail a crash leaves still opens.
 //
-// What RocksDB 7.8 does, as pinned below:
-//   - A failed WAL append (I/O error or ENOSPC) fails the commit and puts the DB into a
-//     background-error state: every later commit fails with UNAVAILABLE, even after the disk is
-//     healthy again, until the DB is reopened (DB::Resume cannot clear an error raised on the
-//     write path, and Store offers no Resume). Reads keep working throughout. Nothing of the
-//     failed batch is visible before or after the reopen.
-//   - A failed WAL sync (sync_writes) also fails the commit and needs a reopen, but the batch
-//     had already reached the OS: after the reopen it may be there (in full, never in part).
-//     A failed synced commit means "outcome unknown", not "not written".
+// What RocksDB 7.8 does under the Store's options, as pinned below:
+//   - A failed WAL append (I/O error or ENOSPC) fails the commit and stops writes (a background
+//     error); further commits fail with UNAVAILABLE while the fault lasts (each first tries
+//     DB::Resume, which fails too). Reads keep working. Once the fault clears the next commit
+//     resumes and succeeds on the same Store. Nothing of a failed batch is ever visible.
+//   - A failed WAL sync (sync_writes) is the same, but the batch had already reached the OS:
+//     "outcome unknown". Printed and checked all-or-nothing.
 //   - A failed SST read surfaces as UNAVAILABLE (never as an absent arm); it succeeds once the
-//     fault clears, on the same open Store.
-//   - A corrupted data block surfaces as DATA_LOSS on the first read of it; a corrupted SST
-//     footer fails Store::Open with DATA_LOSS.
-//   - A corrupted WAL record is NOT reported: Store::Open keeps RocksDB's default
-//     kPointInTimeRecovery, which stops replay at the damage and opens OK without the later
-//     (acknowledged) commits. Pinned as today's behaviour; the DATA_LOSS contract is a disabled
-//     test until Store::Open chooses a recovery mode that reports it.
+//     fault clears.
+//   - A corrupted data block fails Open (verify_checksums_on_open) or, with that check off, the
+//     first read of it, as DATA_LOSS naming the .sst file; a corrupted footer fails Open.
+//   - A corrupted WAL record fails Open with DATA_LOSS naming the .log file
+//     (kTolerateCorruptedTailRecords); a WAL cut in the middle of its last record opens with
+//     every commit before it.
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <rocksdb/db.h>
 #include <rocksdb/options.h>
 
 #include <Eigen/Core>
+#include <atomic>
+#include <functional>
+#include <iterator>
 #include <cstdint>
 #include <cstdlib>
 #include <filesystem>
@@ -45,6 +47,7 @@ namespace storage {
 namespace {
 
 using ::testing::_;
+using ::testing::HasSubstr;
 using ::testutil::FaultInjectionEnv;
 using ::testutil::IsOk;
 using ::testutil::StatusIs;
@@ -88,6 +91,15 @@ void FlipBytes(const std::filesystem::path& path, int64_t offset, int n) {
   ASSERT_TRUE(f.good()) << path;
 }
 
+// Counts StoreOptions::on_fault reports by kind (any thread).
+struct FaultLog {
+  std::atomic<int> counts[5] = {};
+  std::function<void(StoreFault)> Hook() {
+    return [this](StoreFault f) { counts[static_cast<int>(f)].fetch_add(1); };
+  }
+  int operator[](StoreFault f) const { return counts[static_cast<int>(f)].load(); }
+};
+
 class FaultInjectionTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -102,12 +114,14 @@ class FaultInjectionTest : public ::testing::Test {
     std::filesystem::remove_all(root_, ec);
   }
 
-  absl::Status Open(bool sync_writes = false) {
+  absl::Status Open(bool sync_writes = false, bool verify_on_open = true) {
     store_.reset();
     StoreOptions options;
     options.path = path_;
     options.sync_writes = sync_writes;
+    options.verify_checksums_on_open = verify_on_open;
     options.env = faults_.env();
+    options.on_fault = faults_log_.Hook();
     absl::StatusOr<std::unique_ptr<Store>> s = Store::Open(options);
     if (!s.ok()) return s.status();
     store_ = *std::move(s);
@@ -157,74 +171,89 @@ class FaultInjectionTest : public ::testing::Test {
     return Bytes(**got);
   }
 
-  // Commits wal-0 .. wal-<kWalCommits - 1> (one arm each, MakePosterior(i)), closes the Store
-  // and flips a byte in the middle of the WAL, inside a record.
-  void CorruptWal() {
+  // Commits wal-0 .. wal-<kWalCommits - 1> (one arm each, MakePosterior(i)) and closes the
+  // Store; the commits live only in the WAL, returned in *wal.
+  void WriteWal(std::filesystem::path* wal) {
     ASSERT_THAT(Open(), IsOk());
     for (int i = 0; i < kWalCommits; ++i) {
       ASSERT_THAT(PutArm("wal-" + std::to_string(i), MakePosterior(i)), IsOk());
     }
-    Close();  // with the WAL on, closing does not flush: the commits live only in the WAL
+    Close();  // with the WAL on, closing does not flush
     ASSERT_TRUE(FilesEndingIn(path_, ".sst").empty()) << "the commits were flushed";
-    std::filesystem::path wal;
     for (const auto& w : FilesEndingIn(path_, ".log")) {
-      if (wal.empty() || std::filesystem::file_size(w) > std::filesystem::file_size(wal)) wal = w;
+      if (wal->empty() || std::filesystem::file_size(w) > std::filesystem::file_size(*wal)) *wal = w;
     }
-    ASSERT_FALSE(wal.empty()) << "no WAL in " << path_;
-    const int64_t size = static_cast<int64_t>(std::filesystem::file_size(wal));
-    ASSERT_GT(size, 1000) << wal;
-    ASSERT_NO_FATAL_FAILURE(FlipBytes(wal, size / 2, 1));
+    ASSERT_FALSE(wal->empty()) << "no WAL in " << path_;
+  }
+
+  // Offset of the first occurrence of `needle` in the file, or -1.
+  static int64_t Find(const std::filesystem::path& path, const std::string& needle) {
+    std::ifstream in(path, std::ios::binary);
+    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    const size_t at = bytes.find(needle);
+    return at == std::string::npos ? -1 : static_cast<int64_t>(at);
+  }
+
+  // Flips the first byte of `key` where it appears in the WAL: inside a record's payload (a
+  // byte of a header could read as a record running past the end, which is a torn tail).
+  static void FlipPayloadByte(const std::filesystem::path& wal, const std::string& key) {
+    const int64_t at = Find(wal, key);
+    ASSERT_GT(at, 0) << key << " not in " << wal;
+    ASSERT_NO_FATAL_FAILURE(FlipBytes(wal, at, 1));
   }
 
   FaultInjectionEnv faults_;  // declared first: outlives the store
+  FaultLog faults_log_;
   std::string root_;
   std::string path_;
   std::unique_ptr<Store> store_;
 };
 
-// (1) and (3): a commit while appends fail, with an I/O error or ENOSPC, and what it takes to
-// write again.
+// A commit while appends fail, with an I/O error or ENOSPC, and the same Store writing again
+// once the disk is healthy.
 class WriteFaultTest : public FaultInjectionTest,
                        public ::testing::WithParamInterface<WriteFault> {};
 
-TEST_P(WriteFaultTest, FailedCommitIsUnavailableReadsWorkAndReopenRecovers) {
+TEST_P(WriteFaultTest, FailedCommitIsUnavailableReadsWorkAndTheSameStoreResumes) {
   const bandit::Posterior before = MakePosterior(1.0), during = MakePosterior(2.0),
                           after = MakePosterior(3.0);
   ASSERT_THAT(Open(), IsOk());
   ASSERT_THAT(PutArm("before", before), IsOk());
+  EXPECT_FALSE(store_->writes_stopped());
 
   faults_.FailWrites(GetParam());
   EXPECT_THAT(PutArmPair("during-a", "during-b", during),
               StatusIs(absl::StatusCode::kUnavailable, _));
   EXPECT_GT(faults_.write_faults(), 0);
-  // Reads keep working, and the failed batch is not visible.
+  EXPECT_TRUE(store_->writes_stopped());
+  // While the fault lasts every commit fails (its resume attempt fails first), and stays
+  // UNAVAILABLE: retry later, not a verdict.
+  EXPECT_THAT(PutArm("during-c", during), StatusIs(absl::StatusCode::kUnavailable, _));
+  // Reads keep working, and the failed batches are not visible.
   EXPECT_EQ(Arm("before"), Bytes(before));
   EXPECT_EQ(Arm("during-a"), "");
   EXPECT_EQ(Arm("during-b"), "");
+  EXPECT_EQ(Arm("during-c"), "");
+  EXPECT_GE(faults_log_[StoreFault::kWriteFailed], 2);
+  EXPECT_EQ(faults_log_[StoreFault::kResumed], 0);
 
   faults_.ClearFaults();
-  // The same Store stays read-only: the error was raised on the write path, which RocksDB does
-  // not resume from. If this starts passing (a RocksDB upgrade), the server may keep its Store.
-  const absl::Status same_store = PutArm("after", after);
-  std::cout << "[fault] commit on the same Store after the fault cleared: " << same_store
-            << std::endl;
-  EXPECT_THAT(same_store, StatusIs(absl::StatusCode::kUnavailable, _));
-  EXPECT_EQ(Arm("before"), Bytes(before));
-
-  // A new Open recovers: commits work, what was committed before the fault is there, nothing of
-  // the failed batch is.
-  ASSERT_THAT(Open(), IsOk());
-  ASSERT_THAT(PutArm("after", after), IsOk());
+  // The same Store resumes on the next commit.
+  EXPECT_THAT(PutArm("after", after), IsOk());
+  EXPECT_FALSE(store_->writes_stopped());
+  EXPECT_EQ(faults_log_[StoreFault::kResumed], 1);
   EXPECT_EQ(Arm("before"), Bytes(before));
   EXPECT_EQ(Arm("after"), Bytes(after));
   EXPECT_EQ(Arm("during-a"), "");
   EXPECT_EQ(Arm("during-b"), "");
-  // And it all survives another reopen.
+  EXPECT_EQ(Arm("during-c"), "");
+  // And it all survives a reopen.
   ASSERT_THAT(Open(), IsOk());
   EXPECT_EQ(Arm("before"), Bytes(before));
   EXPECT_EQ(Arm("after"), Bytes(after));
   EXPECT_EQ(Arm("during-a"), "");
   EXPECT_EQ(Arm("during-b"), "");
+  EXPECT_EQ(Arm("during-c"), "");
 }
 
 INSTANTIATE_TEST_SUITE_P(Faults, WriteFaultTest,
@@ -234,7 +263,7 @@ INSTANTIATE_TEST_SUITE_P(Faults, WriteFaultTest,
                                                                                  : "NoSpace");
                          });
 
-TEST_F(FaultInjectionTest, FailedSyncIsUnavailableAndTheBatchIsAllOrNothingAfterReopen) {
+TEST_F(FaultInjectionTest, FailedSyncIsUnavailableResumesAndTheBatchIsAllOrNothing) {
   const bandit::Posterior before = MakePosterior(1.0), during = MakePosterior(2.0),
                           after = MakePosterior(3.0);
   ASSERT_THAT(Open(/*sync_writes=*/true), IsOk());
@@ -246,15 +275,17 @@ TEST_F(FaultInjectionTest, FailedSyncIsUnavailableAndTheBatchIsAllOrNothingAfter
   EXPECT_GT(faults_.sync_faults(), 0);
   EXPECT_EQ(Arm("before"), Bytes(before));
   EXPECT_EQ(Arm("during-a"), "");
+  EXPECT_GE(faults_log_[StoreFault::kWriteFailed], 1);
 
   faults_.ClearFaults();
-  ASSERT_THAT(Open(/*sync_writes=*/true), IsOk());
   ASSERT_THAT(PutArm("after", after), IsOk());
+  EXPECT_EQ(faults_log_[StoreFault::kResumed], 1);
+  ASSERT_THAT(Open(/*sync_writes=*/true), IsOk());
   EXPECT_EQ(Arm("before"), Bytes(before));
   EXPECT_EQ(Arm("after"), Bytes(after));
-  // The unsynced batch reached the OS, so the reopen may replay it: all of it or none of it.
+  // The unsynced batch reached the OS, so a reopen may replay it: all of it or none of it.
   const std::string a = Arm("during-a"), b = Arm("during-b");
-  std::cout << "[fault] batch whose sync failed, after reopen: "
+  std::cout << "[fault] batch whose sync failed, after resume and reopen: "
             << (a.empty() ? "absent" : "present") << std::endl;
   EXPECT_EQ(a, b) << "half of a batch is visible";
   if (!a.empty()) {
@@ -273,23 +304,43 @@ TEST_F(FaultInjectionTest, FailedSstReadIsUnavailableNotAbsent) {
   faults_.FailSstReads(true);
   EXPECT_THAT(store_->GetArm(kModel, "flushed"), StatusIs(absl::StatusCode::kUnavailable, _));
   EXPECT_GT(faults_.read_faults(), 0);
+  EXPECT_GE(faults_log_[StoreFault::kReadFailed], 1);
+  // Writes are not affected by a read fault.
+  EXPECT_THAT(PutArm("written", p), IsOk());
 
   faults_.ClearFaults();
   EXPECT_EQ(Arm("flushed"), Bytes(p)) << "the read does not recover on the same Store";
 }
 
-TEST_F(FaultInjectionTest, CorruptSstDataBlockIsDataLossOnRead) {
+TEST_F(FaultInjectionTest, CorruptSstDataBlockFailsOpenWithDataLossNamingTheFile) {
   ASSERT_THAT(Open(), IsOk());
   ASSERT_THAT(PutArm("flushed", MakePosterior(1.0)), IsOk());
   Close();
   ASSERT_NO_FATAL_FAILURE(FlushToSst());
+  const std::vector<std::filesystem::path> ssts = FilesEndingIn(path_, ".sst");
   // Every SST's first data block starts at offset 0; the arm's is among them.
+  for (const auto& sst : ssts) ASSERT_NO_FATAL_FAILURE(FlipBytes(sst, 8, 4));
+
+  const absl::Status open = Open();
+  std::cout << "[fault] open with a damaged SST block: " << open << std::endl;
+  EXPECT_THAT(open, StatusIs(absl::StatusCode::kDataLoss, HasSubstr(".sst")));
+  EXPECT_THAT(open, StatusIs(absl::StatusCode::kDataLoss, HasSubstr(path_)));
+  EXPECT_GE(faults_log_[StoreFault::kCorruption], 1);
+}
+
+TEST_F(FaultInjectionTest, CorruptSstDataBlockIsDataLossOnReadWithoutTheOpenCheck) {
+  ASSERT_THAT(Open(), IsOk());
+  ASSERT_THAT(PutArm("flushed", MakePosterior(1.0)), IsOk());
+  Close();
+  ASSERT_NO_FATAL_FAILURE(FlushToSst());
   for (const auto& sst : FilesEndingIn(path_, ".sst"))
     ASSERT_NO_FATAL_FAILURE(FlipBytes(sst, 8, 4));
 
   // Open reads only the footer, index and properties; the damaged block is found when read.
-  ASSERT_THAT(Open(), IsOk());
-  EXPECT_THAT(store_->GetArm(kModel, "flushed"), StatusIs(absl::StatusCode::kDataLoss, _));
+  ASSERT_THAT(Open(/*sync_writes=*/false, /*verify_on_open=*/false), IsOk());
+  EXPECT_THAT(store_->GetArm(kModel, "flushed"),
+              StatusIs(absl::StatusCode::kDataLoss, HasSubstr(".sst")));
+  EXPECT_GE(faults_log_[StoreFault::kCorruption], 1);
 }
 
 TEST_F(FaultInjectionTest, CorruptSstFooterIsDataLossOnOpen) {
@@ -299,58 +350,40 @@ TEST_F(FaultInjectionTest, CorruptSstFooterIsDataLossOnOpen) {
   ASSERT_NO_FATAL_FAILURE(FlushToSst());
   for (const auto& sst : FilesEndingIn(path_, ".sst"))
     ASSERT_NO_FATAL_FAILURE(FlipBytes(sst, -8, 8));
-  EXPECT_THAT(Open(), StatusIs(absl::StatusCode::kDataLoss, _));
+  const absl::Status open = Open();
+  std::cout << "[fault] open with a damaged SST footer: " << open << std::endl;
+  EXPECT_THAT(open, StatusIs(absl::StatusCode::kDataLoss, HasSubstr(".sst")));
 }
 
-// RocksDB can see the damage: opened with WALRecoveryMode::kAbsoluteConsistency it reports
-// Corruption for the same files. (kTolerateCorruptedTailRecords, tried too, opens them without an
-// error: it takes a record it cannot read in the last WAL for a torn tail.)
-TEST_F(FaultInjectionTest, CorruptWalRecordIsCorruptionUnderAbsoluteConsistencyRecovery) {
-  ASSERT_NO_FATAL_FAILURE(CorruptWal());
-  std::vector<std::string> names;
-  ASSERT_TRUE(rocksdb::DB::ListColumnFamilies(rocksdb::DBOptions(), path_, &names).ok());
-  std::vector<rocksdb::ColumnFamilyDescriptor> cfs;
-  for (const std::string& name : names) cfs.emplace_back(name, rocksdb::ColumnFamilyOptions());
-  rocksdb::DBOptions options;
-  options.wal_recovery_mode = rocksdb::WALRecoveryMode::kAbsoluteConsistency;
-  std::vector<rocksdb::ColumnFamilyHandle*> handles;
-  rocksdb::DB* raw = nullptr;
-  const rocksdb::Status s = rocksdb::DB::OpenForReadOnly(options, path_, cfs, &handles, &raw);
-  std::unique_ptr<rocksdb::DB> db(raw);
-  for (rocksdb::ColumnFamilyHandle* h : handles) db->DestroyColumnFamilyHandle(h);
-  EXPECT_TRUE(s.IsCorruption()) << s.ToString();
+// A record in the middle of the WAL (not its end) fails its checksum: the open fails, naming the
+// WAL file, instead of dropping that commit and every later one (what kPointInTimeRecovery, the
+// RocksDB default, did silently).
+TEST_F(FaultInjectionTest, CorruptWalRecordIsDataLossOnOpenNamingTheWal) {
+  std::filesystem::path wal;
+  ASSERT_NO_FATAL_FAILURE(WriteWal(&wal));
+  ASSERT_NO_FATAL_FAILURE(FlipPayloadByte(wal, "wal-" + std::to_string(kWalCommits / 2)));
+  const absl::Status open = Open();
+  std::cout << "[fault] open with a damaged WAL record: " << open << std::endl;
+  EXPECT_THAT(open, StatusIs(absl::StatusCode::kDataLoss, HasSubstr(wal.filename().string())));
+  EXPECT_GE(faults_log_[StoreFault::kCorruption], 1);
 }
 
-// What Store::Open does today: RocksDB's default WALRecoveryMode::kPointInTimeRecovery stops
-// replay at the damaged record and opens without an error, so the commits after it (which were
-// acknowledged) are silently gone. What survives is a prefix of the commit order, each batch
-// intact. DISABLED_CorruptWalRecordIsDataLossOnOpen below is the contract we want instead.
-TEST_F(FaultInjectionTest, CorruptWalRecordTodayOpensWithOnlyThePrefixBeforeIt) {
-  ASSERT_NO_FATAL_FAILURE(CorruptWal());
+// What a crash in the middle of a WAL write leaves: the last record cut short. It was never
+// acknowledged, so the open succeeds with every commit before it.
+TEST_F(FaultInjectionTest, WalCutInItsLastRecordOpensWithEveryEarlierCommit) {
+  std::filesystem::path wal;
+  ASSERT_NO_FATAL_FAILURE(WriteWal(&wal));
+  const std::string last_key = "wal-" + std::to_string(kWalCommits - 1);
+  const int64_t at = Find(wal, last_key);
+  ASSERT_GT(at, 0) << last_key << " not in " << wal;
+  std::filesystem::resize_file(wal, static_cast<uintmax_t>(at + 2));  // inside its record
   ASSERT_THAT(Open(), IsOk());
-  int present = 0;
-  bool gap = false;
-  for (int i = 0; i < kWalCommits; ++i) {
-    const std::string got = Arm("wal-" + std::to_string(i));
-    if (got.empty()) {
-      gap = true;
-      continue;
-    }
-    EXPECT_FALSE(gap) << "wal-" << i << " survived although an earlier commit did not";
-    EXPECT_EQ(got, Bytes(MakePosterior(i))) << "wal-" << i;
-    ++present;
+  for (int i = 0; i < kWalCommits - 1; ++i) {
+    EXPECT_EQ(Arm("wal-" + std::to_string(i)), Bytes(MakePosterior(i))) << "wal-" << i;
   }
-  std::cout << "[fault] commits left after a corrupt WAL record: " << present << " of "
-            << kWalCommits << " (Open reported OK)" << std::endl;
-  EXPECT_LT(present, kWalCommits) << "the flipped byte did not damage a record";
-}
-
-// The contract storage/store.h states for a damaged WAL. Fails at the time of writing (see the
-// test above); enable it when Store::Open picks a WAL recovery mode that reports the damage
-// (kAbsoluteConsistency does, at the price of also refusing a torn tail after a power loss).
-TEST_F(FaultInjectionTest, DISABLED_CorruptWalRecordIsDataLossOnOpen) {
-  ASSERT_NO_FATAL_FAILURE(CorruptWal());
-  EXPECT_THAT(Open(), StatusIs(absl::StatusCode::kDataLoss, _));
+  EXPECT_EQ(Arm(last_key), "") << "a torn record was replayed";
+  // And the store writes on.
+  EXPECT_THAT(PutArm("after", MakePosterior(7.0)), IsOk());
 }
 
 }  // namespace

@@ -69,6 +69,8 @@ BanditCore::~BanditCore() { Shutdown(); }
 
 void BanditCore::Shutdown() {
   if (shut_down_.exchange(true)) return;
+  // Create failed before the learner existed (e.g. the store did not open): nothing to stop.
+  if (core_.learner == nullptr) return;
   core_.learner->Stop();
   if (absl::Status s = core_.learner->Drain(); !s.ok()) {
     core_.counters.CountError(ErrorKind::kLearnerBatch);

@@ -240,6 +240,27 @@ TEST_P(StorageFaultsTest, CallsFailUnavailableThenTheSameProcessRecoversToTheRef
   EXPECT_EQ(restarted[0].regret.pending(), want.regret.pending());
 }
 
+// A store that does not open (here: the directory is locked by another core) fails Create with
+// the store's status; it used to crash tearing down the half-built core (no learner yet).
+TEST(StorageOpenFailureTest, CreateFailsWithTheStoresStatusAndDoesNotCrash) {
+  char tmpl[] = "/tmp/storage_faults-XXXXXX";
+  ASSERT_NE(mkdtemp(tmpl), nullptr);
+  const std::string dir = std::string(tmpl) + "/db";
+  bandit::server::v1::ServerConfig config;
+  config.set_data_dir(dir);
+  ApplyConfigDefaults(&config);
+  ManualClock clock;
+  {
+    absl::StatusOr<std::unique_ptr<BanditCore>> first = BanditCore::Create(config, clock.AsClock());
+    ASSERT_THAT(first.status(), IsOk());
+    absl::StatusOr<std::unique_ptr<BanditCore>> second =
+        BanditCore::Create(config, clock.AsClock());
+    EXPECT_THAT(second.status(), StatusIs(absl::StatusCode::kUnavailable, ::testing::HasSubstr(dir)));
+  }
+  std::error_code ec;
+  std::filesystem::remove_all(tmpl, ec);
+}
+
 INSTANTIATE_TEST_SUITE_P(
     Faults, StorageFaultsTest,
     ::testing::Values(FaultCase{"WalIOError", WriteFault::kIOError, false},

@@ -1,7 +1,7 @@
 # BANDIT_SANITIZE: build every target with the named sanitizers, e.g.
 #   -DBANDIT_SANITIZE=address,undefined   (ON means this)
 #   -DBANDIT_SANITIZE=thread
-# Empty / OFF: none. Adds -fsanitize=... -fno-omit-frame-pointer -g1 to every compile and link,
+# Empty / OFF: none. Adds -O1 -fsanitize=... -fno-omit-frame-pointer -g1 to every compile and link,
 # and -fno-sanitize-recover=undefined so undefined behaviour fails the test that hits it.
 #
 # The runtime options and the suppression files (sanitizers/*.supp, each entry explained there)
@@ -31,8 +31,10 @@ if(BANDIT_SANITIZE)
   endif()
   list(JOIN BANDIT_SANITIZERS "," _bandit_san)
   message(STATUS "Sanitizers: ${_bandit_san}")
-  # -g1: line tables only, so reports name file:line without the cost of full debug info.
-  add_compile_options(-fsanitize=${_bandit_san} -fno-omit-frame-pointer -g1)
+  # -O1 (after the build type's -O3, so it wins): a sanitizer build exists to run the tests, and
+  # -O1 compiles about twice as fast while keeping reports exact; -g1: line tables only, so
+  # reports name file:line without the cost of full debug info.
+  add_compile_options(-O1 -fsanitize=${_bandit_san} -fno-omit-frame-pointer -g1)
   add_link_options(-fsanitize=${_bandit_san})
   if("undefined" IN_LIST BANDIT_SANITIZERS)
     add_compile_options(-fno-sanitize-recover=undefined)

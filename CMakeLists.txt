@@ -15,6 +15,7 @@ option(BANDIT_AVX2 "Compile for x86-64-v3 (AVX2, FMA): every server CPU since 20
 option(BANDIT_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(BANDIT_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(BANDIT_BUILD_BENCH "Build the Google Benchmark programs" ON)
+option(BANDIT_FUZZ "Build fuzz/ as libFuzzer targets (clang only; fuzz/README.md)" OFF)
 
 add_compile_options(-Wall -Wextra)
 if(BANDIT_AVX2)
@@ -22,6 +23,16 @@ if(BANDIT_AVX2)
 endif()
 if(BANDIT_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+if(BANDIT_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "BANDIT_FUZZ=ON needs clang (libFuzzer): -DCMAKE_CXX_COMPILER=clang++-14")
+  endif()
+  # Coverage instrumentation and sanitizers on all our code; the fuzz targets add libFuzzer's
+  # main (-fsanitize=fuzzer). A UBSan finding aborts, so libFuzzer records it as a crash.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=all
+    -fno-omit-frame-pointer)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
@@ -67,4 +78,8 @@ endif()
 if(BANDIT_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)
+endif()
+# Fuzz targets: libFuzzer binaries with BANDIT_FUZZ, else corpus-replay tests for ctest.
+if(BANDIT_FUZZ OR BANDIT_BUILD_TESTS)
+  add_subdirectory(fuzz)
 endif()

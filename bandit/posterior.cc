@@ -27,6 +27,13 @@ constexpr uint8_t kVersion = 2;
 constexpr uint8_t kOldestVersion = 1;
 constexpr uint32_t kMaxDim = 1 << 14;
 
+// update_count is decoded from stored or imported bytes, so it can start anywhere in
+// [0, INT64_MAX]; counting saturates rather than overflow (undefined behaviour).
+int64_t AddCount(int64_t a, int64_t b) {
+  int64_t sum;
+  return __builtin_add_overflow(a, b, &sum) ? INT64_MAX : sum;
+}
+
 }  // namespace
 
 Posterior::Posterior(int dim, const PosteriorOptions& options)
@@ -126,7 +133,7 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
   weight_sum_ += w;
   reward_sum_ += w * r;
   reward_sq_sum_ += w * r * r;
-  ++update_count_;
+  update_count_ = AddCount(update_count_, 1);
 
   if (rescaled || ++steps_since_refactor_ >= kRefactorInterval) {
     Refactor();
@@ -206,7 +213,7 @@ void Posterior::Merge(const Posterior& other) {
     reward_sum_ += other.reward_sum_;
     reward_sq_sum_ += other.reward_sq_sum_;
   }
-  update_count_ += other.update_count_;
+  update_count_ = AddCount(update_count_, other.update_count_);
   Refactor();
 }
 

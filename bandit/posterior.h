@@ -130,7 +130,7 @@ class Posterior {
   double weight_sum() const { return weight_sum_; }
   double reward_sum() const { return reward_sum_; }
   double reward_sq_sum() const { return reward_sq_sum_; }
-  // Undiscounted number of Update calls (merged posteriors add theirs).
+  // Undiscounted number of Update calls (merged posteriors add theirs); saturates at INT64_MAX.
   int64_t update_count() const { return update_count_; }
   // Latest observation time seen (0 before any update).
   double as_of_time() const { return as_of_; }

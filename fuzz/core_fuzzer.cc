@@ -25,6 +25,7 @@
 #include "bandit/server/v1/server_config.pb.h"
 #include "bandit/v1/bandit.pb.h"
 #include "fuzz/fuzz_util.h"
+#include "google/protobuf/stubs/logging.h"
 #include "server/bandit_core.h"
 #include "server/clock.h"
 #include "server/config.h"
@@ -236,6 +237,12 @@ void Call(server::BanditCore& core, server::ManualClock& clock, int tag, uint16_
 }
 
 }  // namespace
+
+// Invalid UTF-8 in a string field is a parse failure, which protobuf also logs: keep it quiet.
+extern "C" int LLVMFuzzerInitialize(int*, char***) {
+  google::protobuf::SetLogHandler(nullptr);
+  return 0;
+}
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   Fixture& f = TheFixture();

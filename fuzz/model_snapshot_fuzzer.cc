@@ -13,6 +13,7 @@
 #include "absl/status/status.h"
 #include "bandit/v1/bandit.pb.h"
 #include "fuzz/fuzz_util.h"
+#include "google/protobuf/stubs/logging.h"
 #include "replay/model_snapshot.h"
 #include "spec/model_spec.h"
 
@@ -33,6 +34,12 @@ absl::StatusOr<std::vector<std::pair<std::string, bandit::Posterior>>> ImportChe
 }
 
 }  // namespace
+
+// Invalid UTF-8 in a string field is a parse failure, which protobuf also logs: keep it quiet.
+extern "C" int LLVMFuzzerInitialize(int*, char***) {
+  google::protobuf::SetLogHandler(nullptr);
+  return 0;
+}
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string path = fuzz::WriteScratchFile(

@@ -17,6 +17,7 @@
 #include "bandit/policy.h"
 #include "bandit/v1/bandit.pb.h"
 #include "fuzz/fuzz_util.h"
+#include "google/protobuf/stubs/logging.h"
 #include "spec/model_spec.h"
 #include "spec/request_validation.h"
 
@@ -72,6 +73,12 @@ bool Parse(std::string_view bytes, M* m) {
 }
 
 }  // namespace
+
+// Invalid UTF-8 in a string field is a parse failure, which protobuf also logs: keep it quiet.
+extern "C" int LLVMFuzzerInitialize(int*, char***) {
+  google::protobuf::SetLogHandler(nullptr);
+  return 0;
+}
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   fuzz::Bytes in(data, size);

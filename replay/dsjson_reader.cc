@@ -69,6 +69,7 @@ absl::StatusOr<DsjsonReader::Row> DsjsonReader::ParseLine(std::string_view line,
 
   const Json* cost = Field(j, "_label_cost");
   if (cost == nullptr || !cost->is_number()) return err("_label_cost missing or not a number");
+  if (!std::isfinite(cost->get<double>())) return err("_label_cost is not finite");
   const Json* prob = Field(j, "_label_probability");
   if (prob == nullptr || !prob->is_number()) {
     return err("_label_probability missing or not a number");
@@ -92,7 +93,10 @@ absl::StatusOr<DsjsonReader::Row> DsjsonReader::ParseLine(std::string_view line,
   }
   if (const Json* la = Field(j, "_label_Action"); la != nullptr) {
     if (!la->is_number_integer()) return err("_label_Action is not an integer");
-    const int64_t from_action = la->get<int64_t>() - 1;
+    const int64_t action = la->get<int64_t>();
+    // 1-based; checked before subtracting (INT64_MIN - 1 would overflow).
+    if (action < 1) return err(absl::StrCat("unknown action: _label_Action ", action, " < 1"));
+    const int64_t from_action = action - 1;
     if (index >= 0 && index != from_action) {
       return err(
           absl::StrCat("_labelIndex ", index, " disagrees with _label_Action ", from_action + 1));
@@ -125,11 +129,16 @@ absl::StatusOr<DsjsonReader::Row> DsjsonReader::ParseLine(std::string_view line,
   e->context.resize(options_.context_dim);
   e->context.setZero();
   AddFeatures(*c, "", e->context, &name);
+  // Finite values can still sum past the largest double in one hash bucket.
+  if (!e->context.allFinite()) return err("c: a hashed feature overflows (not finite)");
   if (options_.arm_feature_dim > 0 && multi != nullptr) {
     auto f = std::make_shared<Eigen::MatrixXd>(Eigen::MatrixXd::Zero(options_.arm_feature_dim, k));
     for (int i = 0; i < k; ++i) {
       if (!(*multi)[i].is_object()) return err(absl::StrCat("c._multi[", i, "] is not an object"));
       AddFeatures((*multi)[i], "", f->col(i), &name);
+      if (!f->col(i).allFinite()) {
+        return err(absl::StrCat("c._multi[", i, "]: a hashed feature overflows (not finite)"));
+      }
     }
     e->arm_features = std::move(f);
   } else {

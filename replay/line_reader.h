@@ -7,6 +7,7 @@
 #ifndef REPLAY_LINE_READER_H_
 #define REPLAY_LINE_READER_H_
 
+#include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <cstring>
@@ -86,7 +87,11 @@ class LineReader {
  private:
   static constexpr size_t kChunk = 1 << 20;
 
-  LineReader(std::FILE* f, int64_t size) : file_(f), size_(size) { buf_.resize(kChunk); }
+  // A file smaller than a chunk gets a buffer of about its size (Fill still grows it for long
+  // lines), so opening many small files does not zero-fill 1 MiB each.
+  LineReader(std::FILE* f, int64_t size) : file_(f), size_(size) {
+    buf_.resize(std::clamp<size_t>(static_cast<size_t>(size) + 1, 4096, kChunk));
+  }
 
   void Fill() {
     // Keep the unread tail, then read more after it (growing for very long lines).

@@ -140,6 +140,10 @@ absl::Status ValidateSpec(const ModelSpec& spec) {
     return absl::InvalidArgumentError(
         absl::StrCat("spec.reward_min must be < spec.reward_max, got [", spec.reward_min(), ", ",
                      spec.reward_max(), "]"));
+  if (std::abs(spec.reward_min()) > kMaxAbsReward || std::abs(spec.reward_max()) > kMaxAbsReward)
+    return absl::InvalidArgumentError(absl::StrCat("spec.reward_min and spec.reward_max must be in [",
+                                                   -kMaxAbsReward, ", ", kMaxAbsReward, "], got [",
+                                                   spec.reward_min(), ", ", spec.reward_max(), "]"));
   if (!finite(spec.default_reward()) || spec.default_reward() < spec.reward_min() ||
       spec.default_reward() > spec.reward_max())
     return Bad("default_reward", "must be inside [reward_min, reward_max]", spec.default_reward());

@@ -29,6 +29,10 @@ namespace spec {
 // Fills unset fields with their documented defaults (bandit.proto).
 void ApplySpecDefaults(bandit::v1::ModelSpec* spec);
 
+// Largest |reward_min| and |reward_max| (so every accepted reward): the posterior sums w r x and
+// w r^2, which larger values could overflow (see spec::kMaxAbsFeature in request_validation.h).
+inline constexpr double kMaxAbsReward = 1e12;
+
 // InvalidArgument naming the field ("spec.alpha must be >= 0, got -1"). Expects defaults applied.
 absl::Status ValidateSpec(const bandit::v1::ModelSpec& spec);
 

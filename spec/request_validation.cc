@@ -23,9 +23,10 @@ absl::Status FeaturesToVector(const bandit::v1::Features& features, int dim, std
       if (name.empty())
         return absl::InvalidArgumentError(
             absl::StrCat(bandit::Sv(field), ".named has an empty name"));
-      if (!std::isfinite(value)) {
-        return absl::InvalidArgumentError(
-            absl::StrCat(bandit::Sv(field), ".named[\"", name, "\"] is not finite (", value, ")"));
+      if (!std::isfinite(value) || std::abs(value) > kMaxAbsFeature) {
+        return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), ".named[\"", name,
+                                                       "\"] is not finite or |value| > ",
+                                                       kMaxAbsFeature, " (", value, ")"));
       }
       bandit::AddHashedFeature(name, value, out);
     }
@@ -38,9 +39,10 @@ absl::Status FeaturesToVector(const bandit::v1::Features& features, int dim, std
   }
   for (int i = 0; i < dim; ++i) {
     const double v = features.dense(i);
-    if (!std::isfinite(v)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(bandit::Sv(field), ".dense[", i, "] is not finite (", v, ")"));
+    if (!std::isfinite(v) || std::abs(v) > kMaxAbsFeature) {
+      return absl::InvalidArgumentError(absl::StrCat(bandit::Sv(field), ".dense[", i,
+                                                     "] is not finite or |value| > ",
+                                                     kMaxAbsFeature, " (", v, ")"));
     }
     out(i) = v;
   }

@@ -35,10 +35,14 @@ for t in "${targets[@]}"; do
   mkdir -p "$work/corpus"
   log=$work/last_run.log
   echo "== $t: ${secs}s"
+  # libFuzzer stops at a missing directory; a target may have no regressions yet.
+  dirs=("$work/corpus")
+  for d in "$root/fuzz/corpus/${t}_fuzzer" "$root/fuzz/regressions/${t}_fuzzer"; do
+    [ -d "$d" ] && dirs+=("$d")
+  done
   set +e
   "$bin" -max_total_time="$secs" -timeout=25 -rss_limit_mb=2048 -print_final_stats=1 \
-    -artifact_prefix="$work/" "$work/corpus" "$root/fuzz/corpus/${t}_fuzzer" \
-    "$root/fuzz/regressions/${t}_fuzzer" >"$log" 2>&1
+    -artifact_prefix="$work/" "${dirs[@]}" >"$log" 2>&1
   rc=$?
   set -e
   done_line=$(grep -E '^#[0-9]+[[:space:]]+DONE' "$log" | tail -1 || true)

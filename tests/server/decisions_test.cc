@@ -76,6 +76,8 @@ TEST_F(DecisionsTest, ValidationErrorsNameTheFieldAndLogNothing) {
   };
   add("context size", MakeChoose("m", {1}, {"a"}), "context.dense has 1 values");
   add("context not finite", MakeChoose("m", {1, std::nan("")}, {"a"}), "context.dense[1] is not finite");
+  // Finite but large enough to overflow the arm's posterior sums (fuzz/regressions/core_fuzzer).
+  add("context too large", MakeChoose("m", {1e200, 1}, {"a"}), "context.dense[0] is not finite or |value| > 1e+12");
   {
     bandit::v1::ChooseRequest r = MakeChoose("m", {1, 2}, {"a"});
     (*r.mutable_context()->mutable_named())["x"] = 1.0;

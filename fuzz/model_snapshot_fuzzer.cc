@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/strings/match.h"
 #include "bandit/v1/bandit.pb.h"
 #include "fuzz/fuzz_util.h"
 #include "google/protobuf/stubs/logging.h"
@@ -61,7 +62,12 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   rebuilt_spec.layout = spec::ToFeatureLayout(spec);
   rebuilt_spec.posterior = spec::ToPosteriorOptions(spec);
   absl::StatusOr<v1::ModelSnapshot> rebuilt = bandit::replay::MakeModelSnapshot(rebuilt_spec, *arms);
-  // MakeSpec refuses a half-life a Duration cannot carry exactly; this one came from a Duration.
+  // MakeSpec refuses a half-life a Duration cannot carry exactly (this one came from a Duration,
+  // but seconds near INT64_MAX round up to 2^63 as a double); nothing else.
+  if (!rebuilt.ok() && absl::IsInvalidArgument(rebuilt.status()) &&
+      absl::StrContains(rebuilt.status().message(), "forgetting_half_life")) {
+    return 0;
+  }
   if (!rebuilt.ok()) {
     std::fprintf(stderr, "MakeModelSnapshot: %s\n", rebuilt.status().ToString().c_str());
     std::abort();

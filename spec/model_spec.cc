@@ -234,6 +234,11 @@ absl::StatusOr<ModelSpec> MakeSpec(std::string_view name, const bandit::PolicyCo
   m.set_optimistic_count(policy.optimistic_count);
   if (posterior.forgetting_half_life > 0) {
     const double h = posterior.forgetting_half_life;
+    // Beyond int64 seconds a Duration cannot carry it (and the cast below would be undefined).
+    if (!(h < 0x1p63)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "spec.forgetting_half_life ", h, " s does not fit a Duration (int64 seconds)"));
+    }
     const double whole = std::floor(h);
     const int64_t seconds = static_cast<int64_t>(whole);
     const int32_t nanos = static_cast<int32_t>(std::llround((h - whole) * 1e9));

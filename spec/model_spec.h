@@ -56,8 +56,8 @@ bandit::v1::Policy ToProtoPolicy(bandit::PolicyKind kind);
 
 // Library types -> a spec with defaults applied and validated: what an offline tool (replay
 // --out) writes so that the server accepts it. InvalidArgument naming the field when the result
-// would not validate, or when the half-life is not a whole number of nanoseconds (a Duration
-// could not carry it exactly, and import compares it exactly).
+// would not validate, or when the half-life is not a whole number of nanoseconds or exceeds
+// int64 seconds (a Duration could not carry it exactly, and import compares it exactly).
 absl::StatusOr<bandit::v1::ModelSpec> MakeSpec(std::string_view name,
                                                const bandit::PolicyConfig& policy,
                                                const bandit::FeatureLayout& layout,

@@ -14,6 +14,7 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 option(BANDIT_AVX2 "Compile for x86-64-v3 (AVX2, FMA): every server CPU since 2015; off for baseline x86-64" ON)
 option(BANDIT_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(BANDIT_BUILD_BENCH "Build the Google Benchmark programs" ON)
+option(BANDIT_FUZZ "Build fuzz/ as libFuzzer targets (clang only; fuzz/README.md)" OFF)
 
 add_compile_options(-Wall -Wextra)
 if(BANDIT_AVX2)
@@ -21,6 +22,16 @@ if(BANDIT_AVX2)
 endif()
 # -DBANDIT_SANITIZE=address,undefined | thread (README, "Development").
 include(cmake/sanitizers.cmake)
+if(BANDIT_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "BANDIT_FUZZ=ON needs clang (libFuzzer): -DCMAKE_CXX_COMPILER=clang++-14")
+  endif()
+  # Coverage instrumentation and sanitizers on all our code; the fuzz targets add libFuzzer's
+  # main (-fsanitize=fuzzer). A UBSan finding aborts, so libFuzzer records it as a crash.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=all
+    -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 # Every dependency is required: a missing one stops configure with its name (README's command
 # installs them all).
@@ -70,3 +81,7 @@ if(BANDIT_BUILD_BENCH)
 endif()
 # Every executable gets the sanitizer runtime defaults (a no-op without BANDIT_SANITIZE).
 bandit_sanitizer_hooks(${PROJECT_SOURCE_DIR})
+# Fuzz targets: libFuzzer binaries with BANDIT_FUZZ, else corpus-replay tests for ctest.
+if(BANDIT_FUZZ OR BANDIT_BUILD_TESTS)
+  add_subdirectory(fuzz)
+endif()

@@ -140,6 +140,10 @@ absl::Status ValidateSpec(const ModelSpec& spec) {
     return absl::InvalidArgumentError(
         absl::StrCat("spec.reward_min must be < spec.reward_max, got [", spec.reward_min(), ", ",
                      spec.reward_max(), "]"));
+  if (std::abs(spec.reward_min()) > kMaxAbsReward || std::abs(spec.reward_max()) > kMaxAbsReward)
+    return absl::InvalidArgumentError(absl::StrCat("spec.reward_min and spec.reward_max must be in [",
+                                                   -kMaxAbsReward, ", ", kMaxAbsReward, "], got [",
+                                                   spec.reward_min(), ", ", spec.reward_max(), "]"));
   if (!finite(spec.default_reward()) || spec.default_reward() < spec.reward_min() ||
       spec.default_reward() > spec.reward_max())
     return Bad("default_reward", "must be inside [reward_min, reward_max]", spec.default_reward());
@@ -230,6 +234,11 @@ absl::StatusOr<ModelSpec> MakeSpec(std::string_view name, const bandit::PolicyCo
   m.set_optimistic_count(policy.optimistic_count);
   if (posterior.forgetting_half_life > 0) {
     const double h = posterior.forgetting_half_life;
+    // Beyond int64 seconds a Duration cannot carry it (and the cast below would be undefined).
+    if (!(h < 0x1p63)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "spec.forgetting_half_life ", h, " s does not fit a Duration (int64 seconds)"));
+    }
     const double whole = std::floor(h);
     const int64_t seconds = static_cast<int64_t>(whole);
     const int32_t nanos = static_cast<int32_t>(std::llround((h - whole) * 1e9));

@@ -29,6 +29,10 @@ namespace spec {
 // Fills unset fields with their documented defaults (bandit.proto).
 void ApplySpecDefaults(bandit::v1::ModelSpec* spec);
 
+// Largest |reward_min| and |reward_max| (so every accepted reward): the posterior sums w r x and
+// w r^2, which larger values could overflow (see spec::kMaxAbsFeature in request_validation.h).
+inline constexpr double kMaxAbsReward = 1e12;
+
 // InvalidArgument naming the field ("spec.alpha must be >= 0, got -1"). Expects defaults applied.
 absl::Status ValidateSpec(const bandit::v1::ModelSpec& spec);
 
@@ -52,8 +56,8 @@ bandit::v1::Policy ToProtoPolicy(bandit::PolicyKind kind);
 
 // Library types -> a spec with defaults applied and validated: what an offline tool (replay
 // --out) writes so that the server accepts it. InvalidArgument naming the field when the result
-// would not validate, or when the half-life is not a whole number of nanoseconds (a Duration
-// could not carry it exactly, and import compares it exactly).
+// would not validate, or when the half-life is not a whole number of nanoseconds or exceeds
+// int64 seconds (a Duration could not carry it exactly, and import compares it exactly).
 absl::StatusOr<bandit::v1::ModelSpec> MakeSpec(std::string_view name,
                                                const bandit::PolicyConfig& policy,
                                                const bandit::FeatureLayout& layout,

@@ -147,19 +147,19 @@ grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx
 grpc::ServerUnaryReactor* GrpcService::CreateGroup(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::CreateGroupRequest* req,
                                                    bandit::v1::TaskGroup* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/CreateGroup"),
                [&] { return Assign(core_->groups().CreateGroup(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetGroup(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::GetGroupRequest* req,
                                                 bandit::v1::GetGroupResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/GetGroup"),
                [&] { return Assign(core_->groups().GetGroup(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ListGroups(grpc::CallbackServerContext* ctx,
                                                   const bandit::v1::ListGroupsRequest*,
                                                   bandit::v1::ListGroupsResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] {
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/ListGroups"), [&] {
     *resp = core_->groups().ListGroups();
     return absl::OkStatus();
   });
@@ -167,7 +167,7 @@ grpc::ServerUnaryReactor* GrpcService::ListGroups(grpc::CallbackServerContext* c
 grpc::ServerUnaryReactor* GrpcService::DeleteGroup(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::DeleteGroupRequest* req,
                                                    bandit::v1::DeleteGroupResponse*) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return core_->groups().DeleteGroup(*req); });
+  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/DeleteGroup"), [&] { return core_->groups().DeleteGroup(*req); });
 }
 
 // Client-streaming rewards: each message goes through the same path as Reward; the summary

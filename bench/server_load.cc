@@ -35,9 +35,19 @@
 // after --search_seconds. It reports the highest passing rate, and runs the same search for the
 // empty RPC for comparison.
 //
+// --burst replaces the phases by an overload scenario: the Choose capacity (--capacity, or the
+// closed-loop Choose throughput measured first), then open loop at --base_factor x capacity for
+// --before_s, --burst_factor x for --burst_s, and --base_factor x again for --after_s. Per phase
+// it reports admitted (successful) calls, shed calls (RESOURCE_EXHAUSTED, counted apart from
+// other errors in every mode), the admitted calls' p50/p99/p99.9, how long the backlog took to
+// drain after the last tick, and the server's RSS (VmRSS sampled every 100 ms: max and last);
+// then the admitted p99 during and after the burst as multiples of the unloaded one. Server
+// limits to try are passed with --server_args (e.g. "--max_inflight_choose=32").
+//
 // Every loop is bounded in count and time, the server listens on loopback only and is stopped
 // (SIGTERM, then SIGKILL) at the end, the temporary directory removed. A benchmark, not a test:
-// it asserts nothing; the exit status is 3 if any RPC failed outside a rate search.
+// it asserts nothing; the exit status is 3 if any RPC failed (or, outside --burst, was shed)
+// outside a rate search.
 //
 // Health/Check is called the way a generated stub calls a method (a RpcMethod registered on the
 // channel) but with raw ByteBuffers, because Debian's gRPC ships no generated health stub: the
@@ -120,6 +130,22 @@ ABSL_FLAG(int, step_retries, 1, "find_max_rate: repeats of a failing step before
 ABSL_FLAG(double, p99_target_us, 1000, "find_max_rate: Choose p99 a passing step stays within");
 ABSL_FLAG(double, search_seconds, 90, "find_max_rate: time bound of each search");
 ABSL_FLAG(bool, search_health, true, "find_max_rate: also search the empty RPC's highest rate");
+ABSL_FLAG(std::string, server_address, "",
+          "host:port of a running bandit-server to load instead of starting one (bench/soak.sh)");
+ABSL_FLAG(int, reward_window_s, 0, "the load model's reward window in seconds (0: the default)");
+ABSL_FLAG(bool, health_phase, true, "run the health (empty RPC) phase");
+ABSL_FLAG(std::string, server_args, "",
+          "further bandit-server flags, space-separated (e.g. \"--max_inflight_choose=32\")");
+ABSL_FLAG(bool, burst, false, "open loop burst scenario instead of the phases: Choose (K = the "
+                              "first of --arms) at --base_factor x capacity, --burst_factor x, "
+                              "then --base_factor x again");
+ABSL_FLAG(double, capacity, 0, "burst: Choose capacity in req/s; 0 measures it first (closed "
+                               "loop, --threads, at most --phase_seconds)");
+ABSL_FLAG(double, base_factor, 0.5, "burst: rate before and after the burst, x capacity");
+ABSL_FLAG(double, burst_factor, 3, "burst: rate during the burst, x capacity");
+ABSL_FLAG(double, before_s, 10, "burst: seconds before the burst");
+ABSL_FLAG(double, burst_s, 20, "burst: seconds of the burst");
+ABSL_FLAG(double, after_s, 20, "burst: seconds after the burst");
 
 namespace {
 
@@ -128,7 +154,7 @@ namespace v1 = bandit::v1;
 
 constexpr int kStartupTimeoutMs = 20000;
 constexpr double kMaxRate = 200000;       // open loop: requests/s at most
-constexpr double kMaxPhaseSeconds = 120;  // any one phase or step, whatever the flags say
+constexpr double kMaxPhaseSeconds = 3600;  // any one phase or step, whatever the flags say
 constexpr size_t kMaxRewardPool = 1000000;
 
 // The server child process and its temporary directory; the destructor stops and removes both.
@@ -141,6 +167,12 @@ class ServerProcess {
       std::filesystem::remove_all(root_, ec);
     }
   }
+
+  // Loads a server someone else runs (nothing is started or stopped).
+  void UseExisting(std::string address) { address_ = std::move(address); }
+
+  // Further bandit-server flags, space-separated (before Start).
+  void set_extra_args(std::string args) { extra_args_ = std::move(args); }
 
   // Returns "" on success, else a message.
   std::string Start(const std::string& binary) {
@@ -158,6 +190,9 @@ class ServerProcess {
                                      "--port=0",
                                      "--port_file=" + port_file,
                                      "--metrics_port=0"};
+    for (absl::string_view a : absl::StrSplit(extra_args_, ' ', absl::SkipEmpty())) {
+      args.emplace_back(a);
+    }
     std::vector<char*> argv;
     for (std::string& a : args) argv.push_back(a.data());
     argv.push_back(nullptr);
@@ -220,8 +255,10 @@ class ServerProcess {
   }
 
   const std::string& address() const { return address_; }
+  pid_t pid() const { return pid_; }
 
  private:
+  std::string extra_args_;
   std::string root_;
   std::string log_file_;
   std::string address_;
@@ -239,10 +276,14 @@ std::shared_ptr<grpc::Channel> NewChannel(const std::string& address) {
 // gRPC's threads, closed-loop calls on the client threads).
 class LatencyRecorder {
  public:
+  // RESOURCE_EXHAUSTED (load shed by the server, retriable) is counted apart from errors.
   void Add(Clock::duration latency, const grpc::Status& s) {
     std::lock_guard<std::mutex> lock(mu_);
     if (s.ok()) {
       us_.push_back(std::chrono::duration<double, std::micro>(latency).count());
+    } else if (s.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED) {
+      shed_us_.push_back(std::chrono::duration<double, std::micro>(latency).count());
+      if (first_shed_.empty()) first_shed_ = s.error_message();
     } else if (errors_++ == 0) {
       first_error_ = absl::StrCat(s.error_code(), ": ", s.error_message());
     }
@@ -252,15 +293,19 @@ class LatencyRecorder {
   friend struct CallStats;
   std::mutex mu_;
   std::vector<double> us_;
+  std::vector<double> shed_us_;  // how long a refusal took to arrive
   int64_t errors_ = 0;
   std::string first_error_;
+  std::string first_shed_;
 };
 
 // What a phase measured for one call type.
 struct CallStats {
   std::string name;
-  int64_t errors = 0;
+  int64_t errors = 0;  // failures other than RESOURCE_EXHAUSTED
   std::string first_error;
+  std::vector<double> shed_us;  // sorted; RESOURCE_EXHAUSTED answers (load shed), their latency
+  std::string first_shed;
   double seconds = 0.0;            // wall time of the phase the calls were part of
   std::vector<double> latency_us;  // sorted; successful calls only
 
@@ -272,10 +317,19 @@ struct CallStats {
     s.latency_us = r.us_;
     s.errors = r.errors_;
     s.first_error = r.first_error_;
+    s.shed_us = r.shed_us_;
+    s.first_shed = r.first_shed_;
     std::sort(s.latency_us.begin(), s.latency_us.end());
+    std::sort(s.shed_us.begin(), s.shed_us.end());
     return s;
   }
   int64_t ok() const { return static_cast<int64_t>(latency_us.size()); }
+  int64_t shed() const { return static_cast<int64_t>(shed_us.size()); }
+  // Of the calls answered, the fraction shed.
+  double ShedFraction() const {
+    const int64_t n = ok() + shed() + errors;
+    return n > 0 ? static_cast<double>(shed()) / static_cast<double>(n) : 0.0;
+  }
   double Throughput() const { return seconds > 0 ? ok() / seconds : 0.0; }
   double Quantile(double q) const {
     if (latency_us.empty()) return 0.0;
@@ -285,16 +339,19 @@ struct CallStats {
   }
 };
 
+// "shed" is RESOURCE_EXHAUSTED answers (the server refusing past a limit), "err" every other
+// failure; latencies are of successful calls.
 void PrintHeader() {
-  std::printf("%-16s %8s %6s %9s %9s %9s %9s %9s %9s\n", "call", "ok", "err", "req/s", "p50 us",
-              "p90 us", "p99 us", "p99.9 us", "max us");
+  std::printf("%-16s %8s %7s %6s %9s %9s %9s %9s %9s %9s\n", "call", "ok", "shed", "err", "req/s",
+              "p50 us", "p90 us", "p99 us", "p99.9 us", "max us");
 }
 
 void Print(const CallStats& r) {
-  std::printf("%-16s %8lld %6lld %9.0f %9.1f %9.1f %9.1f %9.1f %9.1f\n", r.name.c_str(),
-              static_cast<long long>(r.ok()), static_cast<long long>(r.errors), r.Throughput(),
-              r.Quantile(0.5), r.Quantile(0.9), r.Quantile(0.99), r.Quantile(0.999),
-              r.latency_us.empty() ? 0.0 : r.latency_us.back());
+  std::printf("%-16s %8lld %7lld %6lld %9.0f %9.1f %9.1f %9.1f %9.1f %9.1f\n", r.name.c_str(),
+              static_cast<long long>(r.ok()), static_cast<long long>(r.shed()),
+              static_cast<long long>(r.errors), r.Throughput(), r.Quantile(0.5), r.Quantile(0.9),
+              r.Quantile(0.99), r.Quantile(0.999), r.latency_us.empty() ? 0.0 : r.latency_us.back());
+  if (r.shed() > 0) std::printf("%16s first shed: %s\n", "", r.first_shed.c_str());
   if (r.errors > 0) std::printf("%16s first error: %s\n", "", r.first_error.c_str());
   std::fflush(stdout);
 }
@@ -848,6 +905,56 @@ void PrintRatios(const CallStats& empty, const std::vector<CallStats>& others, b
   std::fflush(stdout);
 }
 
+// The server's resident set size (VmRSS), sampled every 100 ms on its own thread: the largest
+// and the last sample of each phase (phases are numbered by the caller).
+class RssSampler {
+ public:
+  static constexpr int kMaxPhases = 16;
+  struct Stat {
+    double max_mib = 0;
+    double last_mib = 0;
+  };
+  explicit RssSampler(pid_t pid) : pid_(pid), thread_([this] { Loop(); }) {}
+  ~RssSampler() {
+    stop_ = true;
+    thread_.join();
+  }
+  void SetPhase(int phase) { phase_ = std::clamp(phase, 0, kMaxPhases - 1); }
+  Stat Get(int phase) {
+    std::lock_guard<std::mutex> lock(mu_);
+    return stats_[std::clamp(phase, 0, kMaxPhases - 1)];
+  }
+  // 0 when the process is gone.
+  static double ReadMib(pid_t pid) {
+    std::ifstream in(absl::StrCat("/proc/", pid, "/status"));
+    std::string line;
+    while (std::getline(in, line)) {
+      if (line.rfind("VmRSS:", 0) == 0) return std::atof(line.c_str() + 6) / 1024.0;
+    }
+    return 0;
+  }
+
+ private:
+  void Loop() {
+    while (!stop_) {
+      const double mib = ReadMib(pid_);
+      {
+        std::lock_guard<std::mutex> lock(mu_);
+        Stat& st = stats_[phase_.load()];
+        st.max_mib = std::max(st.max_mib, mib);
+        st.last_mib = mib;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+  }
+  const pid_t pid_;
+  std::atomic<bool> stop_{false};
+  std::atomic<int> phase_{0};
+  std::mutex mu_;
+  Stat stats_[kMaxPhases];
+  std::thread thread_;  // last: starts after the members it reads
+};
+
 struct SearchResult {
   double best_rate = 0;        // 0: not even the first rate passed
   double first_fail_rate = 0;  // 0: no step failed within --max_steps
@@ -877,7 +984,7 @@ SearchResult SearchMaxRate(const std::string& name, double start, double factor,
     int attempts = 0;
     for (int attempt = 0; attempt <= retries && !pass && Clock::now() < deadline; ++attempt) {
       ++attempts;
-      const auto [q, errors] = step(rate);
+      const auto [q, errors] = step(rate);  // errors include shed calls
       p99 = q;
       pass = errors == 0 && q <= target_us;
       std::printf("  step %2d  rate %8.0f  p99 %9.1f us  errors %lld  %s\n", s, rate, q,
@@ -916,7 +1023,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "server_load: --mode must be open or closed\n");
     return 2;
   }
-  o.open = mode == "open" || find_max;
+  o.open = mode == "open" || find_max || absl::GetFlag(FLAGS_burst);
   o.threads = std::clamp(absl::GetFlag(FLAGS_threads), 1, 256);
   o.requests = std::max(1, absl::GetFlag(FLAGS_requests));
   o.phase_seconds = std::clamp(absl::GetFlag(FLAGS_phase_seconds), 0.1, kMaxPhaseSeconds);
@@ -966,7 +1073,10 @@ int main(int argc, char** argv) {
   }
 
   ServerProcess server;
-  if (std::string err = server.Start(absl::GetFlag(FLAGS_server_path)); !err.empty()) {
+  server.set_extra_args(absl::GetFlag(FLAGS_server_args));
+  if (!absl::GetFlag(FLAGS_server_address).empty()) {
+    server.UseExisting(absl::GetFlag(FLAGS_server_address));
+  } else if (std::string err = server.Start(absl::GetFlag(FLAGS_server_path)); !err.empty()) {
     std::fprintf(stderr, "server_load: %s\n", err.c_str());
     return 1;
   }
@@ -993,6 +1103,9 @@ int main(int argc, char** argv) {
     spec->set_context_dim(context_dim);
     spec->set_bias(true);
     spec->set_seed(o.seed);
+    if (const int w = absl::GetFlag(FLAGS_reward_window_s); w > 0) {
+      spec->mutable_reward_window()->set_seconds(w);
+    }
     v1::Model resp;
     grpc::ClientContext ctx;
     workload.SetDeadline(&ctx);
@@ -1028,7 +1141,7 @@ int main(int argc, char** argv) {
                                                  step_retries, target_us, search_seconds, [&](double rate) {
                                                    PhaseResult r = gen.Health(rate, step_length(rate));
                                                    return std::make_pair(r.Get(0).Quantile(0.99),
-                                                                         r.Get(0).errors);
+                                                                         r.Get(0).errors + r.Get(0).shed());
                                                  }));
     }
     for (int k : ks) {
@@ -1037,7 +1150,7 @@ int main(int argc, char** argv) {
                                              step_retries, target_us, search_seconds, [&](double rate) {
                                                PhaseResult r = gen.ChooseMix(k, rate, step_length(rate));
                                                return std::make_pair(r.Get(0).Quantile(0.99),
-                                                                     r.Get(0).errors);
+                                                                     r.Get(0).errors + r.Get(0).shed());
                                              }));
     }
     std::printf("\nhighest open-loop rate with p99 <= %.0f us (steps x%.2f, so within %.0f%% "
@@ -1069,10 +1182,94 @@ int main(int argc, char** argv) {
     return 0;
   }
 
+  if (absl::GetFlag(FLAGS_burst)) {
+    // Capacity: given, or the closed-loop Choose throughput at --threads.
+    double capacity = absl::GetFlag(FLAGS_capacity);
+    const int k = ks[0];
+    if (capacity <= 0) {
+      LoadOptions closed = o;
+      closed.open = false;
+      LoadGenerator measure(closed, &workload, &conns);
+      PrintHeader();
+      PhaseResult r = measure.ChooseMix(k);
+      PrintPhase(r);
+      capacity = r.Get(0).Throughput();
+      std::printf("measured capacity: %.0f Choose/s (closed loop, %d threads)\n", capacity,
+                  o.threads);
+    }
+    if (!(capacity > 0)) {
+      std::fprintf(stderr, "server_load: no capacity to scale the burst by\n");
+      return 1;
+    }
+    struct BurstPhase {
+      std::string name;
+      double factor;
+      double seconds;
+    };
+    const std::vector<BurstPhase> phases = {
+        {"before", absl::GetFlag(FLAGS_base_factor), absl::GetFlag(FLAGS_before_s)},
+        {"burst", absl::GetFlag(FLAGS_burst_factor), absl::GetFlag(FLAGS_burst_s)},
+        {"after", absl::GetFlag(FLAGS_base_factor), absl::GetFlag(FLAGS_after_s)}};
+    RssSampler rss(server.pid());
+    const double rss_start = RssSampler::ReadMib(server.pid());
+    std::vector<PhaseResult> results;
+    for (size_t i = 0; i < phases.size(); ++i) {
+      const BurstPhase& ph = phases[i];
+      const double rate = std::clamp(capacity * ph.factor, 1.0, kMaxRate);
+      const double seconds = std::clamp(ph.seconds, 0.1, kMaxPhaseSeconds);
+      std::printf("\n== %s: %.0f Choose/s (%.2f x capacity) for %.0f s\n", ph.name.c_str(), rate,
+                  ph.factor, seconds);
+      PrintHeader();
+      rss.SetPhase(static_cast<int>(i));
+      results.push_back(gen.ChooseMix(k, rate, seconds));
+      PrintPhase(results.back());
+    }
+    const double rss_end = RssSampler::ReadMib(server.pid());
+    std::printf("\nburst summary: capacity %.0f Choose/s, K=%d; shed = RESOURCE_EXHAUSTED; "
+                "latency of admitted (successful) Choose calls from the scheduled send time\n",
+                capacity, k);
+    std::printf("%-7s %8s %8s %8s %6s %7s %9s %9s %9s %8s %9s %9s\n", "phase", "rate/s",
+                "ok", "shed", "err", "shed%", "p50 us", "p99 us", "p99.9 us", "drain s",
+                "RSS max", "RSS end");
+    for (size_t i = 0; i < phases.size(); ++i) {
+      const CallStats& c = results[i].Get(0);
+      const CallStats& rw = results[i].Get(1);
+      const RssSampler::Stat st = rss.Get(static_cast<int>(i));
+      std::printf("%-7s %8.0f %8lld %8lld %6lld %6.1f%% %9.1f %9.1f %9.1f %8.2f %7.1fMi %7.1fMi\n",
+                  phases[i].name.c_str(), capacity * phases[i].factor,
+                  static_cast<long long>(c.ok()), static_cast<long long>(c.shed()),
+                  static_cast<long long>(c.errors), 100.0 * c.ShedFraction(), c.Quantile(0.5),
+                  c.Quantile(0.99), c.Quantile(0.999),
+                  results[i].open->seconds - phases[i].seconds, st.max_mib, st.last_mib);
+      std::printf("%-7s %8s %8lld %8lld %6lld %6.1f%%  (rewards mixed in)\n", "", "",
+                  static_cast<long long>(rw.ok()), static_cast<long long>(rw.shed()),
+                  static_cast<long long>(rw.errors), 100.0 * rw.ShedFraction());
+    }
+    const double base_p99 = results[0].Get(0).Quantile(0.99);
+    if (base_p99 > 0) {
+      std::printf("admitted p99: burst x%.2f, after x%.2f of the unloaded (before) p99 %.1f us\n",
+                  results[1].Get(0).Quantile(0.99) / base_p99,
+                  results[2].Get(0).Quantile(0.99) / base_p99, base_p99);
+    }
+    std::printf("server RSS: %.1f MiB at the start, max %.1f before, max %.1f during the burst, "
+                "%.1f at the end\n",
+                rss_start, rss.Get(0).max_mib, rss.Get(1).max_mib, rss_end);
+    std::fflush(stdout);
+    int64_t other_errors = 0;
+    for (const PhaseResult& r : results) other_errors += r.Get(0).errors + r.Get(1).errors;
+    server.Stop();
+    return other_errors == 0 ? 0 : 3;
+  }
+
   int64_t errors = 0;
   PrintHeader();
-  const PhaseResult health = gen.Health();
-  PrintPhase(health);
+  PhaseResult health;
+  if (absl::GetFlag(FLAGS_health_phase)) {
+    health = gen.Health();
+    PrintPhase(health);
+  } else {
+    health.calls.push_back(CallStats{.name = "health"});
+  }
   std::vector<CallStats> others;
   if (!o.open) {
     PhaseResult gm = gen.GetModel();
@@ -1091,7 +1288,7 @@ int main(int argc, char** argv) {
   }
   PrintRatios(health.calls[0], others, o.open);
   server.Stop();
-  errors += health.calls[0].errors;
-  for (const CallStats& c : others) errors += c.errors;
+  errors += health.calls[0].errors + health.calls[0].shed();
+  for (const CallStats& c : others) errors += c.errors + c.shed();
   return errors == 0 ? 0 : 3;
 }

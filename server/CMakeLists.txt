@@ -2,6 +2,7 @@
 # caches, config); storage and the API messages, no gRPC. server_grpc: the gRPC adapter and the
 # metrics endpoint. bandit-server: main.cc only.
 add_library(server_core STATIC
+  admission.cc
   arm_cache.cc
   arm_reads.cc
   bandit_core.cc

@@ -17,6 +17,14 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->decision_log_retention_s() == 0) c->set_decision_log_retention_s(7 * 86400);
   if (c->regret_reservoir() == 0) c->set_regret_reservoir(4096);
   if (c->regret_recent_window() == 0) c->set_regret_recent_window(1000);
+  // Overload and shutdown (admission.h).
+  if (c->max_inflight_choose() == 0) c->set_max_inflight_choose(256);
+  if (c->max_inflight_rewards() == 0) c->set_max_inflight_rewards(256);
+  if (c->max_reward_streams() == 0) c->set_max_reward_streams(64);
+  if (c->max_inflight_other() == 0) c->set_max_inflight_other(64);
+  if (c->max_concurrent_streams() == 0) c->set_max_concurrent_streams(1000);
+  if (c->rpc_memory_limit_mb() == 0) c->set_rpc_memory_limit_mb(1024);
+  if (c->shutdown_grace_ms() == 0) c->set_shutdown_grace_ms(10000);
 }
 
 absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
@@ -36,6 +44,14 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
     return bad("regret_recent_window", "must be in [1, 1000000]");
   if (c.metrics_port() < 0 || c.metrics_port() > 65535)
     return bad("metrics_port", "must be a port");
+  if (c.max_inflight_choose() < 1) return bad("max_inflight_choose", "must be >= 1");
+  if (c.max_inflight_rewards() < 1) return bad("max_inflight_rewards", "must be >= 1");
+  if (c.max_reward_streams() < 1) return bad("max_reward_streams", "must be >= 1");
+  if (c.max_inflight_other() < 1) return bad("max_inflight_other", "must be >= 1");
+  if (c.max_concurrent_streams() < 1) return bad("max_concurrent_streams", "must be >= 1");
+  if (c.rpc_memory_limit_mb() < 16) return bad("rpc_memory_limit_mb", "must be >= 16");
+  if (c.shutdown_grace_ms() < 1 || c.shutdown_grace_ms() > 3600000)
+    return bad("shutdown_grace_ms", "must be in [1, 3600000]");
   return absl::OkStatus();
 }
 

@@ -16,12 +16,23 @@ void CountAnswer(ServerCounters& c, const absl::Status& s) {
   if (absl::IsResourceExhausted(s)) c.resource_exhausted.fetch_add(1);
 }
 
+// A unary call's reactor, holding the call's admission ticket until gRPC reports the call done
+// (its answer written), so a slow reader of answers counts against the limit too.
+class AdmittedUnaryReactor final : public grpc::ServerUnaryReactor {
+ public:
+  explicit AdmittedUnaryReactor(Admission::Ticket ticket) : ticket_(std::move(ticket)) {}
+  void OnDone() override { delete this; }
+
+ private:
+  Admission::Ticket ticket_;
+};
+
 template <typename Fn>
-grpc::ServerUnaryReactor* Unary(BanditCore* core, grpc::CallbackServerContext* ctx,
-                                grpc::Status auth, Fn fn) {
-  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  if (!auth.ok()) {
-    reactor->Finish(auth);
+grpc::ServerUnaryReactor* Unary(BanditCore* core, grpc::CallbackServerContext*,
+                                GrpcService::Admitted admitted, Fn fn) {
+  grpc::ServerUnaryReactor* reactor = new AdmittedUnaryReactor(std::move(admitted.ticket));
+  if (!admitted.status.ok()) {
+    reactor->Finish(admitted.status);
     return reactor;
   }
   const absl::Status s = fn();
@@ -45,8 +56,22 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
   return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
 }
 
-GrpcService::GrpcService(BanditCore* core, std::vector<std::string> tokens)
-    : core_(core), tokens_(std::move(tokens)) {}
+GrpcService::GrpcService(BanditCore* core, std::vector<std::string> tokens, Admission* admission)
+    : core_(core), tokens_(std::move(tokens)), admission_(admission) {}
+
+GrpcService::Admitted GrpcService::Admit(grpc::CallbackServerContext* ctx, RpcClass c) const {
+  Admitted a;
+  a.status = Authorize(ctx);
+  if (!a.status.ok() || admission_ == nullptr) return a;
+  absl::StatusOr<Admission::Ticket> ticket = admission_->Admit(c);
+  if (!ticket.ok()) {
+    CountAnswer(core_->counters(), ticket.status());
+    a.status = ToGrpcStatus(ticket.status());
+    return a;
+  }
+  a.ticket = *std::move(ticket);
+  return a;
+}
 
 grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx) const {
   if (tokens_.empty()) return grpc::Status::OK;
@@ -69,41 +94,41 @@ grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx) const {
 grpc::ServerUnaryReactor* GrpcService::CreateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::CreateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther),
                [&] { return Assign(core_->admin().CreateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetModel(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::GetModelRequest* req,
                                                 bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther),
                [&] { return Assign(core_->admin().GetModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ListModels(grpc::CallbackServerContext* ctx,
                                                   const bandit::v1::ListModelsRequest*,
                                                   bandit::v1::ListModelsResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther),
                [&] { return Assign(core_->admin().ListModels(), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::UpdateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::UpdateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther),
                [&] { return Assign(core_->admin().UpdateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::DeleteModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::DeleteModelRequest* req,
                                                    bandit::v1::DeleteModelResponse*) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return core_->admin().DeleteModel(*req); });
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther), [&] { return core_->admin().DeleteModel(*req); });
 }
 grpc::ServerUnaryReactor* GrpcService::Choose(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::ChooseRequest* req,
                                               bandit::v1::ChooseResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] { return core_->decisions().Choose(*req, resp); });
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kChoose), [&] { return core_->decisions().Choose(*req, resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::RewardRequest* req,
                                               bandit::v1::RewardResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&]() -> absl::Status {
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kRewards), [&]() -> absl::Status {
     absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(*req);
     if (!v.ok()) return v.status();
     resp->set_duplicate(v->kind == RewardVerdictKind::kDuplicate);
@@ -113,25 +138,25 @@ grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
 grpc::ServerUnaryReactor* GrpcService::GetRegret(grpc::CallbackServerContext* ctx,
                                                  const bandit::v1::GetRegretRequest* req,
                                                  bandit::v1::GetRegretResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther),
                [&] { return Assign(core_->reports().GetRegret(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetArm(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::GetArmRequest* req,
                                               bandit::v1::GetArmResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther),
                [&] { return Assign(core_->reports().GetArm(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ImportModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::ImportModelRequest* req,
                                                    bandit::v1::ImportModelResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther),
                [&] { return Assign(core_->admin().ImportModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Drain(grpc::CallbackServerContext* ctx,
                                              const bandit::v1::DrainRequest* req,
                                              bandit::v1::DrainResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&] {
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther), [&] {
     *resp = core_->WaitForLearner(*req);
     return absl::OkStatus();
   });
@@ -139,7 +164,7 @@ grpc::ServerUnaryReactor* GrpcService::Drain(grpc::CallbackServerContext* ctx,
 grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::ActivateRequest* req,
                                                 bandit::v1::ActivateResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx), [&]() -> absl::Status {
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kRewards), [&]() -> absl::Status {
     absl::StatusOr<RewardVerdict> v = core_->rewards().Activate(*req);
     if (!v.ok()) return v.status();
     resp->set_already_active(v->kind == RewardVerdictKind::kDuplicate);
@@ -153,10 +178,10 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     grpc::CallbackServerContext* ctx, bandit::v1::RewardStreamSummary* summary) {
   class Reactor : public grpc::ServerReadReactor<bandit::v1::RewardRequest> {
    public:
-    Reactor(BanditCore* core, bandit::v1::RewardStreamSummary* summary, grpc::Status auth)
-        : core_(core), summary_(summary) {
-      if (!auth.ok()) {
-        Finish(auth);
+    Reactor(BanditCore* core, bandit::v1::RewardStreamSummary* summary, Admitted admitted)
+        : core_(core), summary_(summary), ticket_(std::move(admitted.ticket)) {
+      if (!admitted.status.ok()) {
+        Finish(admitted.status);
         return;
       }
       StartRead(&request_);
@@ -202,8 +227,9 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     BanditCore* core_;
     bandit::v1::RewardStreamSummary* summary_;
     bandit::v1::RewardRequest request_;
+    Admission::Ticket ticket_;  // held until OnDone
   };
-  return new Reactor(core_, summary, Authorize(ctx));
+  return new Reactor(core_, summary, Admit(ctx, RpcClass::kStream));
 }
 
 // Server-streaming export: records are read in chunks so memory stays bounded, and written one
@@ -212,10 +238,10 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
     grpc::CallbackServerContext* ctx, const bandit::v1::ExportDecisionsRequest* req) {
   class Reactor : public grpc::ServerWriteReactor<bandit::v1::DecisionRecord> {
    public:
-    Reactor(BanditCore* core, const bandit::v1::ExportDecisionsRequest& req, grpc::Status auth)
-        : core_(core), req_(req) {
-      if (!auth.ok()) {
-        Finish(auth);
+    Reactor(BanditCore* core, const bandit::v1::ExportDecisionsRequest& req, Admitted admitted)
+        : core_(core), req_(req), ticket_(std::move(admitted.ticket)) {
+      if (!admitted.status.ok()) {
+        Finish(admitted.status);
         return;
       }
       Next();
@@ -280,8 +306,9 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
     bool have_last_ = false;
     google::protobuf::Timestamp last_time_;
     std::string last_id_;
+    Admission::Ticket ticket_;  // held until OnDone
   };
-  return new Reactor(core_, *req, Authorize(ctx));
+  return new Reactor(core_, *req, Admit(ctx, RpcClass::kOther));
 }
 
 }  // namespace server

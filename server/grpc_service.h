@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "bandit/v1/bandit.grpc.pb.h"
+#include "server/admission.h"
 #include "server/bandit_core.h"
 
 namespace server {
@@ -17,8 +18,16 @@ grpc::Status ToGrpcStatus(const absl::Status& s);
 
 class GrpcService final : public bandit::v1::BanditService::CallbackService {
  public:
-  // tokens: accepted bearer tokens; empty disables authentication.
-  GrpcService(BanditCore* core, std::vector<std::string> tokens);
+  // tokens: accepted bearer tokens; empty disables authentication. admission: the in-flight
+  // bounds and drain state (server/admission.h); null admits every call.
+  GrpcService(BanditCore* core, std::vector<std::string> tokens, Admission* admission = nullptr);
+
+  // A call past authentication and admission (status OK and a held ticket), or the status to
+  // answer with.
+  struct Admitted {
+    grpc::Status status;
+    Admission::Ticket ticket;
+  };
 
   grpc::ServerUnaryReactor* CreateModel(grpc::CallbackServerContext* ctx,
                                         const bandit::v1::CreateModelRequest* req,
@@ -65,9 +74,13 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
  private:
   // UNAUTHENTICATED unless the call carries an accepted bearer token (or none are configured).
   grpc::Status Authorize(grpc::CallbackServerContext* ctx) const;
+  // Authorize, then Admission::Admit(c) (RESOURCE_EXHAUSTED past the class's limit, UNAVAILABLE
+  // while draining; both counted).
+  Admitted Admit(grpc::CallbackServerContext* ctx, RpcClass c) const;
 
   BanditCore* const core_;
   const std::vector<std::string> tokens_;
+  Admission* const admission_;
 };
 
 }  // namespace server

@@ -2,6 +2,7 @@
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <grpcpp/resource_quota.h>
 #include <signal.h>
 
 #include <cstdio>
@@ -14,7 +15,10 @@
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "absl/time/clock.h"
+#include "absl/time/time.h"
 #include "google/protobuf/text_format.h"
+#include "server/admission.h"
 #include "server/bandit_core.h"
 #include "server/config.h"
 #include "server/grpc_service.h"
@@ -31,6 +35,11 @@ ABSL_FLAG(int64_t, max_learner_lag, 0, "learner lag before RESOURCE_EXHAUSTED (d
 ABSL_FLAG(int, metrics_port, -1, "Prometheus /metrics port (0 disables)");
 ABSL_FLAG(std::string, api_tokens, "", "comma-separated bearer tokens; empty disables auth");
 ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
+ABSL_FLAG(int, shutdown_grace_ms, 0, "SIGTERM: time calls in flight get to finish (default 10000)");
+ABSL_FLAG(int64_t, max_inflight_choose, 0, "Choose calls in flight at most (default 256)");
+ABSL_FLAG(int64_t, max_inflight_rewards, 0, "Reward/Activate calls in flight at most (default 256)");
+ABSL_FLAG(int64_t, max_reward_streams, 0, "open RewardStreams at most (default 64)");
+ABSL_FLAG(int64_t, max_inflight_other, 0, "other calls in flight at most (default 64)");
 
 namespace {
 
@@ -52,6 +61,12 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   if (auto v = absl::GetFlag(FLAGS_max_learner_lag); v > 0) config.set_max_learner_lag(v);
   if (auto v = absl::GetFlag(FLAGS_metrics_port); v >= 0) config.set_metrics_port(v);
   if (absl::GetFlag(FLAGS_sync_writes)) config.set_sync_writes(true);
+  if (auto v = absl::GetFlag(FLAGS_shutdown_grace_ms); v > 0) config.set_shutdown_grace_ms(v);
+  if (auto v = absl::GetFlag(FLAGS_max_inflight_choose); v > 0) config.set_max_inflight_choose(v);
+  if (auto v = absl::GetFlag(FLAGS_max_inflight_rewards); v > 0)
+    config.set_max_inflight_rewards(v);
+  if (auto v = absl::GetFlag(FLAGS_max_reward_streams); v > 0) config.set_max_reward_streams(v);
+  if (auto v = absl::GetFlag(FLAGS_max_inflight_other); v > 0) config.set_max_inflight_other(v);
   if (auto v = absl::GetFlag(FLAGS_api_tokens); !v.empty()) {
     config.clear_api_tokens();
     for (absl::string_view t : absl::StrSplit(v, ',', absl::SkipEmpty()))
@@ -94,7 +109,8 @@ int main(int argc, char** argv) {
     return 1;
   }
   std::vector<std::string> tokens(config->api_tokens().begin(), config->api_tokens().end());
-  server::GrpcService service(core->get(), tokens);
+  server::Admission admission(server::AdmissionLimitsOf(*config));
+  server::GrpcService service(core->get(), tokens, &admission);
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
@@ -104,6 +120,12 @@ int main(int argc, char** argv) {
                            &bound_port);
   builder.RegisterService(&service);
   builder.SetMaxReceiveMessageSize(64 << 20);
+  // Bounds of gRPC's own queues (README "Overload and shutdown"): streams per connection, and
+  // the memory of the transport's buffers.
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, config->max_concurrent_streams());
+  grpc::ResourceQuota quota("bandit-server");
+  quota.Resize(static_cast<size_t>(config->rpc_memory_limit_mb()) << 20);
+  builder.SetResourceQuota(quota);
   std::unique_ptr<grpc::Server> grpc_server = builder.BuildAndStart();
   if (grpc_server == nullptr || bound_port == 0) {
     std::fprintf(stderr, "bandit-server: cannot listen on %s\n", config->listen_address().c_str());
@@ -141,9 +163,24 @@ int main(int argc, char** argv) {
 
   int sig = 0;
   sigwait(&stop_signals, &sig);
-  std::printf("bandit-server: signal %d, shutting down\n", sig);
-  grpc_server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  // Graceful stop: first tell load balancers (health NOT_SERVING) and refuse new calls
+  // (UNAVAILABLE: retry elsewhere); admitted calls, open RewardStreams included, get the grace
+  // time to finish; whatever is left is cancelled; then the learner applies its backlog.
+  const auto grace = std::chrono::milliseconds(config->shutdown_grace_ms());
+  std::printf("bandit-server: signal %d: NOT_SERVING, draining (grace %lld ms)\n", sig,
+              static_cast<long long>(grace.count()));
+  std::fflush(stdout);
+  // Both at the same moment; the refusal is switched on first, so a client that has seen
+  // NOT_SERVING is never served a new call by this process.
+  admission.StartDraining();
+  grpc_server->GetHealthCheckService()->SetServingStatus(false);
+  const bool idle = admission.WaitIdle(absl::Now() + absl::FromChrono(grace));
+  std::printf("bandit-server: %s; stopping gRPC\n",
+              idle ? "calls drained" : "grace time over, cancelling the calls still in flight");
+  std::fflush(stdout);
+  grpc_server->Shutdown(std::chrono::system_clock::now());
   if (metrics) metrics->Stop();
   (*core)->Shutdown();
+  std::printf("bandit-server: learner flushed, exiting\n");
   return 0;
 }

@@ -23,6 +23,7 @@
 namespace server {
 namespace {
 
+using ::testing::AllOf;
 using ::testing::HasSubstr;
 using ::testutil::IsOk;
 using ::testutil::StatusIs;
@@ -184,7 +185,8 @@ TEST_F(EventLogTest, AppendsAreResourceExhaustedWhileTheLearnerLagsAndLogNothing
   ASSERT_THAT(log_->AppendDecision(Pending("e1"), true), IsOk());
   ASSERT_THAT(log_->AppendDecision(Pending("e2"), true), IsOk());
   EXPECT_THAT(log_->AppendDecision(Pending("e3"), true),
-              StatusIs(absl::StatusCode::kResourceExhausted, HasSubstr("behind")));
+              StatusIs(absl::StatusCode::kResourceExhausted,
+                       AllOf(HasSubstr("max_learner_lag (2)"), HasSubstr("behind"))));
   EXPECT_THAT(log_->AppendReward("e1", 1.0, kDecisionUs, models_, nullptr),
               StatusIs(absl::StatusCode::kResourceExhausted, HasSubstr("behind")));
   EXPECT_EQ(log_->end_seq(), 2u);

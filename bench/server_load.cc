@@ -136,11 +136,13 @@ ABSL_FLAG(int, reward_window_s, 0, "the load model's reward window in seconds (0
 ABSL_FLAG(bool, health_phase, true, "run the health (empty RPC) phase");
 ABSL_FLAG(std::string, server_args, "",
           "further bandit-server flags, space-separated (e.g. \"--max_inflight_choose=32\")");
-ABSL_FLAG(bool, burst, false, "open loop burst scenario instead of the phases: Choose (K = the "
-                              "first of --arms) at --base_factor x capacity, --burst_factor x, "
-                              "then --base_factor x again");
-ABSL_FLAG(double, capacity, 0, "burst: Choose capacity in req/s; 0 measures it first (closed "
-                               "loop, --threads, at most --phase_seconds)");
+ABSL_FLAG(bool, burst, false,
+          "open loop burst scenario instead of the phases: Choose (K = the "
+          "first of --arms) at --base_factor x capacity, --burst_factor x, "
+          "then --base_factor x again");
+ABSL_FLAG(double, capacity, 0,
+          "burst: Choose capacity in req/s; 0 measures it first (closed "
+          "loop, --threads, at most --phase_seconds)");
 ABSL_FLAG(double, base_factor, 0.5, "burst: rate before and after the burst, x capacity");
 ABSL_FLAG(double, burst_factor, 3, "burst: rate during the burst, x capacity");
 ABSL_FLAG(double, before_s, 10, "burst: seconds before the burst");
@@ -350,7 +352,8 @@ void Print(const CallStats& r) {
   std::printf("%-16s %8lld %7lld %6lld %9.0f %9.1f %9.1f %9.1f %9.1f %9.1f\n", r.name.c_str(),
               static_cast<long long>(r.ok()), static_cast<long long>(r.shed()),
               static_cast<long long>(r.errors), r.Throughput(), r.Quantile(0.5), r.Quantile(0.9),
-              r.Quantile(0.99), r.Quantile(0.999), r.latency_us.empty() ? 0.0 : r.latency_us.back());
+              r.Quantile(0.99), r.Quantile(0.999),
+              r.latency_us.empty() ? 0.0 : r.latency_us.back());
   if (r.shed() > 0) std::printf("%16s first shed: %s\n", "", r.first_shed.c_str());
   if (r.errors > 0) std::printf("%16s first error: %s\n", "", r.first_error.c_str());
   std::fflush(stdout);
@@ -1140,8 +1143,9 @@ int main(int argc, char** argv) {
       found.emplace_back("health", SearchMaxRate("health", start_rate, step_factor, max_steps,
                                                  step_retries, target_us, search_seconds, [&](double rate) {
                                                    PhaseResult r = gen.Health(rate, step_length(rate));
-                                                   return std::make_pair(r.Get(0).Quantile(0.99),
-                                                                         r.Get(0).errors + r.Get(0).shed());
+                                                   return std::make_pair(
+                                                       r.Get(0).Quantile(0.99),
+                                                       r.Get(0).errors + r.Get(0).shed());
                                                  }));
     }
     for (int k : ks) {
@@ -1149,8 +1153,9 @@ int main(int argc, char** argv) {
       found.emplace_back(name, SearchMaxRate(name, start_rate, step_factor, max_steps,
                                              step_retries, target_us, search_seconds, [&](double rate) {
                                                PhaseResult r = gen.ChooseMix(k, rate, step_length(rate));
-                                               return std::make_pair(r.Get(0).Quantile(0.99),
-                                                                     r.Get(0).errors + r.Get(0).shed());
+                                               return std::make_pair(
+                                                   r.Get(0).Quantile(0.99),
+                                                   r.Get(0).errors + r.Get(0).shed());
                                              }));
     }
     std::printf("\nhighest open-loop rate with p99 <= %.0f us (steps x%.2f, so within %.0f%% "
@@ -1225,12 +1230,13 @@ int main(int argc, char** argv) {
       PrintPhase(results.back());
     }
     const double rss_end = RssSampler::ReadMib(server.pid());
-    std::printf("\nburst summary: capacity %.0f Choose/s, K=%d; shed = RESOURCE_EXHAUSTED; "
-                "latency of admitted (successful) Choose calls from the scheduled send time\n",
-                capacity, k);
-    std::printf("%-7s %8s %8s %8s %6s %7s %9s %9s %9s %8s %9s %9s\n", "phase", "rate/s",
-                "ok", "shed", "err", "shed%", "p50 us", "p99 us", "p99.9 us", "drain s",
-                "RSS max", "RSS end");
+    std::printf(
+        "\nburst summary: capacity %.0f Choose/s, K=%d; shed = RESOURCE_EXHAUSTED; "
+        "latency of admitted (successful) Choose calls from the scheduled send time\n",
+        capacity, k);
+    std::printf("%-7s %8s %8s %8s %6s %7s %9s %9s %9s %8s %9s %9s\n", "phase", "rate/s", "ok",
+                "shed", "err", "shed%", "p50 us", "p99 us", "p99.9 us", "drain s", "RSS max",
+                "RSS end");
     for (size_t i = 0; i < phases.size(); ++i) {
       const CallStats& c = results[i].Get(0);
       const CallStats& rw = results[i].Get(1);
@@ -1239,8 +1245,8 @@ int main(int argc, char** argv) {
                   phases[i].name.c_str(), capacity * phases[i].factor,
                   static_cast<long long>(c.ok()), static_cast<long long>(c.shed()),
                   static_cast<long long>(c.errors), 100.0 * c.ShedFraction(), c.Quantile(0.5),
-                  c.Quantile(0.99), c.Quantile(0.999),
-                  results[i].open->seconds - phases[i].seconds, st.max_mib, st.last_mib);
+                  c.Quantile(0.99), c.Quantile(0.999), results[i].open->seconds - phases[i].seconds,
+                  st.max_mib, st.last_mib);
       std::printf("%-7s %8s %8lld %8lld %6lld %6.1f%%  (rewards mixed in)\n", "", "",
                   static_cast<long long>(rw.ok()), static_cast<long long>(rw.shed()),
                   static_cast<long long>(rw.errors), 100.0 * rw.ShedFraction());
@@ -1251,9 +1257,10 @@ int main(int argc, char** argv) {
                   results[1].Get(0).Quantile(0.99) / base_p99,
                   results[2].Get(0).Quantile(0.99) / base_p99, base_p99);
     }
-    std::printf("server RSS: %.1f MiB at the start, max %.1f before, max %.1f during the burst, "
-                "%.1f at the end\n",
-                rss_start, rss.Get(0).max_mib, rss.Get(1).max_mib, rss_end);
+    std::printf(
+        "server RSS: %.1f MiB at the start, max %.1f before, max %.1f during the burst, "
+        "%.1f at the end\n",
+        rss_start, rss.Get(0).max_mib, rss.Get(1).max_mib, rss_end);
     std::fflush(stdout);
     int64_t other_errors = 0;
     for (const PhaseResult& r : results) other_errors += r.Get(0).errors + r.Get(1).errors;
@@ -1268,7 +1275,9 @@ int main(int argc, char** argv) {
     health = gen.Health();
     PrintPhase(health);
   } else {
-    health.calls.push_back(CallStats{.name = "health"});
+    CallStats none;
+    none.name = "health";
+    health.calls.push_back(std::move(none));
   }
   std::vector<CallStats> others;
   if (!o.open) {

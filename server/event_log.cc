@@ -35,8 +35,8 @@ absl::Status EventLog::Recover() {
 
 absl::Status EventLog::CheckLagLocked() const {
   if (static_cast<int64_t>(next_seq_ - applied_seq_) >= max_lag_) {
-    return absl::ResourceExhaustedError(absl::StrCat("max_learner_lag (", max_lag_, "): the learner is ",
-                                                     next_seq_ - applied_seq_,
+    return absl::ResourceExhaustedError(absl::StrCat("max_learner_lag (", max_lag_,
+                                                     "): the learner is ", next_seq_ - applied_seq_,
                                                      " events behind; retry with backoff"));
   }
   return absl::OkStatus();

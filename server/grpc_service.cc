@@ -118,12 +118,14 @@ grpc::ServerUnaryReactor* GrpcService::UpdateModel(grpc::CallbackServerContext* 
 grpc::ServerUnaryReactor* GrpcService::DeleteModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::DeleteModelRequest* req,
                                                    bandit::v1::DeleteModelResponse*) {
-  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther), [&] { return core_->admin().DeleteModel(*req); });
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther),
+               [&] { return core_->admin().DeleteModel(*req); });
 }
 grpc::ServerUnaryReactor* GrpcService::Choose(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::ChooseRequest* req,
                                               bandit::v1::ChooseResponse* resp) {
-  return Unary(core_, ctx, Admit(ctx, RpcClass::kChoose), [&] { return core_->decisions().Choose(*req, resp); });
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kChoose),
+               [&] { return core_->decisions().Choose(*req, resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::RewardRequest* req,

@@ -37,7 +37,8 @@ ABSL_FLAG(std::string, api_tokens, "", "comma-separated bearer tokens; empty dis
 ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
 ABSL_FLAG(int, shutdown_grace_ms, 0, "SIGTERM: time calls in flight get to finish (default 10000)");
 ABSL_FLAG(int64_t, max_inflight_choose, 0, "Choose calls in flight at most (default 256)");
-ABSL_FLAG(int64_t, max_inflight_rewards, 0, "Reward/Activate calls in flight at most (default 256)");
+ABSL_FLAG(int64_t, max_inflight_rewards, 0,
+          "Reward/Activate calls in flight at most (default 256)");
 ABSL_FLAG(int64_t, max_reward_streams, 0, "open RewardStreams at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_other, 0, "other calls in flight at most (default 64)");
 
@@ -63,8 +64,7 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   if (absl::GetFlag(FLAGS_sync_writes)) config.set_sync_writes(true);
   if (auto v = absl::GetFlag(FLAGS_shutdown_grace_ms); v > 0) config.set_shutdown_grace_ms(v);
   if (auto v = absl::GetFlag(FLAGS_max_inflight_choose); v > 0) config.set_max_inflight_choose(v);
-  if (auto v = absl::GetFlag(FLAGS_max_inflight_rewards); v > 0)
-    config.set_max_inflight_rewards(v);
+  if (auto v = absl::GetFlag(FLAGS_max_inflight_rewards); v > 0) config.set_max_inflight_rewards(v);
   if (auto v = absl::GetFlag(FLAGS_max_reward_streams); v > 0) config.set_max_reward_streams(v);
   if (auto v = absl::GetFlag(FLAGS_max_inflight_other); v > 0) config.set_max_inflight_other(v);
   if (auto v = absl::GetFlag(FLAGS_api_tokens); !v.empty()) {

@@ -84,3 +84,22 @@ data:
 
     # Worker threads of the gRPC callback executor. Default 0 = gRPC's own default.
     rpc_threads: 0
+
+    # ---- Overload and shutdown (README "Overload and shutdown"). Defaults shown.
+    # Calls in flight per RPC class, from admission until the answer is written; a call past its
+    # limit is answered RESOURCE_EXHAUSTED naming the field, having done nothing (retry with
+    # backoff). Each must be >= 1. Choose / Reward+Activate / open RewardStreams / everything else.
+    max_inflight_choose: 256
+    max_inflight_rewards: 256
+    max_reward_streams: 64
+    max_inflight_other: 64
+    # HTTP/2 streams one client connection may have open; beyond, the client waits on its side.
+    max_concurrent_streams: 1000
+    # Memory gRPC's transport may use for its buffers (a gRPC ResourceQuota), in MiB; >= 16.
+    rpc_memory_limit_mb: 1024
+    # SIGTERM: health NOT_SERVING and new calls UNAVAILABLE at once, then calls in flight (open
+    # RewardStreams included) get this long to finish before they are cancelled; then the learner
+    # applies its backlog and the process exits 0. Milliseconds, in [1, 3600000]. Keep the
+    # supervisor's kill timeout above it plus the backlog's apply time (deploy/k8s
+    # terminationGracePeriodSeconds: 30, deploy/systemd TimeoutStopSec=30).
+    shutdown_grace_ms: 10000

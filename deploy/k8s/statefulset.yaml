@@ -30,9 +30,10 @@ spec:
         prometheus.io/port: "9090"
         prometheus.io/path: /metrics
     spec:
-      # SIGTERM -> gRPC shutdown (<= 5 s) -> learner drains its backlog -> exit 0.
-      # After 30 s the kubelet sends SIGKILL; acknowledged writes are still in the WAL, so a kill
-      # costs only the replay of the backlog at the next start, not data.
+      # SIGTERM -> health NOT_SERVING and new calls UNAVAILABLE -> calls in flight get
+      # shutdown_grace_ms (10 s) -> learner drains its backlog -> exit 0. The 30 s here must
+      # exceed that grace plus the drain; after it the kubelet sends SIGKILL, and acknowledged
+      # writes are still in the WAL, so a kill costs only the replay of the backlog, not data.
       terminationGracePeriodSeconds: 30
       automountServiceAccountToken: false
       enableServiceLinks: false

@@ -6,16 +6,15 @@
 //
 // Deterministic: the test holds a stream open (its slot stays taken until the server reports the
 // call done), waits for the learner with Drain, never on a clock.
+#include <gmock/gmock.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
 #include <stdlib.h>
 
 #include <filesystem>
 #include <fstream>
 #include <memory>
 #include <string>
-
-#include <gmock/gmock.h>
-#include <grpcpp/grpcpp.h>
-#include <gtest/gtest.h>
 
 #include "tests/integration/server_harness.h"
 #include "tests/testutil/status_matchers.h"
@@ -75,7 +74,8 @@ class OverloadTest : public ::testing::Test {
   std::unique_ptr<ServerHarness> server_;
 };
 
-TEST_F(OverloadTest, AStreamPastMaxRewardStreamsIsResourceExhaustedNamingItAndAdmittedOnceOneCloses) {
+TEST_F(OverloadTest,
+       AStreamPastMaxRewardStreamsIsResourceExhaustedNamingItAndAdmittedOnceOneCloses) {
   // Stream A takes the only slot: once its reward is applied it is certainly admitted and open.
   grpc::ClientContext a_ctx;
   v1::RewardStreamSummary a_summary;
@@ -90,9 +90,9 @@ TEST_F(OverloadTest, AStreamPastMaxRewardStreamsIsResourceExhaustedNamingItAndAd
     auto b = server_->stub().RewardStream(&b_ctx, &b_summary);
     b->Write(RewardFor(1));  // may fail: the server may have answered already
     b->WritesDone();
-    EXPECT_THAT(ToAbsl(b->Finish()),
-                StatusIs(absl::StatusCode::kResourceExhausted,
-                         AllOf(HasSubstr("max_reward_streams (1)"), HasSubstr("retry with backoff"))));
+    EXPECT_THAT(ToAbsl(b->Finish()), StatusIs(absl::StatusCode::kResourceExhausted,
+                                              AllOf(HasSubstr("max_reward_streams (1)"),
+                                                    HasSubstr("retry with backoff"))));
   }
   // Unary calls have their own bound and are served meanwhile.
   v1::RewardResponse unary;

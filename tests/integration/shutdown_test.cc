@@ -6,17 +6,16 @@
 //
 // Nothing here waits on a clock: the Watch stream reports the health change, the learner's
 // progress is awaited with Drain (WaitForRegret), and the exit with waitpid.
-#include <signal.h>
-
-#include <memory>
-#include <string>
-#include <vector>
-
 #include <gmock/gmock.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/impl/rpc_method.h>
 #include <grpcpp/support/sync_stream.h>
 #include <gtest/gtest.h>
+#include <signal.h>
+
+#include <memory>
+#include <string>
+#include <vector>
 
 #include "tests/integration/server_harness.h"
 #include "tests/testutil/status_matchers.h"
@@ -30,7 +29,8 @@ using ::testutil::IsOk;
 using ::testutil::StatusIs;
 
 // An OK StatusOr<ServingStatus> holding `expected`.
-MATCHER_P(IsStatus, expected, "is OK and holds serving status " + testing::PrintToString(static_cast<int>(expected))) {
+MATCHER_P(IsStatus, expected,
+          "is OK and holds serving status " + testing::PrintToString(static_cast<int>(expected))) {
   if (!arg.ok()) {
     *result_listener << "status is " << arg.status().ToString();
     return false;
@@ -134,11 +134,10 @@ void DecideRewardAndOpenStream(ServerHarness& server, Opened* o) {
   o->stream_context = MakeContext(60000);
   o->stream = server.stub().RewardStream(o->stream_context.get(), &o->summary);
   for (int i = 10; i < 20; ++i) ASSERT_TRUE(o->stream->Write(RewardFor(i))) << i;
-  ASSERT_THAT(WaitForRegret(server, "sd", "20 rewards applied",
-                            [](const v1::GetRegretResponse& r) {
-                              return r.rewards_received() == 20;
-                            }),
-              IsOk());
+  ASSERT_THAT(
+      WaitForRegret(server, "sd", "20 rewards applied",
+                    [](const v1::GetRegretResponse& r) { return r.rewards_received() == 20; }),
+      IsOk());
 }
 
 TEST(ShutdownTest, SigtermGoesNotServingRefusesNewCallsDrainsTheOpenStreamAndExitsZero) {
@@ -172,9 +171,9 @@ TEST(ShutdownTest, SigtermGoesNotServingRefusesNewCallsDrainsTheOpenStreamAndExi
   EXPECT_THAT(server.LogTail(), HasSubstr("calls drained"));
 
   ASSERT_THAT(server.Restart(), IsOk());
-  absl::StatusOr<v1::GetRegretResponse> after = WaitForRegret(
-      server, "sd", "every acknowledged event applied after the restart",
-      [](const v1::GetRegretResponse& r) { return r.rewards_received() == 30; });
+  absl::StatusOr<v1::GetRegretResponse> after =
+      WaitForRegret(server, "sd", "every acknowledged event applied after the restart",
+                    [](const v1::GetRegretResponse& r) { return r.rewards_received() == 30; });
   ASSERT_THAT(after, IsOk());
   EXPECT_EQ(after->decisions(), kDecisions);
   EXPECT_EQ(after->pending(), kDecisions - 30);
@@ -198,9 +197,9 @@ TEST(ShutdownTest, AStreamStillOpenWhenTheGraceTimeIsOverIsCancelledAndTheExitIs
   EXPECT_FALSE(o.stream->Finish().ok());
 
   ASSERT_THAT(server.Restart(), IsOk());
-  absl::StatusOr<v1::GetRegretResponse> after = WaitForRegret(
-      server, "sd", "the 20 acknowledged rewards applied after the restart",
-      [](const v1::GetRegretResponse& r) { return r.rewards_received() >= 20; });
+  absl::StatusOr<v1::GetRegretResponse> after =
+      WaitForRegret(server, "sd", "the 20 acknowledged rewards applied after the restart",
+                    [](const v1::GetRegretResponse& r) { return r.rewards_received() >= 20; });
   ASSERT_THAT(after, IsOk());
   EXPECT_EQ(after->rewards_received(), 20);
   EXPECT_EQ(after->decisions(), kDecisions);

@@ -5,15 +5,14 @@
 // timing.
 #include "server/admission.h"
 
+#include <gmock/gmock.h>
 #include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
 
 #include <memory>
 #include <string>
 #include <thread>
 #include <vector>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "absl/time/clock.h"
 #include "bandit/v1/bandit.grpc.pb.h"
@@ -46,15 +45,16 @@ TEST(AdmissionTest, AdmitsUpToTheLimitThenRefusesNamingItAndAdmitsAgainOnceRelea
   ASSERT_THAT(a, IsOk());
   ASSERT_THAT(b, IsOk());
   EXPECT_EQ(admission.in_flight(RpcClass::kChoose), 2);
-  EXPECT_THAT(admission.Admit(RpcClass::kChoose),
-              StatusIs(absl::StatusCode::kResourceExhausted,
-                       AllOf(HasSubstr("max_inflight_choose (2)"), HasSubstr("retry with backoff"))));
+  EXPECT_THAT(
+      admission.Admit(RpcClass::kChoose),
+      StatusIs(absl::StatusCode::kResourceExhausted,
+               AllOf(HasSubstr("max_inflight_choose (2)"), HasSubstr("retry with backoff"))));
   EXPECT_EQ(admission.shed(RpcClass::kChoose), 1);
   // The other classes have their own bounds.
   absl::StatusOr<Admission::Ticket> r = admission.Admit(RpcClass::kRewards);
   ASSERT_THAT(r, IsOk());
-  EXPECT_THAT(admission.Admit(RpcClass::kRewards),
-              StatusIs(absl::StatusCode::kResourceExhausted, HasSubstr("max_inflight_rewards (1)")));
+  EXPECT_THAT(admission.Admit(RpcClass::kRewards), StatusIs(absl::StatusCode::kResourceExhausted,
+                                                            HasSubstr("max_inflight_rewards (1)")));
   EXPECT_THAT(admission.Admit(RpcClass::kStream), IsOk());  // released at once (a temporary)
   EXPECT_EQ(admission.in_flight(RpcClass::kStream), 0);
 
@@ -117,8 +117,8 @@ TEST(AdmissionTest, ConfigDefaultsAreDocumentedValuesAndBadLimitsAreRefusedNamin
                                             HasSubstr("config.max_inflight_choose")));
   bad = config;
   bad.set_shutdown_grace_ms(-5);
-  EXPECT_THAT(ValidateConfig(bad), StatusIs(absl::StatusCode::kInvalidArgument,
-                                            HasSubstr("config.shutdown_grace_ms")));
+  EXPECT_THAT(ValidateConfig(bad),
+              StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("config.shutdown_grace_ms")));
 }
 
 // ---- through the gRPC adapter
@@ -148,8 +148,8 @@ class AdmittedServiceTest : public ::testing::Test {
   absl::Status Choose(const std::string& event_id) {
     grpc::ClientContext ctx;
     bandit::v1::ChooseResponse resp;
-    return ToAbsl(stub_->Choose(&ctx, testutil::MakeChoose("m", {0.5, 1.0}, {"a", "b"}, event_id),
-                                &resp));
+    return ToAbsl(
+        stub_->Choose(&ctx, testutil::MakeChoose("m", {0.5, 1.0}, {"a", "b"}, event_id), &resp));
   }
   absl::Status Reward(const std::string& event_id) {
     grpc::ClientContext ctx;
@@ -175,9 +175,12 @@ class AdmittedServiceTest : public ::testing::Test {
 };
 
 TEST_F(AdmittedServiceTest, CallsBeyondTheLimitAreResourceExhaustedNamingItThenSucceedAgain) {
-  // Each answered call released its slot (a limit of 1 admits calls one after another).
+  // A limit of 1 admits calls one after another. A slot is released when gRPC reports the call
+  // done, just after the client has its answer: WaitIdle waits for that.
   ASSERT_THAT(Choose("e1"), IsOk());
+  ASSERT_TRUE(admission_.WaitIdle(absl::InfiniteFuture()));
   ASSERT_THAT(Choose("e2"), IsOk());
+  ASSERT_TRUE(admission_.WaitIdle(absl::InfiniteFuture()));
   // The test holds the only Choose slot, as a call in flight would.
   absl::StatusOr<Admission::Ticket> busy = admission_.Admit(RpcClass::kChoose);
   ASSERT_THAT(busy, IsOk());
@@ -185,23 +188,26 @@ TEST_F(AdmittedServiceTest, CallsBeyondTheLimitAreResourceExhaustedNamingItThenS
                                      AllOf(HasSubstr("max_inflight_choose (1)"),
                                            HasSubstr("retry with backoff"))));
   EXPECT_EQ(h_->counters().resource_exhausted.load(), 1);
-  // The refused call did nothing: its client event id is still free.
-  EXPECT_EQ(h_->counters().choose.load(), 2);
+  EXPECT_EQ(h_->counters().choose.load(), 2);  // the refused call did nothing
   // Other classes are admitted meanwhile.
   EXPECT_THAT(Reward("e1"), IsOk());
   EXPECT_THAT(GetModel(), IsOk());
+  *busy = Admission::Ticket();
+  ASSERT_TRUE(admission_.WaitIdle(absl::InfiniteFuture()));
 
   absl::StatusOr<Admission::Ticket> busy_rewards = admission_.Admit(RpcClass::kRewards);
   ASSERT_THAT(busy_rewards, IsOk());
   EXPECT_THAT(Reward("e2"), StatusIs(absl::StatusCode::kResourceExhausted,
                                      HasSubstr("max_inflight_rewards (1)")));
-
-  // Load goes away: the same calls succeed.
-  *busy = Admission::Ticket();
   *busy_rewards = Admission::Ticket();
+
+  // Load gone: the refused calls succeed when sent again (e3's client event id is still free,
+  // e2's reward was not taken).
   EXPECT_THAT(Choose("e3"), IsOk());
   EXPECT_THAT(Reward("e2"), IsOk());
-  EXPECT_EQ(admission_.in_flight(RpcClass::kChoose), 0);
+  ASSERT_TRUE(admission_.WaitIdle(absl::InfiniteFuture()));
+  EXPECT_EQ(h_->counters().choose.load(), 3);
+  EXPECT_EQ(h_->counters().rewards_accepted.load(), 2);
   EXPECT_EQ(admission_.shed(RpcClass::kChoose), 1);
   EXPECT_EQ(admission_.shed(RpcClass::kRewards), 1);
 }
@@ -209,14 +215,17 @@ TEST_F(AdmittedServiceTest, CallsBeyondTheLimitAreResourceExhaustedNamingItThenS
 TEST_F(AdmittedServiceTest, WhileDrainingEveryNewCallIsUnavailable) {
   ASSERT_THAT(Choose("before"), IsOk());
   admission_.StartDraining();
-  EXPECT_THAT(Choose("after"), StatusIs(absl::StatusCode::kUnavailable, HasSubstr("shutting down")));
-  EXPECT_THAT(Reward("before"), StatusIs(absl::StatusCode::kUnavailable));
-  EXPECT_THAT(GetModel(), StatusIs(absl::StatusCode::kUnavailable));
+  EXPECT_THAT(Choose("after"),
+              StatusIs(absl::StatusCode::kUnavailable, HasSubstr("shutting down")));
+  EXPECT_THAT(Reward("before"),
+              StatusIs(absl::StatusCode::kUnavailable, HasSubstr("shutting down")));
+  EXPECT_THAT(GetModel(), StatusIs(absl::StatusCode::kUnavailable, HasSubstr("shutting down")));
   grpc::ClientContext ctx;
   bandit::v1::RewardStreamSummary summary;
   std::unique_ptr<grpc::ClientWriter<bandit::v1::RewardRequest>> stream =
       stub_->RewardStream(&ctx, &summary);
-  EXPECT_THAT(ToAbsl(stream->Finish()), StatusIs(absl::StatusCode::kUnavailable));
+  EXPECT_THAT(ToAbsl(stream->Finish()),
+              StatusIs(absl::StatusCode::kUnavailable, HasSubstr("shutting down")));
   EXPECT_TRUE(admission_.WaitIdle(absl::InfiniteFuture()));
 }
 

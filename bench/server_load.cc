@@ -290,12 +290,19 @@ class LatencyRecorder {
       first_error_ = absl::StrCat(s.error_code(), ": ", s.error_message());
     }
   }
+  // A successful call's latency from its actual send (not the schedule): the server's and the
+  // transport's part alone, without the generator's own lateness (open loop, Choose only).
+  void AddFromSend(Clock::duration latency) {
+    std::lock_guard<std::mutex> lock(mu_);
+    from_send_us_.push_back(std::chrono::duration<double, std::micro>(latency).count());
+  }
 
  private:
   friend struct CallStats;
   std::mutex mu_;
   std::vector<double> us_;
   std::vector<double> shed_us_;  // how long a refusal took to arrive
+  std::vector<double> from_send_us_;
   int64_t errors_ = 0;
   std::string first_error_;
   std::string first_shed_;
@@ -308,6 +315,7 @@ struct CallStats {
   std::string first_error;
   std::vector<double> shed_us;  // sorted; RESOURCE_EXHAUSTED answers (load shed), their latency
   std::string first_shed;
+  std::vector<double> from_send_us;  // sorted; successful calls, from the actual send (if kept)
   double seconds = 0.0;            // wall time of the phase the calls were part of
   std::vector<double> latency_us;  // sorted; successful calls only
 
@@ -321,6 +329,8 @@ struct CallStats {
     s.first_error = r.first_error_;
     s.shed_us = r.shed_us_;
     s.first_shed = r.first_shed_;
+    s.from_send_us = r.from_send_us_;
+    std::sort(s.from_send_us.begin(), s.from_send_us.end());
     std::sort(s.latency_us.begin(), s.latency_us.end());
     std::sort(s.shed_us.begin(), s.shed_us.end());
     return s;
@@ -333,11 +343,13 @@ struct CallStats {
     return n > 0 ? static_cast<double>(shed()) / static_cast<double>(n) : 0.0;
   }
   double Throughput() const { return seconds > 0 ? ok() / seconds : 0.0; }
-  double Quantile(double q) const {
-    if (latency_us.empty()) return 0.0;
-    const size_t i = std::min(latency_us.size() - 1,
-                              static_cast<size_t>(q * static_cast<double>(latency_us.size())));
-    return latency_us[i];
+  double Quantile(double q) const { return QuantileOf(latency_us, q); }
+  double FromSendQuantile(double q) const { return QuantileOf(from_send_us, q); }
+  static double QuantileOf(const std::vector<double>& sorted, double q) {
+    if (sorted.empty()) return 0.0;
+    const size_t i =
+        std::min(sorted.size() - 1, static_cast<size_t>(q * static_cast<double>(sorted.size())));
+    return sorted[i];
   }
 };
 
@@ -608,6 +620,7 @@ struct AsyncCall {
   Req req;
   Resp resp;
   Clock::time_point scheduled;
+  Clock::time_point sent;
 };
 
 void StartHealth(const Workload& w, Connection& c, Clock::time_point scheduled,
@@ -797,10 +810,13 @@ class LoadGenerator {
         call->scheduled = at;
         w_->SetDeadline(&call->ctx);
         in_flight->Add(1);
+        call->sent = Clock::now();
         Conn(i).stub->async()->Choose(
             &call->ctx, &call->req, &call->resp,
             [call, choose, in_flight, backlog, rewardable, i, delay](grpc::Status s) {
-              choose->Add(Clock::now() - call->scheduled, s);
+              const Clock::time_point done = Clock::now();
+              choose->Add(done - call->scheduled, s);
+              if (s.ok()) choose->AddFromSend(done - call->sent);
               if (s.ok()) {
                 backlog->Answered(rewardable, i + delay, std::move(*call->resp.mutable_event_id()));
               }
@@ -1234,24 +1250,33 @@ int main(int argc, char** argv) {
         "\nburst summary: capacity %.0f Choose/s, K=%d; shed = RESOURCE_EXHAUSTED; "
         "latency of admitted (successful) Choose calls from the scheduled send time\n",
         capacity, k);
-    std::printf("%-7s %8s %8s %8s %6s %7s %9s %9s %9s %8s %9s %9s\n", "phase", "rate/s", "ok",
-                "shed", "err", "shed%", "p50 us", "p99 us", "p99.9 us", "drain s", "RSS max",
-                "RSS end");
+    // p99 snd: from the actual send, without the generator's lateness.
+    std::printf("%-7s %8s %8s %8s %6s %7s %9s %9s %9s %9s %8s %9s %9s\n", "phase", "rate/s", "ok",
+                "shed", "err", "shed%", "p50 us", "p99 us", "p99.9 us", "p99 snd", "drain s",
+                "RSS max", "RSS end");
     for (size_t i = 0; i < phases.size(); ++i) {
       const CallStats& c = results[i].Get(0);
       const CallStats& rw = results[i].Get(1);
       const RssSampler::Stat st = rss.Get(static_cast<int>(i));
-      std::printf("%-7s %8.0f %8lld %8lld %6lld %6.1f%% %9.1f %9.1f %9.1f %8.2f %7.1fMi %7.1fMi\n",
-                  phases[i].name.c_str(), capacity * phases[i].factor,
-                  static_cast<long long>(c.ok()), static_cast<long long>(c.shed()),
-                  static_cast<long long>(c.errors), 100.0 * c.ShedFraction(), c.Quantile(0.5),
-                  c.Quantile(0.99), c.Quantile(0.999), results[i].open->seconds - phases[i].seconds,
-                  st.max_mib, st.last_mib);
+      std::printf(
+          "%-7s %8.0f %8lld %8lld %6lld %6.1f%% %9.1f %9.1f %9.1f %9.1f %8.2f %7.1fMi %7.1fMi\n",
+          phases[i].name.c_str(), capacity * phases[i].factor, static_cast<long long>(c.ok()),
+          static_cast<long long>(c.shed()), static_cast<long long>(c.errors),
+          100.0 * c.ShedFraction(), c.Quantile(0.5), c.Quantile(0.99), c.Quantile(0.999),
+          c.FromSendQuantile(0.99), results[i].open->seconds - phases[i].seconds, st.max_mib,
+          st.last_mib);
       std::printf("%-7s %8s %8lld %8lld %6lld %6.1f%%  (rewards mixed in)\n", "", "",
                   static_cast<long long>(rw.ok()), static_cast<long long>(rw.shed()),
                   static_cast<long long>(rw.errors), 100.0 * rw.ShedFraction());
     }
     const double base_p99 = results[0].Get(0).Quantile(0.99);
+    const double base_send_p99 = results[0].Get(0).FromSendQuantile(0.99);
+    if (base_send_p99 > 0) {
+      std::printf(
+          "admitted p99 from the actual send: burst x%.2f, after x%.2f of the unloaded %.1f us\n",
+          results[1].Get(0).FromSendQuantile(0.99) / base_send_p99,
+          results[2].Get(0).FromSendQuantile(0.99) / base_send_p99, base_send_p99);
+    }
     if (base_p99 > 0) {
       std::printf("admitted p99: burst x%.2f, after x%.2f of the unloaded (before) p99 %.1f us\n",
                   results[1].Get(0).Quantile(0.99) / base_p99,

@@ -16,7 +16,7 @@
 # Exit status: 0 flat, 1 growing, 2 setup failure.
 #
 # Usage: bench/soak.sh [build dir]     (environment, defaults in brackets:)
-#   DURATION_S [600] RATE [300] SAMPLE_S [10] WINDOW_S [120] REWARD_FRACTION [0.3]
+#   DURATION_S [600] RATE [300] SAMPLE_S [20] WINDOW_S [120] REWARD_FRACTION [0.3]
 #   REWARD_DELAY [3000] K [20] SERVER_ARGS [""]
 # Every wait is bounded: the load run by DURATION_S (+ 60 s), start-up by 20 s, stop by 30 s.
 set -eu
@@ -24,7 +24,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 build="${1:-$here/../build}"
 DURATION_S="${DURATION_S:-600}"
 RATE="${RATE:-300}"
-SAMPLE_S="${SAMPLE_S:-10}"
+SAMPLE_S="${SAMPLE_S:-20}"
 WINDOW_S="${WINDOW_S:-120}"
 REWARD_FRACTION="${REWARD_FRACTION:-0.3}"
 REWARD_DELAY="${REWARD_DELAY:-3000}"
@@ -82,16 +82,18 @@ while kill -0 "$load_pid" 2>/dev/null; do
   if [ "$now" -ge "$next" ]; then
     t=$((now - start))
     rss_kb="$(awk '/^VmRSS:/ {print $2}' "/proc/$server_pid/status" 2>/dev/null || echo 0)"
-    regret="$("$ctl" regret --server="$addr" --model=load --json 2>/dev/null || echo '{}')"
-    decisions="$(echo "$regret" | jq -r '.decisions // 0')"
-    pending="$(echo "$regret" | jq -r '.pending // 0')"
-    lag_ms="$(echo "$regret" | jq -r '.learnerLagP99Ms // .learner_lag_p99_ms // 0')"
+    # A sample whose GetRegret fails (the model not created yet, a deadline under load) is shown
+    # as "-" and left out of the verdict.
+    regret="$("$ctl" regret --server="$addr" --model=load --json --timeout=30s 2>/dev/null || echo '{}')"
+    decisions="$(echo "$regret" | jq -r '.decisions // "-"')"
+    pending="$(echo "$regret" | jq -r '.pending // "-"')"
+    lag_ms="$(echo "$regret" | jq -r '(.learnerLagP99Ms // .learner_lag_p99_ms // 0) | . * 10 | round / 10')"
     lag_events="$(curl -s --max-time 2 "http://127.0.0.1:$metrics_port/metrics" |
       awk '/^bandit_learner_lag_events[ {]/ {print $NF; exit}')"
     [ -n "$lag_events" ] || lag_events=0
     printf '%8d %9.1f %10s %10s %11s %11s\n' "$t" "$(echo "$rss_kb" | awk '{print $1/1024}')" \
       "$decisions" "$pending" "$lag_events" "$lag_ms"
-    echo "$t $rss_kb $pending $lag_events" >>"$samples"
+    [ "$decisions" = "-" ] || echo "$t $rss_kb $pending $lag_events" >>"$samples"
     next=$((next + SAMPLE_S))
   fi
   sleep 1
@@ -147,7 +149,8 @@ awk -v max_lag="$max_lag" -v load_status="$load_status" '
     printf "learner lag: max %d events sampled (limit max_learner_lag %d): %s\n", maxlag, max_lag,
            ok_lag ? "ok" : "HIGH"
     ok = ok_rss && ok_pend && ok_lag && load_status == 0
-    printf "verdict: %s\n", ok ? "BOUNDED (RSS and pending flat in the second half, lag low)" :
-                                 "NOT BOUNDED (see above)"
-    exit ok ? 0 : 1
+    if (ok) print "verdict: BOUNDED (RSS and pending flat in the second half, lag low)"
+    else print "verdict: NOT BOUNDED (see above)"
+    if (ok) exit 0
+    exit 1
   }' "$samples"

@@ -39,8 +39,8 @@ const char* RpcClassName(RpcClass c);
 
 // The in-flight bound of each class; every one >= 1. Defaults: those of ServerConfig.
 struct AdmissionLimits {
-  int64_t choose = 256;
-  int64_t rewards = 256;
+  int64_t choose = 64;
+  int64_t rewards = 64;
   int64_t streams = 64;
   int64_t other = 64;
 };

@@ -18,13 +18,14 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->regret_reservoir() == 0) c->set_regret_reservoir(4096);
   if (c->regret_recent_window() == 0) c->set_regret_recent_window(1000);
   // Overload and shutdown (admission.h).
-  if (c->max_inflight_choose() == 0) c->set_max_inflight_choose(256);
-  if (c->max_inflight_rewards() == 0) c->set_max_inflight_rewards(256);
+  if (c->max_inflight_choose() == 0) c->set_max_inflight_choose(64);
+  if (c->max_inflight_rewards() == 0) c->set_max_inflight_rewards(64);
   if (c->max_reward_streams() == 0) c->set_max_reward_streams(64);
   if (c->max_inflight_other() == 0) c->set_max_inflight_other(64);
   if (c->max_concurrent_streams() == 0) c->set_max_concurrent_streams(1000);
   if (c->rpc_memory_limit_mb() == 0) c->set_rpc_memory_limit_mb(1024);
   if (c->shutdown_grace_ms() == 0) c->set_shutdown_grace_ms(10000);
+  if (c->memtable_budget_mb() == 0) c->set_memtable_budget_mb(128);
 }
 
 absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
@@ -52,6 +53,7 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
   if (c.rpc_memory_limit_mb() < 16) return bad("rpc_memory_limit_mb", "must be >= 16");
   if (c.shutdown_grace_ms() < 1 || c.shutdown_grace_ms() > 3600000)
     return bad("shutdown_grace_ms", "must be in [1, 3600000]");
+  if (c.memtable_budget_mb() < 8) return bad("memtable_budget_mb", "must be >= 8");
   return absl::OkStatus();
 }
 
@@ -59,6 +61,7 @@ storage::StoreOptions StoreOptionsOf(const bandit::server::v1::ServerConfig& c) 
   storage::StoreOptions o;
   o.path = c.data_dir();
   o.sync_writes = c.sync_writes();
+  o.memtable_budget_bytes = static_cast<int64_t>(c.memtable_budget_mb()) << 20;
   return o;
 }
 

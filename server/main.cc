@@ -36,9 +36,9 @@ ABSL_FLAG(int, metrics_port, -1, "Prometheus /metrics port (0 disables)");
 ABSL_FLAG(std::string, api_tokens, "", "comma-separated bearer tokens; empty disables auth");
 ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
 ABSL_FLAG(int, shutdown_grace_ms, 0, "SIGTERM: time calls in flight get to finish (default 10000)");
-ABSL_FLAG(int64_t, max_inflight_choose, 0, "Choose calls in flight at most (default 256)");
+ABSL_FLAG(int64_t, max_inflight_choose, 0, "Choose calls in flight at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_rewards, 0,
-          "Reward/Activate calls in flight at most (default 256)");
+          "Reward/Activate calls in flight at most (default 64)");
 ABSL_FLAG(int64_t, max_reward_streams, 0, "open RewardStreams at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_other, 0, "other calls in flight at most (default 64)");
 

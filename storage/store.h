@@ -46,6 +46,10 @@ struct StoreOptions {
   std::string path;          // data directory; created if missing. Required.
   bool sync_writes = false;  // fsync the WAL on every commit
   int64_t block_cache_bytes = 64 << 20;  // RocksDB block cache
+  // Memory of all column families' memtables together (RocksDB db_write_buffer_size): past
+  // it the largest is flushed. Without it each of the 11 column families may hold up to
+  // 2 x 64 MiB. 0 = no overall bound.
+  int64_t memtable_budget_bytes = 128 << 20;
   // Environment (file system, clock) under the database; null = RocksDB's default. Tests pass
   // a fault-injecting one. Not owned; must outlive the Store.
   rocksdb::Env* env = nullptr;

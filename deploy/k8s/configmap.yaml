@@ -89,8 +89,8 @@ data:
     # Calls in flight per RPC class, from admission until the answer is written; a call past its
     # limit is answered RESOURCE_EXHAUSTED naming the field, having done nothing (retry with
     # backoff). Each must be >= 1. Choose / Reward+Activate / open RewardStreams / everything else.
-    max_inflight_choose: 256
-    max_inflight_rewards: 256
+    max_inflight_choose: 64
+    max_inflight_rewards: 64
     max_reward_streams: 64
     max_inflight_other: 64
     # HTTP/2 streams one client connection may have open; beyond, the client waits on its side.
@@ -103,3 +103,7 @@ data:
     # supervisor's kill timeout above it plus the backlog's apply time (deploy/k8s
     # terminationGracePeriodSeconds: 30, deploy/systemd TimeoutStopSec=30).
     shutdown_grace_ms: 10000
+    # Memory of RocksDB's memtables, all column families together, in MiB (>= 8); past it the
+    # largest is flushed. Bounds the server's RSS with arm_cache_capacity, the 64 MiB block cache and
+    # rpc_memory_limit_mb.
+    memtable_budget_mb: 128

@@ -99,16 +99,17 @@ TEST(AdmissionTest, DrainingRefusesNewCallsWithUnavailableAndWaitsForTheAdmitted
 TEST(AdmissionTest, ConfigDefaultsAreDocumentedValuesAndBadLimitsAreRefusedNamingTheField) {
   bandit::server::v1::ServerConfig config;
   ApplyConfigDefaults(&config);
-  EXPECT_EQ(config.max_inflight_choose(), 256);
-  EXPECT_EQ(config.max_inflight_rewards(), 256);
+  EXPECT_EQ(config.max_inflight_choose(), 64);
+  EXPECT_EQ(config.max_inflight_rewards(), 64);
   EXPECT_EQ(config.max_reward_streams(), 64);
   EXPECT_EQ(config.max_inflight_other(), 64);
   EXPECT_EQ(config.max_concurrent_streams(), 1000);
   EXPECT_EQ(config.rpc_memory_limit_mb(), 1024);
   EXPECT_EQ(config.shutdown_grace_ms(), 10000);
+  EXPECT_EQ(config.memtable_budget_mb(), 128);
   EXPECT_THAT(ValidateConfig(config), IsOk());
   const AdmissionLimits l = AdmissionLimitsOf(config);
-  EXPECT_EQ(l.choose, 256);
+  EXPECT_EQ(l.choose, 64);
   EXPECT_EQ(l.other, 64);
 
   bandit::server::v1::ServerConfig bad = config;

@@ -148,7 +148,7 @@ awk -v max_lag="$max_lag" -v load_status="$load_status" '
     ok_lag = maxlag < 0.1 * max_lag
     printf "learner lag: max %d events sampled (limit max_learner_lag %d): %s\n", maxlag, max_lag,
            ok_lag ? "ok" : "HIGH"
-    # The load tool's own status (shed or failed calls) is reported above, not judged here.
+    # The load tool status (shed or failed calls) is reported above, not judged here.
     ok = ok_rss && ok_pend && ok_lag
     if (ok) print "verdict: BOUNDED (RSS and pending flat in the second half, lag low)"
     else print "verdict: NOT BOUNDED (see above)"

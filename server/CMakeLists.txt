@@ -3,6 +3,7 @@
 # metrics endpoint, bearer-token roles (auth) and the listener's TLS credentials (tls).
 # bandit-server: main.cc only.
 add_library(server_core STATIC
+  admission.cc
   arm_cache.cc
   arm_reads.cc
   bandit_core.cc

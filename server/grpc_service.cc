@@ -2,7 +2,6 @@
 
 #include <deque>
 #include <optional>
-#include <string_view>
 
 #include "server/rewards.h"
 
@@ -18,12 +17,23 @@ void CountAnswer(ServerCounters& c, const absl::Status& s) {
   if (absl::IsResourceExhausted(s)) c.resource_exhausted.fetch_add(1);
 }
 
+// A unary call's reactor, holding the call's admission ticket until gRPC reports the call done
+// (its answer written), so a slow reader of answers counts against the limit too.
+class AdmittedUnaryReactor final : public grpc::ServerUnaryReactor {
+ public:
+  explicit AdmittedUnaryReactor(Admission::Ticket ticket) : ticket_(std::move(ticket)) {}
+  void OnDone() override { delete this; }
+
+ private:
+  Admission::Ticket ticket_;
+};
+
 template <typename Fn>
-grpc::ServerUnaryReactor* Unary(BanditCore* core, grpc::CallbackServerContext* ctx,
-                                grpc::Status auth, Fn fn) {
-  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
-  if (!auth.ok()) {
-    reactor->Finish(auth);
+grpc::ServerUnaryReactor* Unary(BanditCore* core, grpc::CallbackServerContext*,
+                                GrpcService::Admitted admitted, Fn fn) {
+  grpc::ServerUnaryReactor* reactor = new AdmittedUnaryReactor(std::move(admitted.ticket));
+  if (!admitted.status.ok()) {
+    reactor->Finish(admitted.status);
     return reactor;
   }
   const absl::Status s = fn();
@@ -47,8 +57,23 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
   return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
 }
 
-GrpcService::GrpcService(BanditCore* core, TokenTable tokens)
-    : core_(core), tokens_(std::move(tokens)) {}
+GrpcService::GrpcService(BanditCore* core, TokenTable tokens, Admission* admission)
+    : core_(core), tokens_(std::move(tokens)), admission_(admission) {}
+
+GrpcService::Admitted GrpcService::Admit(grpc::CallbackServerContext* ctx, RpcClass c,
+                                         std::string_view method) const {
+  Admitted a;
+  a.status = Authorize(ctx, method);
+  if (!a.status.ok() || admission_ == nullptr) return a;
+  absl::StatusOr<Admission::Ticket> ticket = admission_->Admit(c);
+  if (!ticket.ok()) {
+    CountAnswer(core_->counters(), ticket.status());
+    a.status = ToGrpcStatus(ticket.status());
+    return a;
+  }
+  a.ticket = *std::move(ticket);
+  return a;
+}
 
 grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx,
                                     std::string_view method) const {
@@ -63,72 +88,71 @@ grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx,
 grpc::ServerUnaryReactor* GrpcService::CreateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::CreateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/CreateModel"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/CreateModel"),
                [&] { return Assign(core_->admin().CreateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetModel(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::GetModelRequest* req,
                                                 bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/GetModel"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/GetModel"),
                [&] { return Assign(core_->admin().GetModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ListModels(grpc::CallbackServerContext* ctx,
                                                   const bandit::v1::ListModelsRequest*,
                                                   bandit::v1::ListModelsResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/ListModels"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/ListModels"),
                [&] { return Assign(core_->admin().ListModels(), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::UpdateModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::UpdateModelRequest* req,
                                                    bandit::v1::Model* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/UpdateModel"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/UpdateModel"),
                [&] { return Assign(core_->admin().UpdateModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::DeleteModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::DeleteModelRequest* req,
                                                    bandit::v1::DeleteModelResponse*) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/DeleteModel"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/DeleteModel"),
                [&] { return core_->admin().DeleteModel(*req); });
 }
 grpc::ServerUnaryReactor* GrpcService::Choose(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::ChooseRequest* req,
                                               bandit::v1::ChooseResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/Choose"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kChoose, "/bandit.v1.BanditService/Choose"),
                [&] { return core_->decisions().Choose(*req, resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::RewardRequest* req,
                                               bandit::v1::RewardResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/Reward"),
-               [&]() -> absl::Status {
-                 absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(*req);
-                 if (!v.ok()) return v.status();
-                 resp->set_duplicate(v->kind == RewardVerdictKind::kDuplicate);
-                 return VerdictStatus(*v);
-               });
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kRewards, "/bandit.v1.BanditService/Reward"), [&]() -> absl::Status {
+    absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(*req);
+    if (!v.ok()) return v.status();
+    resp->set_duplicate(v->kind == RewardVerdictKind::kDuplicate);
+    return VerdictStatus(*v);
+  });
 }
 grpc::ServerUnaryReactor* GrpcService::GetRegret(grpc::CallbackServerContext* ctx,
                                                  const bandit::v1::GetRegretRequest* req,
                                                  bandit::v1::GetRegretResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/GetRegret"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/GetRegret"),
                [&] { return Assign(core_->reports().GetRegret(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetArm(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::GetArmRequest* req,
                                               bandit::v1::GetArmResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/GetArm"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/GetArm"),
                [&] { return Assign(core_->reports().GetArm(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ImportModel(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::ImportModelRequest* req,
                                                    bandit::v1::ImportModelResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/ImportModel"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/ImportModel"),
                [&] { return Assign(core_->admin().ImportModel(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Drain(grpc::CallbackServerContext* ctx,
                                              const bandit::v1::DrainRequest* req,
                                              bandit::v1::DrainResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/Drain"), [&] {
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/Drain"), [&] {
     *resp = core_->WaitForLearner(*req);
     return absl::OkStatus();
   });
@@ -136,30 +160,30 @@ grpc::ServerUnaryReactor* GrpcService::Drain(grpc::CallbackServerContext* ctx,
 grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::ActivateRequest* req,
                                                 bandit::v1::ActivateResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/Activate"),
-               [&]() -> absl::Status {
-                 absl::StatusOr<RewardVerdict> v = core_->rewards().Activate(*req);
-                 if (!v.ok()) return v.status();
-                 resp->set_already_active(v->kind == RewardVerdictKind::kDuplicate);
-                 return VerdictStatus(*v);
-               });
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kRewards, "/bandit.v1.BanditService/Activate"), [&]() -> absl::Status {
+    absl::StatusOr<RewardVerdict> v = core_->rewards().Activate(*req);
+    if (!v.ok()) return v.status();
+    resp->set_already_active(v->kind == RewardVerdictKind::kDuplicate);
+    return VerdictStatus(*v);
+  });
 }
+
 grpc::ServerUnaryReactor* GrpcService::CreateGroup(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::CreateGroupRequest* req,
                                                    bandit::v1::TaskGroup* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/CreateGroup"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/CreateGroup"),
                [&] { return Assign(core_->groups().CreateGroup(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetGroup(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::GetGroupRequest* req,
                                                 bandit::v1::GetGroupResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/GetGroup"),
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/GetGroup"),
                [&] { return Assign(core_->groups().GetGroup(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::ListGroups(grpc::CallbackServerContext* ctx,
                                                   const bandit::v1::ListGroupsRequest*,
                                                   bandit::v1::ListGroupsResponse* resp) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/ListGroups"), [&] {
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/ListGroups"), [&] {
     *resp = core_->groups().ListGroups();
     return absl::OkStatus();
   });
@@ -167,7 +191,7 @@ grpc::ServerUnaryReactor* GrpcService::ListGroups(grpc::CallbackServerContext* c
 grpc::ServerUnaryReactor* GrpcService::DeleteGroup(grpc::CallbackServerContext* ctx,
                                                    const bandit::v1::DeleteGroupRequest* req,
                                                    bandit::v1::DeleteGroupResponse*) {
-  return Unary(core_, ctx, Authorize(ctx, "/bandit.v1.BanditService/DeleteGroup"), [&] { return core_->groups().DeleteGroup(*req); });
+  return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/DeleteGroup"), [&] { return core_->groups().DeleteGroup(*req); });
 }
 
 // Client-streaming rewards: each message goes through the same path as Reward; the summary
@@ -176,10 +200,10 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     grpc::CallbackServerContext* ctx, bandit::v1::RewardStreamSummary* summary) {
   class Reactor : public grpc::ServerReadReactor<bandit::v1::RewardRequest> {
    public:
-    Reactor(BanditCore* core, bandit::v1::RewardStreamSummary* summary, grpc::Status auth)
-        : core_(core), summary_(summary) {
-      if (!auth.ok()) {
-        Finish(auth);
+    Reactor(BanditCore* core, bandit::v1::RewardStreamSummary* summary, Admitted admitted)
+        : core_(core), summary_(summary), ticket_(std::move(admitted.ticket)) {
+      if (!admitted.status.ok()) {
+        Finish(admitted.status);
         return;
       }
       StartRead(&request_);
@@ -225,8 +249,9 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     BanditCore* core_;
     bandit::v1::RewardStreamSummary* summary_;
     bandit::v1::RewardRequest request_;
+    Admission::Ticket ticket_;  // held until OnDone
   };
-  return new Reactor(core_, summary, Authorize(ctx, "/bandit.v1.BanditService/RewardStream"));
+  return new Reactor(core_, summary, Admit(ctx, RpcClass::kStream, "/bandit.v1.BanditService/RewardStream"));
 }
 
 // Server-streaming export: records are read in chunks so memory stays bounded, and written one
@@ -235,10 +260,10 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
     grpc::CallbackServerContext* ctx, const bandit::v1::ExportDecisionsRequest* req) {
   class Reactor : public grpc::ServerWriteReactor<bandit::v1::DecisionRecord> {
    public:
-    Reactor(BanditCore* core, const bandit::v1::ExportDecisionsRequest& req, grpc::Status auth)
-        : core_(core), req_(req) {
-      if (!auth.ok()) {
-        Finish(auth);
+    Reactor(BanditCore* core, const bandit::v1::ExportDecisionsRequest& req, Admitted admitted)
+        : core_(core), req_(req), ticket_(std::move(admitted.ticket)) {
+      if (!admitted.status.ok()) {
+        Finish(admitted.status);
         return;
       }
       Next();
@@ -303,8 +328,9 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
     bool have_last_ = false;
     google::protobuf::Timestamp last_time_;
     std::string last_id_;
+    Admission::Ticket ticket_;  // held until OnDone
   };
-  return new Reactor(core_, *req, Authorize(ctx, "/bandit.v1.BanditService/ExportDecisions"));
+  return new Reactor(core_, *req, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/ExportDecisions"));
 }
 
 }  // namespace server

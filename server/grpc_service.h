@@ -10,6 +10,7 @@
 
 #include "bandit/v1/bandit.grpc.pb.h"
 #include "server/auth.h"
+#include "server/admission.h"
 #include "server/bandit_core.h"
 
 namespace server {
@@ -19,8 +20,16 @@ grpc::Status ToGrpcStatus(const absl::Status& s);
 class GrpcService final : public bandit::v1::BanditService::CallbackService {
  public:
   // tokens: accepted bearer tokens and their roles (server/auth.h); empty disables
-  // authentication.
-  GrpcService(BanditCore* core, TokenTable tokens);
+  // authentication. admission: the in-flight bounds and drain state (server/admission.h); null
+  // admits every call.
+  GrpcService(BanditCore* core, TokenTable tokens, Admission* admission = nullptr);
+
+  // A call past authentication and admission (status OK and a held ticket), or the status to
+  // answer with.
+  struct Admitted {
+    grpc::Status status;
+    Admission::Ticket ticket;
+  };
 
   grpc::ServerUnaryReactor* CreateModel(grpc::CallbackServerContext* ctx,
                                         const bandit::v1::CreateModelRequest* req,
@@ -80,9 +89,13 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
   // server::Authorize (server/auth.h) for the call's "authorization" metadata and `method`, the
   // handler's full method name: UNAUTHENTICATED, PERMISSION_DENIED or OK.
   grpc::Status Authorize(grpc::CallbackServerContext* ctx, std::string_view method) const;
+  // Authorize, then Admission::Admit(c) (RESOURCE_EXHAUSTED past the class's limit, UNAVAILABLE
+  // while draining; both counted).
+  Admitted Admit(grpc::CallbackServerContext* ctx, RpcClass c, std::string_view method) const;
 
   BanditCore* const core_;
   const TokenTable tokens_;
+  Admission* const admission_;
 };
 
 }  // namespace server

@@ -324,6 +324,7 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
   db_options.create_if_missing = true;
   db_options.create_missing_column_families = true;
   db_options.IncreaseParallelism(2);
+  db_options.db_write_buffer_size = static_cast<size_t>(options.memtable_budget_bytes);
   if (options.env != nullptr) db_options.env = options.env;
   // Corruption is reported, never skipped (storage/FORMAT.md, "Faults and corruption"): the
   // MANIFEST and every SST footer are checked at open, a failed write stops writes (resumed by

@@ -81,6 +81,10 @@ struct StoreOptions {
   // damaged file stops the start instead of failing the first read of it. Costs one read of the
   // directory at start (about a second per GB).
   bool verify_checksums_on_open = true;
+  // Memory of all column families' memtables together (RocksDB db_write_buffer_size): past
+  // it the largest is flushed. Without it each of the 11 column families may hold up to
+  // 2 x 64 MiB. 0 = no overall bound.
+  int64_t memtable_budget_bytes = 128 << 20;
   // Environment (file system, clock) under the database; null = RocksDB's default. Tests pass
   // a fault-injecting one. Not owned; must outlive the Store.
   rocksdb::Env* env = nullptr;

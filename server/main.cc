@@ -142,6 +142,13 @@ absl::StatusOr<server::TokenTable> LoadTokens(const bandit::server::v1::ServerCo
 }  // namespace
 
 int main(int argc, char** argv) {
+  // Block the stop signals before any thread exists (building TLS credentials already starts
+  // gRPC's threads), so every thread inherits the mask; main waits for them with sigwait.
+  sigset_t stop_signals;
+  sigemptyset(&stop_signals);
+  sigaddset(&stop_signals, SIGTERM);
+  sigaddset(&stop_signals, SIGINT);
+  pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
   absl::SetProgramUsageMessage("bandit-server --data_dir=DIR --port=PORT [--config=FILE]");
   absl::ParseCommandLine(argc, argv);
   absl::StatusOr<bandit::server::v1::ServerConfig> config = LoadConfig();
@@ -158,13 +165,6 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "bandit-server: %s\n", s.ToString().c_str());
     return 2;
   }
-
-  // Block the stop signals in every thread; main waits for them with sigwait.
-  sigset_t stop_signals;
-  sigemptyset(&stop_signals);
-  sigaddset(&stop_signals, SIGTERM);
-  sigaddset(&stop_signals, SIGINT);
-  pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
 
   absl::StatusOr<std::unique_ptr<server::BanditCore>> core = server::BanditCore::Create(*config);
   if (!core.ok()) {

@@ -135,7 +135,7 @@ class AdmittedServiceTest : public ::testing::Test {
     bandit::v1::CreateModelRequest req;
     *req.mutable_spec() = testutil::BasicSpec("m");
     ASSERT_THAT(h_->admin().CreateModel(req), IsOk());
-    service_ = std::make_unique<GrpcService>(&h_.core(), std::vector<std::string>{}, &admission_);
+    service_ = std::make_unique<GrpcService>(&h_.core(), TokenTable{}, &admission_);
     grpc::ServerBuilder builder;
     builder.RegisterService(service_.get());
     server_ = builder.BuildAndStart();

@@ -45,6 +45,8 @@ RUN apt-get update \
 
 WORKDIR /src
 COPY CMakeLists.txt ./
+COPY cmake/ cmake/
+COPY sanitizers/ sanitizers/
 COPY bandit/ bandit/
 COPY proto/ proto/
 COPY spec/ spec/
@@ -53,6 +55,7 @@ COPY server/ server/
 COPY replay/ replay/
 COPY client/ client/
 COPY tests/ tests/
+COPY fuzz/ fuzz/
 
 ARG BANDIT_AVX2=ON
 ARG BANDIT_BUILD_TESTS=OFF

@@ -245,6 +245,10 @@ absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& 
                     &response, [&](grpc::Status s) { done.set_value(s); });
   const grpc::Status status = done.get_future().get();
   if (!status.ok()) return ToAbsl(status);
+  return DecodeHealthResponse(response);
+}
+
+absl::StatusOr<ServingStatus> DecodeHealthResponse(const grpc::ByteBuffer& response) {
   std::vector<grpc::Slice> slices;
   if (!response.Dump(&slices).ok()) return absl::InternalError("unreadable health response");
   std::string bytes;

@@ -116,6 +116,9 @@ enum class ServingStatus { kUnknown = 0, kServing = 1, kNotServing = 2, kService
 // One grpc.health.v1.Health/Check call for `service` ("" = the whole server) over `channel`.
 absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& channel,
                                           const std::string& service = "");
+// A grpc.health.v1.HealthCheckResponse, as raw bytes (the health proto's generated code is not
+// installed): its status, or INTERNAL for bytes that are not one.
+absl::StatusOr<ServingStatus> DecodeHealthResponse(const grpc::ByteBuffer& response);
 
 // How WaitFor polls: at most `max_polls` probes. Between two probes the caller's `between`
 // waits on the server, never on a client-side timer: WaitForRegret / WaitForArms call Drain,

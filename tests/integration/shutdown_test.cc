@@ -99,14 +99,7 @@ class HealthWatch {
   absl::StatusOr<ServingStatus> Next() {
     grpc::ByteBuffer response;
     if (!reader_->Read(&response)) return absl::UnavailableError("health watch ended");
-    std::vector<grpc::Slice> slices;
-    if (!response.Dump(&slices).ok()) return absl::InternalError("unreadable health response");
-    std::string bytes;
-    for (const grpc::Slice& s : slices)
-      bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
-    if (bytes.empty()) return ServingStatus::kUnknown;
-    if (bytes.size() == 2 && bytes[0] == 0x08) return static_cast<ServingStatus>(bytes[1]);
-    return absl::InternalError("unexpected health response bytes");
+    return DecodeHealthResponse(response);
   }
 
  private:

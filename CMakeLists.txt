@@ -43,6 +43,20 @@ find_package(gRPC CONFIG REQUIRED)
 find_package(RocksDB CONFIG REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(prometheus-cpp CONFIG REQUIRED)  # Debian: prometheus-cpp-dev (server/metrics)
+# Optional: the NATS C client (Debian: libnats-dev) for the replicated log on JetStream
+# (server/replicated); without it that library and its tests are not built. Found through its
+# pkg-config file: Debian's CMake package config (cnats) names libprotobuf-c.so, which only
+# libprotobuf-c-dev installs, so linking through it fails on a machine without that package.
+find_package(PkgConfig QUIET)
+if(PkgConfig_FOUND)
+  pkg_check_modules(NATS QUIET IMPORTED_TARGET libnats>=3.4)
+endif()
+if(NATS_FOUND)
+  set(BANDIT_HAVE_NATS ON)
+else()
+  set(BANDIT_HAVE_NATS OFF)
+endif()
+message(STATUS "NATS C client (libnats) for server/replicated: ${BANDIT_HAVE_NATS}")
 
 # Layering is enforced by include paths: a module's headers are reachable as "<module>/x.h" only
 # by targets that link that module. bandit_module(<target> <folder>) gives <target> an include

@@ -36,3 +36,6 @@ target_link_libraries(server_grpc PRIVATE prometheus-cpp::core prometheus-cpp::p
 add_executable(bandit-server main.cc)
 target_link_libraries(bandit-server PRIVATE server_grpc gRPC::grpc++_reflection absl::flags
   absl::flags_parse absl::flags_usage)
+
+# The replicated event log on NATS JetStream (issue 12; server/replicated/README.md).
+add_subdirectory(replicated)

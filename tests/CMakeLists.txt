@@ -45,6 +45,10 @@ target_link_libraries(integration_harness PUBLIC api_grpc absl::status absl::sta
 target_compile_definitions(integration_harness PRIVATE
   BANDIT_SERVER_PATH="$<TARGET_FILE:bandit-server>")
 file(GLOB integration_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/integration/*_test.cc)
+# The JetStream tests need the NATS C client (server/replicated); without it they are not built.
+if(NOT BANDIT_HAVE_NATS)
+  list(FILTER integration_srcs EXCLUDE REGEX "/jetstream_[^/]*_test\\.cc$")
+endif()
 foreach(src ${integration_srcs})
   get_filename_component(name ${src} NAME_WE)
   set(target integration_${name})
@@ -61,3 +65,14 @@ endforeach()
 target_link_libraries(integration_security_test PRIVATE client_lib)
 # The metrics test parses the shipped Grafana dashboard (deploy/grafana/bandit-dashboard.json).
 target_link_libraries(integration_metrics_test PRIVATE nlohmann_json::nlohmann_json)
+
+# The replicated log (server/replicated): the pure log-clock state machine always; the JetStream
+# client against a real 3-node nats-server cluster (tests/integration/nats_cluster.h) when the
+# NATS C client was found (the tests skip when nats-server itself is missing).
+bandit_add_tests(replicated replicated_log_clock)
+if(BANDIT_HAVE_NATS)
+  add_library(nats_cluster STATIC integration/nats_cluster.cc)
+  target_link_libraries(nats_cluster PUBLIC integration_harness absl::status absl::statusor
+    PRIVATE absl::strings nlohmann_json::nlohmann_json)
+  target_link_libraries(integration_jetstream_client_test PRIVATE nats_cluster bandit_replicated)
+endif()

@@ -1,0 +1,26 @@
+# The replicated event log (server/replicated/README.md).
+#
+# replicated_log_clock: the deterministic verdict and expiry state machine, a pure function of
+# the ordered log (Abseil only; always built).
+# Include root: only "server/replicated/..." headers are reachable through these targets (the
+# layering rule of bandit_module in the top-level CMakeLists, for a nested folder).
+set(replicated_root ${CMAKE_BINARY_DIR}/include/server_replicated)
+if(NOT EXISTS ${replicated_root}/server/replicated)
+  file(MAKE_DIRECTORY ${replicated_root}/server)
+  file(CREATE_LINK ${CMAKE_CURRENT_SOURCE_DIR} ${replicated_root}/server/replicated SYMBOLIC)
+endif()
+
+add_library(replicated_log_clock STATIC log_clock.cc)
+target_include_directories(replicated_log_clock PUBLIC ${replicated_root})
+target_link_libraries(replicated_log_clock PUBLIC absl::status absl::statusor absl::strings
+  absl::flat_hash_map)
+
+# bandit_replicated: the JetStream client, on the NATS C client (Debian: libnats-dev, found by
+# pkg-config as PkgConfig::NATS in the top-level CMakeLists, which sets BANDIT_HAVE_NATS).
+# Built only when it is found.
+if(BANDIT_HAVE_NATS)
+  add_library(bandit_replicated STATIC jetstream_client.cc)
+  target_include_directories(bandit_replicated PUBLIC ${replicated_root})
+  target_link_libraries(bandit_replicated PUBLIC absl::status absl::statusor absl::time
+    PRIVATE PkgConfig::NATS absl::strings)
+endif()

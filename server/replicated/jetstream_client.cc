@@ -38,6 +38,10 @@ absl::Status ToStatus(natsStatus s, jsErrCode jerr, const std::string& what,
   std::string message = absl::StrCat("JetStream ", what, " (stream ", stream, ", servers ",
                                      servers, "): ", LastErrorText(s));
   if (jerr != 0) absl::StrAppend(&message, " [JetStream error code ", static_cast<int>(jerr), "]");
+  // libnats reports "no responders" to a publish or API request as JSNotEnabledErr too, but in
+  // a cluster it means no server is taking that subject right now (no stream leader between
+  // elections, no meta leader): retry later.
+  if (s == NATS_NO_RESPONDERS) return absl::UnavailableError(message);
   switch (jerr) {
     case JSStreamNotFoundErr:
       return absl::NotFoundError(message);

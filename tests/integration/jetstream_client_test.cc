@@ -292,13 +292,16 @@ TEST_F(JetStreamClientTest, ReaderRecoversWhenItsConsumersServerIsKilled) {
   ExpectSequence(ReadAll(**reader, 5), 1, 5, id_at);
   // The reader's ephemeral consumer lives on one server (R1, memory): find it and kill it.
   int host = -1;
-  for (int i = 0; i < cluster_->size() && host < 0; ++i) {
-    absl::StatusOr<std::string> jsz = cluster_->HttpGet(i, "/jsz?accounts=true&consumers=true");
-    ASSERT_THAT(jsz, IsOk());
-    // A node lists the consumers it hosts; the ephemeral one is the only consumer.
-    if (jsz->find("\"consumer_detail\"") != std::string::npos) host = i;
+  int hosts = 0;
+  for (int i = 0; i < cluster_->size(); ++i) {
+    absl::StatusOr<integration::JetStreamView> view = cluster_->Inspect(i, kStream);
+    ASSERT_THAT(view, IsOk());
+    if (view->consumers_hosted > 0) {
+      host = i;
+      ++hosts;
+    }
   }
-  ASSERT_GE(host, 0) << "no node reports the reader's consumer";
+  ASSERT_EQ(hosts, 1) << "the reader's consumer should live on exactly one node";
   ASSERT_THAT(cluster_->Kill(host), IsOk());
   for (int i = 6; i <= 10; ++i) {
     const std::string id = absl::StrCat("event-", i);

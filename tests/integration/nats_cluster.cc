@@ -268,7 +268,7 @@ absl::StatusOr<std::string> NatsCluster::HttpGet(int i, const std::string& path)
 }
 
 absl::StatusOr<JetStreamView> NatsCluster::Inspect(int i, const std::string& stream) const {
-  absl::StatusOr<std::string> body = HttpGet(i, "/jsz?accounts=true&streams=true");
+  absl::StatusOr<std::string> body = HttpGet(i, "/jsz?accounts=true&streams=true&consumers=true");
   if (!body.ok()) return body.status();
   const nlohmann::json jsz = nlohmann::json::parse(*body, nullptr, /*allow_exceptions=*/false);
   if (jsz.is_discarded()) return absl::UnavailableError(nodes_[i].name + ": /jsz is not JSON");
@@ -284,10 +284,20 @@ absl::StatusOr<JetStreamView> NatsCluster::Inspect(int i, const std::string& str
         view.has_stream = true;
         if (s.contains("cluster")) view.stream_leader = s["cluster"].value("leader", "");
         if (s.contains("state")) view.stream_last_seq = s["state"].value("last_seq", uint64_t{0});
+        if (s.contains("consumer_detail") && s["consumer_detail"].is_array()) {
+          view.consumers_hosted = static_cast<int>(s["consumer_detail"].size());
+        }
       }
     }
   }
   return view;
+}
+
+bool NatsCluster::IsRunningNode(const std::string& name) const {
+  for (const Node& node : nodes_) {
+    if (node.name == name) return node.pid > 0;
+  }
+  return false;
 }
 
 absl::Status NatsCluster::WaitForMetaLeader() {
@@ -301,7 +311,8 @@ absl::Status NatsCluster::WaitForMetaLeader() {
                        absl::StatusOr<JetStreamView> view = Inspect(i, "");
                        const std::string seen = view.ok() ? view->meta_leader : "?";
                        absl::StrAppend(last, nodes_[i].name, "->'", seen, "' ");
-                       if (!view.ok() || seen.empty() || (!leader.empty() && seen != leader)) {
+                       if (!view.ok() || !IsRunningNode(seen) ||
+                           (!leader.empty() && seen != leader)) {
                          agreed = false;
                        }
                        if (leader.empty()) leader = seen;
@@ -330,6 +341,7 @@ absl::Status NatsCluster::WaitForStreamCurrent(const std::string& stream, uint64
                    [&](std::string* last) -> absl::StatusOr<bool> {
                      last->clear();
                      bool current = true;
+                     std::string leader;
                      for (int i = 0; i < size(); ++i) {
                        if (!running(i)) continue;
                        absl::StatusOr<JetStreamView> view = Inspect(i, stream);
@@ -340,10 +352,13 @@ absl::Status NatsCluster::WaitForStreamCurrent(const std::string& stream, uint64
                        }
                        absl::StrAppend(last, nodes_[i].name, ": last_seq=", view->stream_last_seq,
                                        " leader='", view->stream_leader, "'; ");
-                       if (!view->has_stream || view->stream_leader.empty() ||
+                       // A node goes on naming a killed leader until it hears of the next.
+                       if (!view->has_stream || !IsRunningNode(view->stream_leader) ||
+                           (!leader.empty() && view->stream_leader != leader) ||
                            view->stream_last_seq < min_last_seq) {
                          current = false;
                        }
+                       if (leader.empty()) leader = view->stream_leader;
                      }
                      return current;
                    });

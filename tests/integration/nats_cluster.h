@@ -46,12 +46,13 @@ struct NatsClusterOptions {
 // executable, else "" (tests then GTEST_SKIP, saying so).
 std::string FindNatsServer();
 
-// What a node's /jsz?accounts=true&streams=true says, the parts the tests use.
+// What a node's /jsz?accounts=true&streams=true&consumers=true says, the parts the tests use.
 struct JetStreamView {
   std::string meta_leader;    // "" when this node knows no meta leader
   std::string stream_leader;  // of the stream asked for; "" when it has none or is unknown here
   bool has_stream = false;    // the stream asked for is known to this node
   uint64_t stream_last_seq = 0;
+  int consumers_hosted = 0;  // consumers of the stream this node holds a replica of
 };
 
 class NatsCluster {
@@ -78,13 +79,13 @@ class NatsCluster {
   // not rejoin within the poll bound.
   absl::Status Restart(int node);
 
-  // Waits until every running node reports the same, non-empty meta leader.
+  // Waits until every running node reports the same meta leader, itself a running node.
   absl::Status WaitForMetaLeader();
   // Waits until node `node` reports `stream` without a leader (after quorum loss, the leader
   // steps down): what makes a publish fail with nothing appended anywhere.
   absl::Status WaitForNoStreamLeader(int node, const std::string& stream);
-  // Waits until every running node knows `stream`, has a leader for it and reports
-  // last sequence >= min_last_seq (the replicas caught up).
+  // Waits until every running node knows `stream`, names the same running node as its leader
+  // and reports last sequence >= min_last_seq (the replicas caught up).
   absl::Status WaitForStreamCurrent(const std::string& stream, uint64_t min_last_seq);
 
   // One /jsz probe of a running node. UNAVAILABLE when it does not answer.
@@ -115,6 +116,7 @@ class NatsCluster {
   absl::Status WaitUntil(const std::string& what,
                          const std::function<absl::StatusOr<bool>(std::string* last)>& check);
   void AwaitLogActivity() const;
+  bool IsRunningNode(const std::string& name) const;
 
   NatsClusterOptions options_;
   std::string root_;

@@ -236,6 +236,52 @@ TEST_F(JetStreamClientTest, EnsureStreamAcceptsTheSameConfigAndRefusesAnother) {
               StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("message_id")));
 }
 
+TEST_F(JetStreamClientTest, ReaderBehindTheRetainedFrontIsOutOfRange) {
+  // A small stream that keeps about 10 messages of 200 bytes.
+  StreamSpec small = Spec();
+  small.name = "SMALL";
+  small.subjects = {"small.>"};
+  small.max_bytes = 3000;
+  ASSERT_THAT(client_->EnsureStream(small), IsOk());
+  ASSERT_THAT(cluster_->WaitForStreamCurrent("SMALL", 0), IsOk());
+  const std::string payload(200, 'x');
+  for (int i = 1; i <= 40; ++i) {
+    ASSERT_THAT(client_->Publish("SMALL", "small.decision", absl::StrCat("s", i), payload,
+                                 kPublishTimeout),
+                IsOk());
+  }
+  absl::StatusOr<server::replicated::StreamState> state = client_->GetStreamState("SMALL");
+  ASSERT_THAT(state, IsOk());
+  ASSERT_GT(state->first_sequence, 1u);
+  EXPECT_EQ(state->last_sequence, 40u);
+  // A replica whose cursor is at 1 must catch up from a snapshot, not skip what it never saw.
+  EXPECT_THAT(client_->OpenReader("SMALL", "small.>", 1),
+              StatusIs(absl::StatusCode::kOutOfRange,
+                       testing::AllOf(HasSubstr("no longer holds sequence 1"),
+                                      HasSubstr(absl::StrCat("oldest held: ",
+                                                             state->first_sequence)))));
+  // From the front on, it reads the rest.
+  absl::StatusOr<std::unique_ptr<StreamReader>> reader =
+      client_->OpenReader("SMALL", "small.>", state->first_sequence);
+  ASSERT_THAT(reader, IsOk());
+  const std::vector<LogMessage> got = ReadAll(**reader, 40 - state->first_sequence + 1);
+  ASSERT_EQ(got.size(), 40 - state->first_sequence + 1);
+  EXPECT_EQ(got.front().sequence, state->first_sequence);
+  EXPECT_EQ(got.back().message_id, "s40");
+
+  // A reader that falls behind while open: retention moves the front past its position.
+  absl::StatusOr<std::unique_ptr<StreamReader>> slow = client_->OpenReader("SMALL", "small.>", 41);
+  ASSERT_THAT(slow, IsOk());
+  for (int i = 41; i <= 80; ++i) {
+    ASSERT_THAT(client_->Publish("SMALL", "small.decision", absl::StrCat("s", i), payload,
+                                 kPublishTimeout),
+                IsOk());
+  }
+  absl::StatusOr<std::vector<LogMessage>> skipped = (*slow)->Next(10, kFetchWait);
+  EXPECT_THAT(skipped, StatusIs(absl::StatusCode::kOutOfRange, HasSubstr("from sequence 41")));
+  EXPECT_EQ((*slow)->next_sequence(), 41u);
+}
+
 TEST_F(JetStreamClientTest, OneNodeKilledPublishesAndReadersContinue) {
   std::map<uint64_t, std::string> id_at;
   absl::StatusOr<std::unique_ptr<StreamReader>> reader = client_->OpenReader(kStream, kFilter, 1);

@@ -23,4 +23,8 @@ if(BANDIT_HAVE_NATS)
   target_include_directories(bandit_replicated PUBLIC ${replicated_root})
   target_link_libraries(bandit_replicated PUBLIC absl::status absl::statusor absl::time
     PRIVATE PkgConfig::NATS absl::strings)
+  # What the JetStream log costs against a running cluster (deploy/nats/README.md).
+  add_executable(jetstream_load jetstream_load.cc)
+  target_link_libraries(jetstream_load PRIVATE bandit_replicated PkgConfig::NATS absl::flags
+    absl::flags_parse absl::strings absl::time Threads::Threads)
 endif()

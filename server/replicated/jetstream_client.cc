@@ -69,6 +69,7 @@ absl::Status ToStatus(natsStatus s, jsErrCode jerr, const std::string& what,
     case NATS_MISSED_HEARTBEAT:
     case NATS_DRAINING:
     case NATS_SLOW_CONSUMER:
+    case NATS_INSUFFICIENT_BUFFER:  // publishing while reconnecting (no reconnect buffer)
       return absl::UnavailableError(message);
     case NATS_NOT_FOUND:
       return absl::NotFoundError(message);
@@ -182,6 +183,15 @@ absl::StatusOr<std::unique_ptr<JetStreamClient>> JetStreamClient::Connect(
   if (s == NATS_OK) s = natsOptions_SetTimeout(opts.p, Millis(options.connect_timeout));
   if (s == NATS_OK) s = natsOptions_SetMaxReconnect(opts.p, -1);
   if (s == NATS_OK) s = natsOptions_SetReconnectWait(opts.p, Millis(options.reconnect_wait));
+  // No reconnect buffer: by default libnats keeps publishes made while reconnecting (8 MB) and
+  // sends them once connected again, so a publish answered UNAVAILABLE (its PubAck timed out)
+  // could be stored minutes later, possibly beyond the duplicate window. With size 0 a publish
+  // while disconnected fails at once (the size check is `buffered >= size`; glibc's malloc(0)
+  // gives the empty buffer a valid pointer).
+  if (s == NATS_OK) s = natsOptions_SetReconnectBufSize(opts.p, 0);
+  // Publishes waiting for their PubAck fail as soon as the connection drops, instead of
+  // waiting out their timeout (same outcome-unknown answer, sooner).
+  if (s == NATS_OK) s = natsOptions_SetFailRequestsOnDisconnect(opts.p, true);
   if (s != NATS_OK) return ToStatus(s, kNoJsError, "connection options", "-", servers);
 
   natsConnection* nc = nullptr;

@@ -44,6 +44,7 @@ struct JetStreamOptions {
   absl::Duration request_timeout = absl::Seconds(5);
   // Pause between reconnect attempts to the same server. Reconnection never gives up: a replica
   // without its log cannot do anything useful, and the caller sees UNAVAILABLE meanwhile.
+  // Nothing is buffered while disconnected (see Publish).
   absl::Duration reconnect_wait = absl::Milliseconds(100);
 };
 
@@ -101,7 +102,8 @@ class JetStreamClient {
   ~JetStreamClient();
 
   // Creates the stream when it does not exist; when it does, checks it has spec's subjects,
-  // replicas, duplicate window, retention and file storage. Every replica calls this at start,
+  // replicas, file storage, limits retention, duplicate window, max_age / max_bytes and
+  // deny_delete / deny_purge. Every replica calls this at start,
   // so the first one creates the stream and the others verify it. Errors: INVALID_ARGUMENT for
   // an empty name or subject list, or replicas outside [1, 5]; FAILED_PRECONDITION naming the
   // field when the existing stream differs (changing a live log is an operator's decision, not
@@ -114,10 +116,11 @@ class JetStreamClient {
   // subject or message id; UNAVAILABLE when no acknowledgement came in time (no quorum, no
   // stream leader, connection down) and when nothing listens on the subject ("no responders":
   // the cluster cannot tell a missing stream from one without a leader). UNAVAILABLE means
-  // *outcome unknown*: the
-  // message may still be stored (a leader that had it may win the next election), so the
-  // caller retries with the same message id within the duplicate window and gets the
-  // first copy's sequence back, never a second copy.
+  // *outcome unknown*: the message may still be stored (a leader that had it may win the next
+  // election), so the caller retries with the same message id within the duplicate window and
+  // gets the first copy's sequence back, never a second copy. While the connection is down a publish
+  // fails at once and is not kept for later (no reconnect buffer), so an UNAVAILABLE publish
+  // cannot be stored long after its answer by a replay on reconnect.
   absl::StatusOr<PublishAck> Publish(std::string_view stream, std::string_view subject,
                                      std::string_view message_id, std::string_view data,
                                      absl::Duration timeout);
@@ -134,7 +137,8 @@ class JetStreamClient {
                                                            std::string_view filter_subject,
                                                            uint64_t start_sequence);
 
-  // Whether the connection is up right now (it reconnects by itself when it is not).
+  // Whether the connection is up right now (it reconnects by itself when it is not). Only a
+  // hint: it may change the moment after.
   bool connected() const;
   // The URLs given to Connect, joined by commas: what error messages name.
   const std::string& servers() const { return servers_; }

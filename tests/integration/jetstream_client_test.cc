@@ -412,4 +412,43 @@ TEST_F(JetStreamClientTest, TwoNodesDownPublishIsUnavailableAndNothingIsStored) 
   ExpectSequence(ReadAll(**reader, 7), 1, 7, id_at);
 }
 
+TEST_F(JetStreamClientTest, WholeClusterDownIsUnavailableAndTheClientReconnects) {
+  std::map<uint64_t, std::string> id_at;
+  for (int i = 1; i <= 3; ++i) {
+    const std::string id = absl::StrCat("event-", i);
+    absl::StatusOr<PublishAck> ack = PublishRetrying(id, "payload of " + id);
+    ASSERT_THAT(ack, IsOk());
+    id_at[ack->sequence] = id;
+  }
+  for (int i = 0; i < cluster_->size(); ++i) ASSERT_THAT(cluster_->Kill(i), IsOk());
+
+  // The connected client: UNAVAILABLE within the publish's own timeout, naming the servers.
+  const absl::Time start = absl::Now();
+  EXPECT_THAT(client_->Publish(kStream, "events.decision", "down", "x", absl::Seconds(1)),
+              StatusIs(absl::StatusCode::kUnavailable, HasSubstr(cluster_->client_url(0))));
+  EXPECT_LT(absl::Now() - start, absl::Seconds(1) + absl::Seconds(3));
+  EXPECT_FALSE(client_->connected());
+  // A new client cannot connect at all.
+  JetStreamOptions options;
+  options.urls = cluster_->client_urls();
+  options.connect_timeout = absl::Milliseconds(500);
+  EXPECT_THAT(JetStreamClient::Connect(options),
+              StatusIs(absl::StatusCode::kUnavailable, HasSubstr("connect")));
+
+  // All three come back (from their own stores); the old client reconnects by itself.
+  for (int i = 0; i < cluster_->size(); ++i) {
+    ASSERT_THAT(cluster_->Restart(i, /*wait_for_meta_leader=*/false), IsOk());
+  }
+  ASSERT_THAT(cluster_->WaitForMetaLeader(), IsOk());
+  ASSERT_THAT(cluster_->WaitForStreamCurrent(kStream, 3), IsOk());
+  absl::StatusOr<PublishAck> after = PublishRetrying("event-4", "payload of event-4");
+  ASSERT_THAT(after, IsOk());
+  // "down" was never acknowledged, and the stream holds nothing of it.
+  EXPECT_EQ(after->sequence, 4u);
+  id_at[after->sequence] = "event-4";
+  absl::StatusOr<std::unique_ptr<StreamReader>> reader = client_->OpenReader(kStream, kFilter, 1);
+  ASSERT_THAT(reader, IsOk());
+  ExpectSequence(ReadAll(**reader, 4), 1, 4, id_at);
+}
+
 }  // namespace

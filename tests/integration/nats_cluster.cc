@@ -218,10 +218,10 @@ absl::Status NatsCluster::Kill(int i) {
   return absl::OkStatus();
 }
 
-absl::Status NatsCluster::Restart(int i) {
+absl::Status NatsCluster::Restart(int i, bool wait_for_meta_leader) {
   if (nodes_[i].pid > 0) return absl::FailedPreconditionError(nodes_[i].name + " is running");
   if (absl::Status s = Launch(i); !s.ok()) return s;
-  return WaitForMetaLeader();
+  return wait_for_meta_leader ? WaitForMetaLeader() : absl::OkStatus();
 }
 
 absl::StatusOr<std::string> NatsCluster::HttpGet(int i, const std::string& path) const {

@@ -74,10 +74,11 @@ class NatsCluster {
 
   // SIGKILL and reap. FAILED_PRECONDITION when the node is not running.
   absl::Status Kill(int node);
-  // Starts a killed node again (same ports, same store) and waits until it reports the meta
-  // leader the others report. FAILED_PRECONDITION when it is running; UNAVAILABLE when it does
-  // not rejoin within the poll bound.
-  absl::Status Restart(int node);
+  // Starts a killed node again (same ports, same store) and, with wait_for_meta_leader, waits
+  // until it reports the meta leader the others report (without: until it answers its
+  // monitoring port, for restarting a cluster that has no quorum yet). FAILED_PRECONDITION when
+  // it is running; UNAVAILABLE when it does not come up or rejoin within the poll bound.
+  absl::Status Restart(int node, bool wait_for_meta_leader = true);
 
   // Waits until every running node reports the same meta leader, itself a running node.
   absl::Status WaitForMetaLeader();

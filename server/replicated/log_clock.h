@@ -9,7 +9,7 @@
 //   - the log clock at a position is the maximum effective timestamp of the records up to and
 //     including it: monotone, and the same at that position on every replica;
 //   - periodic TICK records advance it while traffic is idle (every replica publishes them
-//     with message id "tick-<period number>", so the stream keeps one per period);
+//     with message id "tick:<period number>", so the stream keeps one per period);
 //   - a decision's deadline is the log clock at its position plus its reward window;
 //   - when a record moves the log clock to T, every open decision with deadline <= T expires
 //     *before* that record is applied; then the record is applied against the updated state.

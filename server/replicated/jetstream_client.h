@@ -51,7 +51,7 @@ struct JetStreamOptions {
 // The stream's configuration. EnsureStream creates it from these fields or checks that the
 // existing stream has exactly them.
 struct StreamSpec {
-  std::string name;                   // required: [A-Za-z0-9_-]+
+  std::string name;                   // required; no spaces, '.', '*' or '>'
   std::vector<std::string> subjects;  // required, e.g. {"bandit.events.>"}
   int replicas = 3;                   // R; a publish is acknowledged once R/2+1 replicas hold it
   // Window in which a repeated message id is answered as a duplicate of the first publish (its

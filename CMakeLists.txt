@@ -47,14 +47,16 @@ find_package(prometheus-cpp CONFIG REQUIRED)  # Debian: prometheus-cpp-dev (serv
 # (server/replicated); without it that library and its tests are not built. Found through its
 # pkg-config file: Debian's CMake package config (cnats) names libprotobuf-c.so, which only
 # libprotobuf-c-dev installs, so linking through it fails on a machine without that package.
-find_package(PkgConfig QUIET)
-if(PkgConfig_FOUND)
-  pkg_check_modules(NATS QUIET IMPORTED_TARGET libnats>=3.4)
-endif()
-if(NATS_FOUND)
-  set(BANDIT_HAVE_NATS ON)
-else()
-  set(BANDIT_HAVE_NATS OFF)
+option(BANDIT_WITH_NATS "Build server/replicated (JetStream log) when libnats is found" ON)
+set(BANDIT_HAVE_NATS OFF)
+if(BANDIT_WITH_NATS)
+  find_package(PkgConfig QUIET)
+  if(PkgConfig_FOUND)
+    pkg_check_modules(NATS QUIET IMPORTED_TARGET libnats>=3.4)
+  endif()
+  if(NATS_FOUND)
+    set(BANDIT_HAVE_NATS ON)
+  endif()
 endif()
 message(STATUS "NATS C client (libnats) for server/replicated: ${BANDIT_HAVE_NATS}")
 

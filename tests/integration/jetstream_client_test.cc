@@ -387,8 +387,9 @@ TEST_F(JetStreamClientTest, TwoNodesDownPublishIsUnavailableAndNothingIsStored) 
   const absl::Duration took = absl::Now() - start;
   EXPECT_THAT(lost, StatusIs(absl::StatusCode::kUnavailable,
                              testing::AllOf(HasSubstr(kStream), HasSubstr("nats://127.0.0.1:"))));
-  // Bounded by its own timeout (plus scheduling slack), never a hang.
-  EXPECT_LT(took, timeout + absl::Seconds(3));
+  // Bounded by its own timeout, never a hang. The slack is wide on purpose: this guards against
+  // a publish that waits for the outage to end, not a speed (CI runs it under ASan on 2 cores).
+  EXPECT_LT(took, timeout + absl::Seconds(20));
 
   ASSERT_THAT(cluster_->Restart(leader), IsOk());
   ASSERT_THAT(cluster_->Restart(follower), IsOk());
@@ -426,7 +427,7 @@ TEST_F(JetStreamClientTest, WholeClusterDownIsUnavailableAndTheClientReconnects)
   const absl::Time start = absl::Now();
   EXPECT_THAT(client_->Publish(kStream, "events.decision", "down", "x", absl::Seconds(1)),
               StatusIs(absl::StatusCode::kUnavailable, HasSubstr(cluster_->client_url(0))));
-  EXPECT_LT(absl::Now() - start, absl::Seconds(1) + absl::Seconds(3));
+  EXPECT_LT(absl::Now() - start, absl::Seconds(1) + absl::Seconds(20));  // a hang guard, as above
   EXPECT_FALSE(client_->connected());
   // A new client cannot connect at all.
   JetStreamOptions options;

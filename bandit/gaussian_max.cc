@@ -19,6 +19,8 @@ constexpr double kHalfWidth = 8.5;
 constexpr double kNegligibleZ = 8.3;
 // Where prod_j Phi_j < e^-30 the integrand is < 4e-14 (< 1e-12 over the window): cut off.
 constexpr double kNegligibleLog = -30.0;
+// Above the upper limit the product of the CDFs is taken as 1, at an error below this.
+constexpr double kTopTolerance = 1e-9;
 // The running products are floored here so that they never become subnormal (slow on x86);
 // the integral changes by < 1e-199.
 constexpr double kProductFloor = 1e-200;
@@ -114,7 +116,7 @@ constexpr int kNodesPerPanel = 8;
 
 // Panel width in z (units of sd_k) where only arm k's density and arms at least as wide
 // vary: GL-8 integrates phi over a width-4 panel to 1e-7 of its mass.
-constexpr double kBulkWidth = 4.0;
+constexpr double kBulkWidth = 3.0;
 // A panel may span this many sds of the narrowest arm varying on it (GL-8 error per panel
 // < 3e-8 sd_j, see the test), divided by sqrt(1 + 2 ln n) for n such arms: the product of n
 // CDFs of one width steps faster, like the CDF of their maximum (sd ~ sd_j / sqrt(2 ln n)).
@@ -213,10 +215,12 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     return 0.5 * std::erfc(z_lo * kInvSqrt2);
   }
 
-  // Raise the lower limit to the last of 16 probe points where the product of the CDFs is
-  // below e^-30 (it increases with z): for many arms most of the window lies below it.
+  // 8 probes of F(z) = prod_{j != k} Phi_j(m_k + sd_k z) over the window shrink it from both
+  // ends. log F is concave (a sum of log-concave Phi of affine arguments), so a chord of log F
+  // lies below it between its points and above it outside them; F is nondecreasing.
+  double z_top = z_hi;  // F is taken as 1 above z_top
   {
-    constexpr int kProbes = 16;
+    constexpr int kProbes = 8;
     alignas(64) double probes[kProbes];
     alignas(64) double product[kProbes];
     for (int i = 0; i < kProbes; ++i) {
@@ -226,20 +230,57 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     MultiplyCdfs(active, probes, kProbes, product);
     const double negligible = std::exp(kNegligibleLog);
     if (product[kProbes - 1] < negligible) return 0.0;
-    for (int i = kProbes - 2; i >= 0; --i) {
-      if (product[i] < negligible) {
-        z_lo = probes[i];
-        break;
+    // Lower limit: below the first probe i with F >= e^-30, the chord of log F through probes
+    // i and i + 1, extended, bounds log F from above; cut where that bound is -30 (or at probe
+    // i - 1, where F itself is below e^-30). The integrand below is < phi_k e^-30.
+    int first = 0;
+    while (product[first] < negligible) ++first;
+    if (first > 0) z_lo = probes[first - 1];
+    if (first + 1 < kProbes) {
+      const double log_f = std::log(product[first]);
+      const double slope =
+          (std::log(product[first + 1]) - log_f) / (probes[first + 1] - probes[first]);
+      if (slope > 0.0) z_lo = std::max(z_lo, probes[first] - (log_f - kNegligibleLog) / slope);
+    }
+    // Upper limit: above z, replacing F by 1 changes the integral by
+    //   int_z^inf phi (1 - F) <= (1 - F(z)) Phi(-z),
+    // both factors decreasing. Find the first probe where this bound is <= kTopTolerance, then
+    // bisect in the interval below it, where 1 - F(z) <= 1 - exp(chord of log F) (the chord
+    // lies below log F there).
+    auto bound = [](double one_minus_f, double z) {
+      return one_minus_f * 0.5 * std::erfc(z * kInvSqrt2);
+    };
+    int top = first;
+    while (top < kProbes - 1 && bound(1.0 - product[top], probes[top]) > kTopTolerance) ++top;
+    if (top < kProbes - 1 || bound(1.0 - product[top], probes[top]) <= kTopTolerance) {
+      z_top = probes[top];
+      if (top > first) {
+        const double z0 = probes[top - 1], z1 = probes[top];
+        const double l0 = std::log(product[top - 1]), l1 = std::log(product[top]);
+        double lo = z0, hi = z1;  // bound(hi) <= tolerance
+        for (int step = 0; step < 6; ++step) {
+          const double mid = 0.5 * (lo + hi);
+          const double chord = l0 + (l1 - l0) * (mid - z0) / (z1 - z0);
+          if (bound(-std::expm1(chord), mid) <= kTopTolerance) {
+            hi = mid;
+          } else {
+            lo = mid;
+          }
+        }
+        z_top = hi;
       }
     }
   }
+  if (z_lo >= z_top) return 0.5 * std::erfc(z_top * kInvSqrt2);
 
   // Panel widths. Arm j varies only on [z_lo, end_j] (its CDF is ~0 below the window, which
   // starts above m_j - 8.5 sd_j) and needs panels of a few sd_j there; group arms in width
   // classes by the binary exponent of sd_j / sd_k.
   int class_count[kClasses] = {};
   double class_end[kClasses];
+  double class_min[kClasses];  // the narrowest arm of the class (sd_j / sd_k)
   std::fill(class_end, class_end + kClasses, -std::numeric_limits<double>::infinity());
+  std::fill(class_min, class_min + kClasses, std::numeric_limits<double>::infinity());
   for (const ActiveArm& a : active) {
     if (a.end <= z_lo) continue;
     // floor(log2(sd_j / sd_k)) from the exponent field (the ratio is a normal double).
@@ -248,6 +289,7 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
         kMaxExp);
     ++class_count[e - kMinExp];
     class_end[e - kMinExp] = std::max(class_end[e - kMinExp], a.end);
+    class_min[e - kMinExp] = std::min(class_min[e - kMinExp], a.sd_ratio);
   }
   struct Zone {
     double end;
@@ -257,7 +299,7 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
   int zone_count = 0;
   for (int c = 0; c < kClasses; ++c) {
     if (class_count[c] == 0) continue;
-    const double sd = std::ldexp(1.0, c + kMinExp);
+    const double sd = std::max(class_min[c], std::ldexp(1.0, c + kMinExp));
     const double width =
         std::min(kBulkWidth, kSdsPerPanel * sd / std::sqrt(1.0 + 2.0 * std::log(class_count[c])));
     zones[zone_count++] = {class_end[c], width};
@@ -275,9 +317,9 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     panels = 0;
     double z = z_lo;
     breaks[0] = z;
-    while (z < z_hi && panels < kMaxPanels) {
+    while (z < z_top && panels < kMaxPanels) {
       double width = kBulkWidth;
-      double limit = z_hi;
+      double limit = z_top;
       if (z < -kFineZ) {
         limit = -kFineZ;
       } else if (z < kFineZ) {
@@ -285,11 +327,13 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
           if (zones[i].end > z) width = std::min(width, zones[i].width * scale);
         }
       }
-      // Do not leave a sliver below the limit.
-      z = z + 1.25 * width >= limit ? limit : z + width;
+      // Do not leave a sliver below the limit, nor make a panel wider than `width`: a
+      // remainder under 1.25 widths becomes one panel or two equal ones.
+      const double rest = limit - z;
+      z = rest <= width ? limit : (rest < 1.25 * width ? z + 0.5 * rest : z + width);
       breaks[++panels] = z;
     }
-    if (z >= z_hi) break;
+    if (z >= z_top) break;
   }
 
   // Nodes (ascending), weights including phi(z), and the running products.
@@ -310,7 +354,7 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
   }
 
   MultiplyCdfs(active, nodes, node_count, product);
-  double p = 0.0;
+  double p = 0.5 * std::erfc(z_top * kInvSqrt2);  // phi's mass above z_top, where F = 1
   for (int i = 0; i < node_count; ++i) p += weights[i] * product[i];
   return std::clamp(p, 0.0, 1.0);
 }

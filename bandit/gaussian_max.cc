@@ -157,6 +157,107 @@ void MultiplyCdfs(std::span<const ActiveArm> arms, const double* nodes, int node
   }
 }
 
+// Chebyshev interpolation of log F, F(z) = prod_j Phi_j(z) over the active arms, on [a, b]:
+// log F is a sum of log Phi_j, each analytic with its nearest singularities (the zeros of
+// Phi, at u = 1.92 +- 2.82i) 2.82 sd_j from the real axis, so its Chebyshev coefficients fall
+// geometrically at a rate set by (b - a) / sd_min, however steeply F itself (the exponential
+// of a sum of many such terms) steps. m points cost m evaluations per arm, against the
+// quadrature's 8 per panel whose width shrinks like sd_min / sqrt(2 ln n).
+constexpr int kMinChebyshev = 12;
+constexpr int kMaxChebyshev = 32;
+// Accept the interpolant when the last four coefficients sum to at most this: log F is then
+// accurate to about this absolute, F (and the integral) to about this relative.
+constexpr double kLogTolerance = 1e-7;
+// Above this (b - a) / sd_min the interpolant would need more than kMaxChebyshev points.
+constexpr double kMaxChebyshevSpan = 9.5;
+
+// For every m = 4i <= kMaxChebyshev: the points cos(pi (m - 1 - j + 1/2) / m), ascending in j,
+// and the matrix taking log F at them to the Chebyshev coefficients,
+// c_k = 2/m sum_j log F_j T_k(x_j) (c_0 halved: the series is sum_k c_k T_k).
+struct ChebyshevTables {
+  double points[kMaxChebyshev / 4 + 1][kMaxChebyshev];
+  double to_coefficients[kMaxChebyshev / 4 + 1][kMaxChebyshev][kMaxChebyshev];  // [j][k]
+};
+const ChebyshevTables& GetChebyshevTables() {
+  // Built on first use (thread-safe static initialisation), 33 KiB.
+  static const ChebyshevTables* const tables = [] {
+    auto* t = new ChebyshevTables{};
+    constexpr double kPi = 3.14159265358979323846;
+    for (int m = 4; m <= kMaxChebyshev; m += 4) {
+      for (int j = 0; j < m; ++j) {
+        const double theta = kPi * (m - 1 - j + 0.5) / m;
+        t->points[m / 4][j] = std::cos(theta);
+        for (int k = 0; k < m; ++k) {
+          t->to_coefficients[m / 4][j][k] = (k == 0 ? 1.0 : 2.0) / m * std::cos(k * theta);
+        }
+      }
+    }
+    return t;
+  }();
+  return *tables;
+}
+
+// product[i] = F(nodes[i]) from the interpolant of log F on [a, b] (nodes within it, ascending)
+// with m = 3.2 span + 6 points rounded up to a multiple of 4 (whole vectors), span =
+// (b - a) / sd_min. Returns false, leaving product unspecified, when the span is too long or m
+// would not save a panel's worth of evaluations over the node_count direct ones, when F
+// underflows the floor at a point (log F is then not what was computed) or when the
+// coefficients have not decayed to kLogTolerance.
+bool InterpolateProduct(std::span<const ActiveArm> arms, double a, double b, double sd_min,
+                        const double* nodes, int node_count, double* product) {
+  const double span = (b - a) / sd_min;
+  if (!(span <= kMaxChebyshevSpan)) return false;
+  const int m = std::clamp(4 * static_cast<int>(std::ceil((3.2 * span + 6.0) / 4.0)),
+                           kMinChebyshev, kMaxChebyshev);
+  if (m > node_count - kNodesPerPanel) return false;
+  const ChebyshevTables& tables = GetChebyshevTables();
+  const double* x = tables.points[m / 4];
+  const double mid = 0.5 * (a + b), half = 0.5 * (b - a);
+  alignas(64) double z[kMaxChebyshev];
+  alignas(64) double log_f[kMaxChebyshev];
+  for (int j = 0; j < m; ++j) {
+    z[j] = mid + half * x[j];
+    log_f[j] = 1.0;
+  }
+  MultiplyCdfs(arms, z, m, log_f);
+  for (int j = 0; j < m; ++j) {
+    if (log_f[j] < 1e-190) return false;
+    log_f[j] = std::log(log_f[j]);
+  }
+  // Point-major so that the inner loop runs over coefficients (vectorised, no reduction).
+  alignas(64) double c[kMaxChebyshev] = {};
+  for (int j = 0; j < m; ++j) {
+    const double* row = tables.to_coefficients[m / 4][j];
+    const double f = log_f[j];
+    for (int k = 0; k < m; ++k) c[k] += row[k] * f;
+  }
+  const double tail =
+      std::abs(c[m - 1]) + std::abs(c[m - 2]) + std::abs(c[m - 3]) + std::abs(c[m - 4]);
+  if (!(tail <= kLogTolerance)) return false;
+  // Clenshaw at every node at once (coefficient-major: the inner loop runs over nodes).
+  alignas(64) double y[kMaxNodes], b1[kMaxNodes], b2[kMaxNodes];
+  const double inv_half = 1.0 / half;
+  for (int i = 0; i < node_count; ++i) {
+    y[i] = 2.0 * (nodes[i] - mid) * inv_half;  // 2y: the recurrence's factor
+    b1[i] = 0.0;
+    b2[i] = 0.0;
+  }
+  for (int k = m - 1; k >= 1; --k) {
+    const double ck = c[k];
+    for (int i = 0; i < node_count; ++i) {
+      const double b0 = std::fma(y[i], b1[i], ck - b2[i]);
+      b2[i] = b1[i];
+      b1[i] = b0;
+    }
+  }
+  // log F <= 0; the interpolant's excursions above 0 are within the tolerance.
+  for (int i = 0; i < node_count; ++i) {
+    const double value = std::fma(0.5 * y[i], b1[i], c[0] - b2[i]);
+    product[i] = ExpNonPositive(std::clamp(value, -700.0, 0.0));
+  }
+  return true;
+}
+
 }  // namespace
 
 double ProbabilityOfMax(std::span<const double> means, std::span<const double> sds, int k) {
@@ -215,12 +316,12 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     return 0.5 * std::erfc(z_lo * kInvSqrt2);
   }
 
-  // 8 probes of F(z) = prod_{j != k} Phi_j(m_k + sd_k z) over the window shrink it from both
+  // 6 probes of F(z) = prod_{j != k} Phi_j(m_k + sd_k z) over the window shrink it from both
   // ends. log F is concave (a sum of log-concave Phi of affine arguments), so a chord of log F
   // lies below it between its points and above it outside them; F is nondecreasing.
   double z_top = z_hi;  // F is taken as 1 above z_top
   {
-    constexpr int kProbes = 8;
+    constexpr int kProbes = 6;
     alignas(64) double probes[kProbes];
     alignas(64) double product[kProbes];
     for (int i = 0; i < kProbes; ++i) {
@@ -277,6 +378,7 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
   // starts above m_j - 8.5 sd_j) and needs panels of a few sd_j there; group arms in width
   // classes by the binary exponent of sd_j / sd_k.
   int class_count[kClasses] = {};
+  double sd_min = std::numeric_limits<double>::infinity();  // of the arms varying, / sd_k
   double class_end[kClasses];
   double class_min[kClasses];  // the narrowest arm of the class (sd_j / sd_k)
   std::fill(class_end, class_end + kClasses, -std::numeric_limits<double>::infinity());
@@ -290,6 +392,7 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     ++class_count[e - kMinExp];
     class_end[e - kMinExp] = std::max(class_end[e - kMinExp], a.end);
     class_min[e - kMinExp] = std::min(class_min[e - kMinExp], a.sd_ratio);
+    sd_min = std::min(sd_min, a.sd_ratio);
   }
   struct Zone {
     double end;
@@ -347,13 +450,15 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     for (int i = 0; i < kNodesPerPanel; ++i) {
       const double z = c + h * kGaussNodes[i];
       nodes[node_count] = z;
-      weights[node_count] = h * kGaussWeights[i] * kInvSqrt2Pi * std::exp(-0.5 * z * z);
+      weights[node_count] = h * kGaussWeights[i] * kInvSqrt2Pi * ExpNonPositive(-0.5 * z * z);
       product[node_count] = 1.0;
       ++node_count;
     }
   }
 
-  MultiplyCdfs(active, nodes, node_count, product);
+  if (!InterpolateProduct(active, z_lo, z_top, sd_min, nodes, node_count, product)) {
+    MultiplyCdfs(active, nodes, node_count, product);
+  }
   double p = 0.5 * std::erfc(z_top * kInvSqrt2);  // phi's mass above z_top, where F = 1
   for (int i = 0; i < node_count; ++i) p += weights[i] * product[i];
   return std::clamp(p, 0.0, 1.0);

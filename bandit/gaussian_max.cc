@@ -7,6 +7,11 @@
 #include <limits>
 #include <vector>
 
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#define BANDIT_GAUSSIAN_MAX_AVX2 1
+#endif
+
 namespace bandit {
 namespace {
 
@@ -138,8 +143,88 @@ struct ActiveArm {
   double sd_ratio;  // sd_j / sd_k
 };
 
+#ifdef BANDIT_GAUSSIAN_MAX_AVX2
+// The CDF factors of MultiplyCdfs, 8 at a time: the tail Phi(-|u|) in single precision (8
+// lanes; the double-precision NormalCdf takes 4), the rest in double. Same erfc form as
+// NormalCdf with its coefficients rounded to float and Cephes' expf polynomial. For x = |u| /
+// sqrt2 its relative error is below kFloatTailA + kFloatTailB u^2 / 2 (measured over u in [0, 9]
+// by the test; the u^2 term is the float rounding of u and x^2 inside exp): see
+// gaussian_max.h for what this costs the integral. Phi itself is formed in double (1 - tail
+// for u > 0), so the rounding near 1 is double's.
+inline __m256 FloatNormalTail(__m256 x) {
+  const __m256 t = _mm256_div_ps(_mm256_set1_ps(2.0f), _mm256_add_ps(_mm256_set1_ps(2.0f), x));
+  // NormalCdf's P(t) re-expanded about t = 5/8 (exactly, from its double coefficients):
+  // |coefficient| * |t - 5/8|^i sums to <= 1.05 over t in [1/4, 1] (17.9 for the powers of t),
+  // so the float rounding of Horner's scheme stays near one ulp of P.
+  const __m256 s = _mm256_sub_ps(t, _mm256_set1_ps(0.625f));
+  __m256 p = _mm256_set1_ps(-0.15300614389974088f);
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.081242748808305315f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.18889897885134002f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(-0.18853008802517832f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(-0.11685547358314209f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.27360504547554054f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.02487314903437431f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(-0.40815055740895945f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.039615654510769864f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(1.3741671311533465f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(-0.50143672933348349f));
+  const __m256 arg = _mm256_fnmadd_ps(x, x, p);  // >= -81 - 1.3: 2^n stays a normal float
+  // exp(arg) = 2^n e^r, |r| <= ln2 / 2, Cephes expf's polynomial (relative error ~1e-7).
+  const __m256 n = _mm256_round_ps(_mm256_mul_ps(arg, _mm256_set1_ps(1.44269504088896341f)),
+                                   _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693359375f), arg);
+  r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.12194440e-4f), r);
+  __m256 e = _mm256_set1_ps(1.9875691500e-4f);
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(1.3981999507e-3f));
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(8.3334519073e-3f));
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(4.1665795894e-2f));
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(1.6666665459e-1f));
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(5.0000001201e-1f));
+  e = _mm256_fmadd_ps(e, _mm256_mul_ps(r, r), _mm256_add_ps(r, _mm256_set1_ps(1.0f)));
+  const __m256i scale = _mm256_slli_epi32(_mm256_cvtps_epi32(n), 23);
+  e = _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(e), scale));
+  return _mm256_mul_ps(_mm256_mul_ps(_mm256_set1_ps(0.5f), t), e);
+}
+
+// product[i..i+7] *= Phi(slope * nodes[i..i+7] + offset), lanes at or past `count` unchanged.
+inline void MultiplyEightCdfs(const double* nodes, int i, int count, __m256d slope,
+                              __m256d offset, double* product) {
+  const __m256d u0 = _mm256_fmadd_pd(slope, _mm256_loadu_pd(nodes + i), offset);
+  const __m256d u1 = _mm256_fmadd_pd(slope, _mm256_loadu_pd(nodes + i + 4), offset);
+  const __m256 u = _mm256_set_m128(_mm256_cvtpd_ps(u1), _mm256_cvtpd_ps(u0));
+  // |u| / sqrt2, clamped at 9 (Phi(-12.7) = 3e-37, still a normal float).
+  const __m256 x = _mm256_min_ps(
+      _mm256_mul_ps(_mm256_andnot_ps(_mm256_set1_ps(-0.0f), u), _mm256_set1_ps(0.70710678f)),
+      _mm256_set1_ps(9.0f));
+  const __m256 tail = FloatNormalTail(x);
+  const __m256d one = _mm256_set1_pd(1.0);
+  const __m256d t0 = _mm256_cvtps_pd(_mm256_castps256_ps128(tail));
+  const __m256d t1 = _mm256_cvtps_pd(_mm256_extractf128_ps(tail, 1));
+  // Phi = tail where u < 0 (sign bit set), 1 - tail elsewhere; 1 in the lanes past count.
+  __m256d c0 = _mm256_blendv_pd(_mm256_sub_pd(one, t0), t0, u0);
+  __m256d c1 = _mm256_blendv_pd(_mm256_sub_pd(one, t1), t1, u1);
+  if (i + 8 > count) {
+    const __m256d index = _mm256_add_pd(_mm256_set1_pd(static_cast<double>(i - count)),
+                                        _mm256_setr_pd(0.0, 1.0, 2.0, 3.0));
+    c0 = _mm256_blendv_pd(c0, one, _mm256_cmp_pd(index, _mm256_setzero_pd(), _CMP_GE_OQ));
+    c1 = _mm256_blendv_pd(c1, one,
+                          _mm256_cmp_pd(_mm256_add_pd(index, _mm256_set1_pd(4.0)),
+                                        _mm256_setzero_pd(), _CMP_GE_OQ));
+  }
+  const __m256d floor = _mm256_set1_pd(kProductFloor);
+  _mm256_storeu_pd(product + i,
+                   _mm256_max_pd(_mm256_mul_pd(_mm256_loadu_pd(product + i), c0), floor));
+  _mm256_storeu_pd(product + i + 4,
+                   _mm256_max_pd(_mm256_mul_pd(_mm256_loadu_pd(product + i + 4), c1), floor));
+}
+#endif  // BANDIT_GAUSSIAN_MAX_AVX2
+
 // product[i] *= prod_j Phi_j(nodes[i]) over the active arms, nodes ascending. Arm-major: each
-// arm touches the prefix of nodes below its end, in a loop GCC vectorises.
+// arm touches the prefix of nodes below its end. With AVX2 the arrays are read and written in
+// whole blocks of 8 (kCdfBlock): both must hold node_count rounded up to 8, the nodes finite.
+constexpr int kCdfBlock = 8;
+constexpr int RoundUpToBlock(int n) { return (n + kCdfBlock - 1) / kCdfBlock * kCdfBlock; }
+
 void MultiplyCdfs(std::span<const ActiveArm> arms, const double* nodes, int node_count,
                   double* product) {
   for (const ActiveArm& a : arms) {
@@ -148,12 +233,19 @@ void MultiplyCdfs(std::span<const ActiveArm> arms, const double* nodes, int node
         a.end > nodes[node_count - 1]
             ? node_count
             : static_cast<int>(std::lower_bound(nodes, nodes + node_count, a.end) - nodes);
+#ifdef BANDIT_GAUSSIAN_MAX_AVX2
+    const __m256d slope = _mm256_set1_pd(a.slope), offset = _mm256_set1_pd(a.offset);
+    for (int i = 0; i < count; i += kCdfBlock) {
+      MultiplyEightCdfs(nodes, i, count, slope, offset, product);
+    }
+#else
     const double offset = a.offset;
     const double slope = a.slope;
     for (int i = 0; i < count; ++i) {
       product[i] =
           MaxNonNegative(product[i] * NormalCdf(std::fma(slope, nodes[i], offset)), kProductFloor);
     }
+#endif
   }
 }
 
@@ -167,7 +259,7 @@ constexpr int kMinChebyshev = 12;
 constexpr int kMaxChebyshev = 32;
 // Accept the interpolant when the last four coefficients sum to at most this: log F is then
 // accurate to about this absolute, F (and the integral) to about this relative.
-constexpr double kLogTolerance = 1e-7;
+constexpr double kLogTolerance = 1e-6;
 // Above this (b - a) / sd_min the interpolant would need more than kMaxChebyshev points.
 constexpr double kMaxChebyshevSpan = 9.5;
 
@@ -219,6 +311,7 @@ bool InterpolateProduct(std::span<const ActiveArm> arms, double a, double b, dou
     z[j] = mid + half * x[j];
     log_f[j] = 1.0;
   }
+  for (int j = m; j < RoundUpToBlock(m); ++j) z[j] = b;  // MultiplyCdfs reads whole blocks
   MultiplyCdfs(arms, z, m, log_f);
   for (int j = 0; j < m; ++j) {
     if (log_f[j] < 1e-190) return false;
@@ -316,12 +409,12 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     return 0.5 * std::erfc(z_lo * kInvSqrt2);
   }
 
-  // 6 probes of F(z) = prod_{j != k} Phi_j(m_k + sd_k z) over the window shrink it from both
+  // 8 probes of F(z) = prod_{j != k} Phi_j(m_k + sd_k z) over the window shrink it from both
   // ends. log F is concave (a sum of log-concave Phi of affine arguments), so a chord of log F
   // lies below it between its points and above it outside them; F is nondecreasing.
   double z_top = z_hi;  // F is taken as 1 above z_top
   {
-    constexpr int kProbes = 6;
+    constexpr int kProbes = 8;  // one block of MultiplyCdfs
     alignas(64) double probes[kProbes];
     alignas(64) double product[kProbes];
     for (int i = 0; i < kProbes; ++i) {

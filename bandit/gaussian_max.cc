@@ -271,7 +271,7 @@ struct ChebyshevTables {
   double to_coefficients[kMaxChebyshev / 4 + 1][kMaxChebyshev][kMaxChebyshev];  // [j][k]
 };
 const ChebyshevTables& GetChebyshevTables() {
-  // Built on first use (thread-safe static initialisation), 33 KiB.
+  // Built on first use (thread-safe static initialisation), 74 KiB.
   static const ChebyshevTables* const tables = [] {
     auto* t = new ChebyshevTables{};
     constexpr double kPi = 3.14159265358979323846;
@@ -311,7 +311,10 @@ bool InterpolateProduct(std::span<const ActiveArm> arms, double a, double b, dou
     z[j] = mid + half * x[j];
     log_f[j] = 1.0;
   }
-  for (int j = m; j < RoundUpToBlock(m); ++j) z[j] = b;  // MultiplyCdfs reads whole blocks
+  for (int j = m; j < RoundUpToBlock(m); ++j) {  // MultiplyCdfs reads whole blocks
+    z[j] = b;
+    log_f[j] = 1.0;
+  }
   MultiplyCdfs(arms, z, m, log_f);
   for (int j = 0; j < m; ++j) {
     if (log_f[j] < 1e-190) return false;

@@ -322,6 +322,9 @@ void RegisterAll() {
             ->Args({k, d});
       }
     }
+    // The shape of issue 9's first serving measurement (Choose K = 20, d = 16).
+    benchmark::RegisterBenchmark(("BM_Choose/" + std::string(name)).c_str(), BM_Choose, kind)
+        ->Args({20, 16});
   }
   for (int d : kDims) benchmark::RegisterBenchmark("BM_Update", BM_Update)->Arg(d);
   for (int d : kDims) {

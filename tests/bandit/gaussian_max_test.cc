@@ -332,10 +332,10 @@ Scenario MakeScenario(int kind, int n, Rng& rng) {
 }
 
 TEST(ProbabilityOfMaxTest, MatchesAdaptiveReference) {
-  // The requirement is 1e-4 absolute. The fixed rule's own budget is far below it:
-  // GL-8 panels of <= 4 sds of the narrowest varying arm (< 3e-8 sd_j per panel, <= 64 panels)
-  // and a CDF with relative error < 4e-11 per factor, so 1e-5 leaves a margin of > 10 while
-  // still failing on any mis-resolved step (those cost >= 1e-3).
+  // The requirement is 1e-4 absolute. The rule's own budget is below it: GL-8 panels of
+  // <= 4 sds of the narrowest varying arm (<= 3 sd_k), window cuts < 1e-9, and the float
+  // tails' bound (gaussian_max.h: < 2.1e-6 for K = 1000), so 1e-5 still fails on any
+  // mis-resolved step (those cost >= 1e-3).
   constexpr double kTolerance = 1e-5;
   Rng rng(2024);
   double worst = 0.0;
@@ -369,6 +369,36 @@ TEST(ProbabilityOfMaxTest, MatchesAdaptiveReference) {
     }
   }
   std::printf("max |fixed - adaptive| = %.3g\n", worst);
+}
+
+TEST(ProbabilityOfMaxTest, RelativeErrorIsSmallForManyArms) {
+  // With many arms each P_k is small, so an absolute bound says little about the IPS weight
+  // 1 / P_k. The shrunk window, the interpolated log F and the float tails keep the relative
+  // error near 1e-7 (gaussian_max.h); 1e-6 relative on top of twice the reference's own 1e-9
+  // leaves a margin of ~10 and fails if the interpolant is accepted when it should not be
+  // (its test admits 1e-6 in log F, the F it then yields is checked here node by node through
+  // the integral). Every family at K = 20 and 100 (the serving sizes) and 1000.
+  Rng rng(4242);
+  double worst = 0.0;
+  for (int kind = 0; kind < 5; ++kind) {
+    for (int n : {20, 100, 1000}) {
+      const int trials = n <= 100 ? 2 : 1;
+      for (int trial = 0; trial < trials; ++trial) {
+        const Scenario sc = MakeScenario(kind, n, rng);
+        const int stride = n <= 100 ? 1 : 97;
+        for (int k = 0; k < n; k += stride) {
+          const double expected = ReferenceProbabilityOfMax(sc.means, sc.sds, k);
+          const double actual = ProbabilityOfMax(sc.means, sc.sds, k);
+          const double excess = std::abs(actual - expected) - 2.0 * kTolerance;
+          if (expected > 0.0) worst = std::max(worst, excess / expected);
+          ASSERT_LE(excess, 1e-6 * expected)
+              << "kind " << kind << " K=" << n << " trial " << trial << " k=" << k << " p "
+              << expected << " actual " << actual;
+        }
+      }
+    }
+  }
+  std::printf("max relative excess over the reference's tolerance = %.3g\n", worst);
 }
 
 TEST(ProbabilityOfMaxTest, NarrowArmAtTheTopOfAWideOne) {

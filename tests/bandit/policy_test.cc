@@ -301,10 +301,13 @@ TEST(TieBreakingTest, IdenticalArmsAreChosenUniformly) {
     std::vector<int> counts(kArms, 0);
     Rng rng(99);
     Decision d;
+    // Linear TS logs one arm's ProbabilityOfMax, a numerical integral with float CDF tails and
+    // no renormalisation (gaussian_max.h: relative error ~1e-7; 1.6e-8 here).
+    const double tolerance = kind == PolicyKind::kLinearTs ? 1e-7 : 1e-9;
     for (int t = 0; t < kDraws; ++t) {
       policy->Choose(candidates, rng, &d);
       ++counts[d.chosen];
-      EXPECT_NEAR(d.propensity, 1.0 / kArms, 1e-9);
+      EXPECT_NEAR(d.propensity, 1.0 / kArms, tolerance) << PolicyKindName(kind);
     }
     const double sigma = std::sqrt(0.2 * 0.8 / kDraws);
     for (int k = 0; k < kArms; ++k) {

@@ -145,12 +145,11 @@ struct ActiveArm {
 
 #ifdef BANDIT_GAUSSIAN_MAX_AVX2
 // The CDF factors of MultiplyCdfs, 8 at a time: the tail Phi(-|u|) in single precision (8
-// lanes; the double-precision NormalCdf takes 4), the rest in double. Same erfc form as
-// NormalCdf with its coefficients rounded to float and Cephes' expf polynomial. For x = |u| /
-// sqrt2 its relative error is below kFloatTailA + kFloatTailB u^2 / 2 (measured over u in [0, 9]
-// by the test; the u^2 term is the float rounding of u and x^2 inside exp): see
-// gaussian_max.h for what this costs the integral. Phi itself is formed in double (1 - tail
-// for u > 0), so the rounding near 1 is double's.
+// lanes; the double-precision NormalCdf takes 4), the rest in double. NormalCdf's erfc form
+// and Cephes' expf polynomial; x = |u| / sqrt2. Relative error < 4e-7 + 3e-7 u^2 / 2 (measured
+// against std::erfc every 1e-5 over u in [0, 12.7]; the u^2 term is the float rounding of u
+// and of x^2 in the exponent): gaussian_max.h derives what this costs the integral. Phi itself
+// is formed in double (1 - tail for u > 0), so the rounding near 1 is double's.
 inline __m256 FloatNormalTail(__m256 x) {
   const __m256 t = _mm256_div_ps(_mm256_set1_ps(2.0f), _mm256_add_ps(_mm256_set1_ps(2.0f), x));
   // NormalCdf's P(t) re-expanded about t = 5/8 (exactly, from its double coefficients):

@@ -54,7 +54,7 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
 
 // All K probabilities at once: out[k] = ProbabilityOfMax(means, sds, k) within 1e-5 (max
 // 1.4e-8 found against the adaptive reference on the families of the test, where the per-arm
-// rule's is 1.4e-6), in O(K * nodes) instead of O(K^2 * nodes). One composite Gauss-Legendre
+// rule's is 4.6e-7), in O(K * nodes) instead of O(K^2 * nodes). One composite Gauss-Legendre
 // grid covers the union of the arms' windows, its panels as narrow as the narrowest arm (width
 // class) still varying there; F(s) = prod_j Phi_j(s) is formed once per node and
 // P_k = sum_nodes w phi_k F / Phi_k (Phi_k >= Phi(-8.5) at every node, so the division is

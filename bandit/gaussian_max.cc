@@ -7,6 +7,11 @@
 #include <limits>
 #include <vector>
 
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#define BANDIT_GAUSSIAN_MAX_AVX2 1
+#endif
+
 namespace bandit {
 namespace {
 
@@ -19,6 +24,8 @@ constexpr double kHalfWidth = 8.5;
 constexpr double kNegligibleZ = 8.3;
 // Where prod_j Phi_j < e^-30 the integrand is < 4e-14 (< 1e-12 over the window): cut off.
 constexpr double kNegligibleLog = -30.0;
+// Above the upper limit the product of the CDFs is taken as 1, at an error below this.
+constexpr double kTopTolerance = 1e-9;
 // The running products are floored here so that they never become subnormal (slow on x86);
 // the integral changes by < 1e-199.
 constexpr double kProductFloor = 1e-200;
@@ -114,7 +121,7 @@ constexpr int kNodesPerPanel = 8;
 
 // Panel width in z (units of sd_k) where only arm k's density and arms at least as wide
 // vary: GL-8 integrates phi over a width-4 panel to 1e-7 of its mass.
-constexpr double kBulkWidth = 4.0;
+constexpr double kBulkWidth = 3.0;
 // A panel may span this many sds of the narrowest arm varying on it (GL-8 error per panel
 // < 3e-8 sd_j, see the test), divided by sqrt(1 + 2 ln n) for n such arms: the product of n
 // CDFs of one width steps faster, like the CDF of their maximum (sd ~ sd_j / sqrt(2 ln n)).
@@ -136,8 +143,87 @@ struct ActiveArm {
   double sd_ratio;  // sd_j / sd_k
 };
 
+#ifdef BANDIT_GAUSSIAN_MAX_AVX2
+// The CDF factors of MultiplyCdfs, 8 at a time: the tail Phi(-|u|) in single precision (8
+// lanes; the double-precision NormalCdf takes 4), the rest in double. NormalCdf's erfc form
+// and Cephes' expf polynomial; x = |u| / sqrt2. Relative error < 4e-7 + 3e-7 u^2 / 2 (measured
+// against std::erfc every 1e-5 over u in [0, 12.7]; the u^2 term is the float rounding of u
+// and of x^2 in the exponent): gaussian_max.h derives what this costs the integral. Phi itself
+// is formed in double (1 - tail for u > 0), so the rounding near 1 is double's.
+inline __m256 FloatNormalTail(__m256 x) {
+  const __m256 t = _mm256_div_ps(_mm256_set1_ps(2.0f), _mm256_add_ps(_mm256_set1_ps(2.0f), x));
+  // NormalCdf's P(t) re-expanded about t = 5/8 (exactly, from its double coefficients):
+  // |coefficient| * |t - 5/8|^i sums to <= 1.05 over t in [1/4, 1] (17.9 for the powers of t),
+  // so the float rounding of Horner's scheme stays near one ulp of P.
+  const __m256 s = _mm256_sub_ps(t, _mm256_set1_ps(0.625f));
+  __m256 p = _mm256_set1_ps(-0.15300614389974088f);
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.081242748808305315f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.18889897885134002f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(-0.18853008802517832f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(-0.11685547358314209f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.27360504547554054f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.02487314903437431f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(-0.40815055740895945f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(0.039615654510769864f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(1.3741671311533465f));
+  p = _mm256_fmadd_ps(p, s, _mm256_set1_ps(-0.50143672933348349f));
+  const __m256 arg = _mm256_fnmadd_ps(x, x, p);  // >= -81 - 1.3: 2^n stays a normal float
+  // exp(arg) = 2^n e^r, |r| <= ln2 / 2, Cephes expf's polynomial (relative error ~1e-7).
+  const __m256 n = _mm256_round_ps(_mm256_mul_ps(arg, _mm256_set1_ps(1.44269504088896341f)),
+                                   _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693359375f), arg);
+  r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.12194440e-4f), r);
+  __m256 e = _mm256_set1_ps(1.9875691500e-4f);
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(1.3981999507e-3f));
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(8.3334519073e-3f));
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(4.1665795894e-2f));
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(1.6666665459e-1f));
+  e = _mm256_fmadd_ps(e, r, _mm256_set1_ps(5.0000001201e-1f));
+  e = _mm256_fmadd_ps(e, _mm256_mul_ps(r, r), _mm256_add_ps(r, _mm256_set1_ps(1.0f)));
+  const __m256i scale = _mm256_slli_epi32(_mm256_cvtps_epi32(n), 23);
+  e = _mm256_castsi256_ps(_mm256_add_epi32(_mm256_castps_si256(e), scale));
+  return _mm256_mul_ps(_mm256_mul_ps(_mm256_set1_ps(0.5f), t), e);
+}
+
+// product[i..i+7] *= Phi(slope * nodes[i..i+7] + offset), lanes at or past `count` unchanged.
+inline void MultiplyEightCdfs(const double* nodes, int i, int count, __m256d slope,
+                              __m256d offset, double* product) {
+  const __m256d u0 = _mm256_fmadd_pd(slope, _mm256_loadu_pd(nodes + i), offset);
+  const __m256d u1 = _mm256_fmadd_pd(slope, _mm256_loadu_pd(nodes + i + 4), offset);
+  const __m256 u = _mm256_set_m128(_mm256_cvtpd_ps(u1), _mm256_cvtpd_ps(u0));
+  // |u| / sqrt2, clamped at 9 (Phi(-12.7) = 3e-37, still a normal float).
+  const __m256 x = _mm256_min_ps(
+      _mm256_mul_ps(_mm256_andnot_ps(_mm256_set1_ps(-0.0f), u), _mm256_set1_ps(0.70710678f)),
+      _mm256_set1_ps(9.0f));
+  const __m256 tail = FloatNormalTail(x);
+  const __m256d one = _mm256_set1_pd(1.0);
+  const __m256d t0 = _mm256_cvtps_pd(_mm256_castps256_ps128(tail));
+  const __m256d t1 = _mm256_cvtps_pd(_mm256_extractf128_ps(tail, 1));
+  // Phi = tail where u < 0 (sign bit set), 1 - tail elsewhere; 1 in the lanes past count.
+  __m256d c0 = _mm256_blendv_pd(_mm256_sub_pd(one, t0), t0, u0);
+  __m256d c1 = _mm256_blendv_pd(_mm256_sub_pd(one, t1), t1, u1);
+  if (i + 8 > count) {
+    const __m256d index = _mm256_add_pd(_mm256_set1_pd(static_cast<double>(i - count)),
+                                        _mm256_setr_pd(0.0, 1.0, 2.0, 3.0));
+    c0 = _mm256_blendv_pd(c0, one, _mm256_cmp_pd(index, _mm256_setzero_pd(), _CMP_GE_OQ));
+    c1 = _mm256_blendv_pd(c1, one,
+                          _mm256_cmp_pd(_mm256_add_pd(index, _mm256_set1_pd(4.0)),
+                                        _mm256_setzero_pd(), _CMP_GE_OQ));
+  }
+  const __m256d floor = _mm256_set1_pd(kProductFloor);
+  _mm256_storeu_pd(product + i,
+                   _mm256_max_pd(_mm256_mul_pd(_mm256_loadu_pd(product + i), c0), floor));
+  _mm256_storeu_pd(product + i + 4,
+                   _mm256_max_pd(_mm256_mul_pd(_mm256_loadu_pd(product + i + 4), c1), floor));
+}
+#endif  // BANDIT_GAUSSIAN_MAX_AVX2
+
 // product[i] *= prod_j Phi_j(nodes[i]) over the active arms, nodes ascending. Arm-major: each
-// arm touches the prefix of nodes below its end, in a loop GCC vectorises.
+// arm touches the prefix of nodes below its end. With AVX2 the arrays are read and written in
+// whole blocks of 8 (kCdfBlock): both must hold node_count rounded up to 8, the nodes finite.
+constexpr int kCdfBlock = 8;
+constexpr int RoundUpToBlock(int n) { return (n + kCdfBlock - 1) / kCdfBlock * kCdfBlock; }
+
 void MultiplyCdfs(std::span<const ActiveArm> arms, const double* nodes, int node_count,
                   double* product) {
   for (const ActiveArm& a : arms) {
@@ -146,13 +232,125 @@ void MultiplyCdfs(std::span<const ActiveArm> arms, const double* nodes, int node
         a.end > nodes[node_count - 1]
             ? node_count
             : static_cast<int>(std::lower_bound(nodes, nodes + node_count, a.end) - nodes);
+#ifdef BANDIT_GAUSSIAN_MAX_AVX2
+    const __m256d slope = _mm256_set1_pd(a.slope), offset = _mm256_set1_pd(a.offset);
+    for (int i = 0; i < count; i += kCdfBlock) {
+      MultiplyEightCdfs(nodes, i, count, slope, offset, product);
+    }
+#else
     const double offset = a.offset;
     const double slope = a.slope;
     for (int i = 0; i < count; ++i) {
       product[i] =
           MaxNonNegative(product[i] * NormalCdf(std::fma(slope, nodes[i], offset)), kProductFloor);
     }
+#endif
   }
+}
+
+// Chebyshev interpolation of log F, F(z) = prod_j Phi_j(z) over the active arms, on [a, b]:
+// log F is a sum of log Phi_j, each analytic with its nearest singularities (the zeros of
+// Phi, at u = 1.92 +- 2.82i) 2.82 sd_j from the real axis, so its Chebyshev coefficients fall
+// geometrically at a rate set by (b - a) / sd_min, however steeply F itself (the exponential
+// of a sum of many such terms) steps. m points cost m evaluations per arm, against the
+// quadrature's 8 per panel whose width shrinks like sd_min / sqrt(2 ln n).
+constexpr int kMinChebyshev = 12;
+constexpr int kMaxChebyshev = 32;
+// Accept the interpolant when the last four coefficients sum to at most this: log F is then
+// accurate to about this absolute, F (and the integral) to about this relative.
+constexpr double kLogTolerance = 1e-6;
+// Above this (b - a) / sd_min the interpolant would need more than kMaxChebyshev points.
+constexpr double kMaxChebyshevSpan = 9.5;
+
+// For every m = 4i <= kMaxChebyshev: the points cos(pi (m - 1 - j + 1/2) / m), ascending in j,
+// and the matrix taking log F at them to the Chebyshev coefficients,
+// c_k = 2/m sum_j log F_j T_k(x_j) (c_0 halved: the series is sum_k c_k T_k).
+struct ChebyshevTables {
+  double points[kMaxChebyshev / 4 + 1][kMaxChebyshev];
+  double to_coefficients[kMaxChebyshev / 4 + 1][kMaxChebyshev][kMaxChebyshev];  // [j][k]
+};
+const ChebyshevTables& GetChebyshevTables() {
+  // Built on first use (thread-safe static initialisation), 74 KiB.
+  static const ChebyshevTables* const tables = [] {
+    auto* t = new ChebyshevTables{};
+    constexpr double kPi = 3.14159265358979323846;
+    for (int m = 4; m <= kMaxChebyshev; m += 4) {
+      for (int j = 0; j < m; ++j) {
+        const double theta = kPi * (m - 1 - j + 0.5) / m;
+        t->points[m / 4][j] = std::cos(theta);
+        for (int k = 0; k < m; ++k) {
+          t->to_coefficients[m / 4][j][k] = (k == 0 ? 1.0 : 2.0) / m * std::cos(k * theta);
+        }
+      }
+    }
+    return t;
+  }();
+  return *tables;
+}
+
+// product[i] = F(nodes[i]) from the interpolant of log F on [a, b] (nodes within it, ascending)
+// with m = 3.2 span + 6 points rounded up to a multiple of 4 (whole vectors), span =
+// (b - a) / sd_min. Returns false, leaving product unspecified, when the span is too long or m
+// would not save a panel's worth of evaluations over the node_count direct ones, when F
+// underflows the floor at a point (log F is then not what was computed) or when the
+// coefficients have not decayed to kLogTolerance.
+bool InterpolateProduct(std::span<const ActiveArm> arms, double a, double b, double sd_min,
+                        const double* nodes, int node_count, double* product) {
+  const double span = (b - a) / sd_min;
+  if (!(span <= kMaxChebyshevSpan)) return false;
+  const int m = std::clamp(4 * static_cast<int>(std::ceil((3.2 * span + 6.0) / 4.0)),
+                           kMinChebyshev, kMaxChebyshev);
+  if (m > node_count - kNodesPerPanel) return false;
+  const ChebyshevTables& tables = GetChebyshevTables();
+  const double* x = tables.points[m / 4];
+  const double mid = 0.5 * (a + b), half = 0.5 * (b - a);
+  alignas(64) double z[kMaxChebyshev];
+  alignas(64) double log_f[kMaxChebyshev];
+  for (int j = 0; j < m; ++j) {
+    z[j] = mid + half * x[j];
+    log_f[j] = 1.0;
+  }
+  for (int j = m; j < RoundUpToBlock(m); ++j) {  // MultiplyCdfs reads whole blocks
+    z[j] = b;
+    log_f[j] = 1.0;
+  }
+  MultiplyCdfs(arms, z, m, log_f);
+  for (int j = 0; j < m; ++j) {
+    if (log_f[j] < 1e-190) return false;
+    log_f[j] = std::log(log_f[j]);
+  }
+  // Point-major so that the inner loop runs over coefficients (vectorised, no reduction).
+  alignas(64) double c[kMaxChebyshev] = {};
+  for (int j = 0; j < m; ++j) {
+    const double* row = tables.to_coefficients[m / 4][j];
+    const double f = log_f[j];
+    for (int k = 0; k < m; ++k) c[k] += row[k] * f;
+  }
+  const double tail =
+      std::abs(c[m - 1]) + std::abs(c[m - 2]) + std::abs(c[m - 3]) + std::abs(c[m - 4]);
+  if (!(tail <= kLogTolerance)) return false;
+  // Clenshaw at every node at once (coefficient-major: the inner loop runs over nodes).
+  alignas(64) double y[kMaxNodes], b1[kMaxNodes], b2[kMaxNodes];
+  const double inv_half = 1.0 / half;
+  for (int i = 0; i < node_count; ++i) {
+    y[i] = 2.0 * (nodes[i] - mid) * inv_half;  // 2y: the recurrence's factor
+    b1[i] = 0.0;
+    b2[i] = 0.0;
+  }
+  for (int k = m - 1; k >= 1; --k) {
+    const double ck = c[k];
+    for (int i = 0; i < node_count; ++i) {
+      const double b0 = std::fma(y[i], b1[i], ck - b2[i]);
+      b2[i] = b1[i];
+      b1[i] = b0;
+    }
+  }
+  // log F <= 0; the interpolant's excursions above 0 are within the tolerance.
+  for (int i = 0; i < node_count; ++i) {
+    const double value = std::fma(0.5 * y[i], b1[i], c[0] - b2[i]);
+    product[i] = ExpNonPositive(std::clamp(value, -700.0, 0.0));
+  }
+  return true;
 }
 
 }  // namespace
@@ -213,10 +411,12 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     return 0.5 * std::erfc(z_lo * kInvSqrt2);
   }
 
-  // Raise the lower limit to the last of 16 probe points where the product of the CDFs is
-  // below e^-30 (it increases with z): for many arms most of the window lies below it.
+  // 8 probes of F(z) = prod_{j != k} Phi_j(m_k + sd_k z) over the window shrink it from both
+  // ends. log F is concave (a sum of log-concave Phi of affine arguments), so a chord of log F
+  // lies below it between its points and above it outside them; F is nondecreasing.
+  double z_top = z_hi;  // F is taken as 1 above z_top
   {
-    constexpr int kProbes = 16;
+    constexpr int kProbes = 8;  // one block of MultiplyCdfs
     alignas(64) double probes[kProbes];
     alignas(64) double product[kProbes];
     for (int i = 0; i < kProbes; ++i) {
@@ -226,20 +426,58 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     MultiplyCdfs(active, probes, kProbes, product);
     const double negligible = std::exp(kNegligibleLog);
     if (product[kProbes - 1] < negligible) return 0.0;
-    for (int i = kProbes - 2; i >= 0; --i) {
-      if (product[i] < negligible) {
-        z_lo = probes[i];
-        break;
+    // Lower limit: below the first probe i with F >= e^-30, the chord of log F through probes
+    // i and i + 1, extended, bounds log F from above; cut where that bound is -30 (or at probe
+    // i - 1, where F itself is below e^-30). The integrand below is < phi_k e^-30.
+    int first = 0;
+    while (product[first] < negligible) ++first;
+    if (first > 0) z_lo = probes[first - 1];
+    if (first + 1 < kProbes) {
+      const double log_f = std::log(product[first]);
+      const double slope =
+          (std::log(product[first + 1]) - log_f) / (probes[first + 1] - probes[first]);
+      if (slope > 0.0) z_lo = std::max(z_lo, probes[first] - (log_f - kNegligibleLog) / slope);
+    }
+    // Upper limit: above z, replacing F by 1 changes the integral by
+    //   int_z^inf phi (1 - F) <= (1 - F(z)) Phi(-z),
+    // both factors decreasing. Find the first probe where this bound is <= kTopTolerance, then
+    // bisect in the interval below it, where 1 - F(z) <= 1 - exp(chord of log F) (the chord
+    // lies below log F there).
+    auto bound = [](double one_minus_f, double z) {
+      return one_minus_f * 0.5 * std::erfc(z * kInvSqrt2);
+    };
+    int top = first;
+    while (top < kProbes - 1 && bound(1.0 - product[top], probes[top]) > kTopTolerance) ++top;
+    if (top < kProbes - 1 || bound(1.0 - product[top], probes[top]) <= kTopTolerance) {
+      z_top = probes[top];
+      if (top > first) {
+        const double z0 = probes[top - 1], z1 = probes[top];
+        const double l0 = std::log(product[top - 1]), l1 = std::log(product[top]);
+        double lo = z0, hi = z1;  // bound(hi) <= tolerance
+        for (int step = 0; step < 6; ++step) {
+          const double mid = 0.5 * (lo + hi);
+          const double chord = l0 + (l1 - l0) * (mid - z0) / (z1 - z0);
+          if (bound(-std::expm1(chord), mid) <= kTopTolerance) {
+            hi = mid;
+          } else {
+            lo = mid;
+          }
+        }
+        z_top = hi;
       }
     }
   }
+  if (z_lo >= z_top) return 0.5 * std::erfc(z_top * kInvSqrt2);
 
   // Panel widths. Arm j varies only on [z_lo, end_j] (its CDF is ~0 below the window, which
   // starts above m_j - 8.5 sd_j) and needs panels of a few sd_j there; group arms in width
   // classes by the binary exponent of sd_j / sd_k.
   int class_count[kClasses] = {};
+  double sd_min = std::numeric_limits<double>::infinity();  // of the arms varying, / sd_k
   double class_end[kClasses];
+  double class_min[kClasses];  // the narrowest arm of the class (sd_j / sd_k)
   std::fill(class_end, class_end + kClasses, -std::numeric_limits<double>::infinity());
+  std::fill(class_min, class_min + kClasses, std::numeric_limits<double>::infinity());
   for (const ActiveArm& a : active) {
     if (a.end <= z_lo) continue;
     // floor(log2(sd_j / sd_k)) from the exponent field (the ratio is a normal double).
@@ -248,6 +486,8 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
         kMaxExp);
     ++class_count[e - kMinExp];
     class_end[e - kMinExp] = std::max(class_end[e - kMinExp], a.end);
+    class_min[e - kMinExp] = std::min(class_min[e - kMinExp], a.sd_ratio);
+    sd_min = std::min(sd_min, a.sd_ratio);
   }
   struct Zone {
     double end;
@@ -257,7 +497,7 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
   int zone_count = 0;
   for (int c = 0; c < kClasses; ++c) {
     if (class_count[c] == 0) continue;
-    const double sd = std::ldexp(1.0, c + kMinExp);
+    const double sd = std::max(class_min[c], std::ldexp(1.0, c + kMinExp));
     const double width =
         std::min(kBulkWidth, kSdsPerPanel * sd / std::sqrt(1.0 + 2.0 * std::log(class_count[c])));
     zones[zone_count++] = {class_end[c], width};
@@ -275,9 +515,9 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     panels = 0;
     double z = z_lo;
     breaks[0] = z;
-    while (z < z_hi && panels < kMaxPanels) {
+    while (z < z_top && panels < kMaxPanels) {
       double width = kBulkWidth;
-      double limit = z_hi;
+      double limit = z_top;
       if (z < -kFineZ) {
         limit = -kFineZ;
       } else if (z < kFineZ) {
@@ -285,11 +525,13 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
           if (zones[i].end > z) width = std::min(width, zones[i].width * scale);
         }
       }
-      // Do not leave a sliver below the limit.
-      z = z + 1.25 * width >= limit ? limit : z + width;
+      // Do not leave a sliver below the limit, nor make a panel wider than `width`: a
+      // remainder under 1.25 widths becomes one panel or two equal ones.
+      const double rest = limit - z;
+      z = rest <= width ? limit : (rest < 1.25 * width ? z + 0.5 * rest : z + width);
       breaks[++panels] = z;
     }
-    if (z >= z_hi) break;
+    if (z >= z_top) break;
   }
 
   // Nodes (ascending), weights including phi(z), and the running products.
@@ -303,14 +545,16 @@ double ProbabilityOfMax(std::span<const double> means, std::span<const double> s
     for (int i = 0; i < kNodesPerPanel; ++i) {
       const double z = c + h * kGaussNodes[i];
       nodes[node_count] = z;
-      weights[node_count] = h * kGaussWeights[i] * kInvSqrt2Pi * std::exp(-0.5 * z * z);
+      weights[node_count] = h * kGaussWeights[i] * kInvSqrt2Pi * ExpNonPositive(-0.5 * z * z);
       product[node_count] = 1.0;
       ++node_count;
     }
   }
 
-  MultiplyCdfs(active, nodes, node_count, product);
-  double p = 0.0;
+  if (!InterpolateProduct(active, z_lo, z_top, sd_min, nodes, node_count, product)) {
+    MultiplyCdfs(active, nodes, node_count, product);
+  }
+  double p = 0.5 * std::erfc(z_top * kInvSqrt2);  // phi's mass above z_top, where F = 1
   for (int i = 0; i < node_count; ++i) p += weights[i] * product[i];
   return std::clamp(p, 0.0, 1.0);
 }

@@ -5,6 +5,10 @@
 #   2. open loop at 2,000 Choose/s, K=20, d=32 (and Health, Reward unary at the same rate)
 #   3. find_max_rate: the highest open-loop rate with Choose p99 <= 1 ms (and Health's, for scale),
 #      then the same with p99 <= 10 ms, which still says something when the machine is busy
+#   4. sync_writes off and on: the closed-loop Choose + Reward set again, once per mode
+#   5. RewardStream: 100,000 decisions, then a Reward for each over 4 streams; the learner's lag
+# Sections of bench/RESULTS.md written by other tools (any "## " section other than this
+# script's "## Summary" and "## Full output") are kept, after this script's.
 # About 2-4 minutes (at most about 5); every run is bounded by its flags (find_max_rate: 75 s and
 # 50 s per search) and, in case, by `timeout`.
 # Usage: bench/run_server_load.sh [build dir] [output file]
@@ -17,7 +21,12 @@ bin="$build/bench/server_load"
 
 tmp="$(mktemp)"
 summary="$(mktemp)"
-trap 'rm -f "$tmp" "$summary" "$tmp.run"' EXIT
+others="$(mktemp)"
+trap 'rm -f "$tmp" "$summary" "$tmp.run" "$others"' EXIT
+# Other tools' sections of the results file, kept as they are.
+if [ -f "$out" ]; then
+  awk '/^## /{keep = ($0 != "## Summary" && $0 != "## Full output")} keep' "$out" >"$others"
+fi
 started=$(date +%s)
 
 # run TITLE ARGS...: one server_load invocation, its command line and output into $tmp.
@@ -36,7 +45,7 @@ run() {
   } >>"$tmp"
   {
     printf '\n**%s** (`%s`)\n\n```\n' "$title" "$*"
-    grep -E '^(call |health |getmodel |choose_|reward_|find_max_rate |highest|  [a-z_0-9]+ +(p50|[0-9])|  note)' "$tmp.run" || true
+    grep -E '^(call |health |getmodel |choose_|reward_|reward_stream:|find_max_rate |highest|  [a-z_0-9]+ +(p50|[0-9])|  note)' "$tmp.run" || true
     printf '```\n'
   } >>"$summary"
 }
@@ -58,6 +67,16 @@ run "find_max_rate with a relaxed target, p99 <= 10 ms, for scale on a noisy mac
   --find_max_rate --threads=4 --arms=20 --context_dim=32 --start_rate=200 --step_factor=1.25 \
   --max_steps=22 --step_seconds=2 --min_step_calls=1000 --step_retries=2 --p99_target_us=10000 --search_seconds=50 \
   --reward_fraction=0.1 --reward_delay=100
+
+run "sync_writes off: closed loop, K=20, d=32, 4 client threads, Reward unary" \
+  --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
+  --reward_fraction=0.1 --reward_delay=100
+run "sync_writes on (every commit fsyncs the WAL): closed loop, K=20, d=32, 4 client threads, Reward unary" \
+  --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
+  --reward_fraction=0.1 --reward_delay=100 --server_args=--sync_writes
+
+run "RewardStream: 100,000 decisions, then one Reward each over 4 streams, learner lag" \
+  --reward_stream=100000 --fill_seconds=60 --threads=4 --arms=20 --context_dim=32
 
 load_after="$(cut -d' ' -f1-3 /proc/loadavg)"
 finished=$(date +%s)
@@ -93,7 +112,12 @@ empty RPC misses 1 ms at the lowest rate, the machine's noise floor is above the
 ## Summary
 EOF
   cat "$summary"
+  cat "$here/server_load_notes.md"
   printf '\n## Full output\n'
   cat "$tmp"
+  if [ -s "$others" ]; then
+    printf '\n'
+    cat "$others"
+  fi
 } >"$out"
 echo "wrote $out" >&2

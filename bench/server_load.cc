@@ -44,6 +44,15 @@
 // then the admitted p99 during and after the burst as multiples of the unloaded one. Server
 // limits to try are passed with --server_args (e.g. "--max_inflight_choose=32").
 //
+// --reward_stream=N replaces the phases by a RewardStream run: N decisions are made first (Choose,
+// closed loop, --threads, at most --fill_seconds), then every one of them gets a Reward over
+// --threads client-streaming RewardStream calls, each writing its share back to back (the server
+// reads the next message after the previous one is logged). Reported: accepted rewards per
+// second of the streaming phase, and the learner's lag (events logged - applied, from Drain with
+// a 1 ms wait, sampled every 250 ms while streaming), and how long after the last reward the
+// learner had applied everything (Drain caught_up). The learner keeps up when that lag stays
+// bounded instead of growing with the stream.
+//
 // Every loop is bounded in count and time, the server listens on loopback only and is stopped
 // (SIGTERM, then SIGKILL) at the end, the temporary directory removed. A benchmark, not a test:
 // it asserts nothing; the exit status is 3 if any RPC failed (or, outside --burst, was shed)
@@ -139,6 +148,11 @@ ABSL_FLAG(int, reward_window_s, 0, "the load model's reward window in seconds (0
 ABSL_FLAG(bool, health_phase, true, "run the health (empty RPC) phase");
 ABSL_FLAG(std::string, server_args, "",
           "further bandit-server flags, space-separated (e.g. \"--max_inflight_choose=32\")");
+ABSL_FLAG(int64_t, reward_stream, 0,
+          "replaces the phases: make this many decisions (Choose K = first of --arms, closed "
+          "loop, at most --fill_seconds), then reward every one over --threads RewardStreams as "
+          "fast as the server takes them; reports rewards/s and the learner's lag (Drain)");
+ABSL_FLAG(double, fill_seconds, 120, "reward_stream: time bound of making the decisions");
 ABSL_FLAG(bool, burst, false,
           "open loop burst scenario instead of the phases: Choose (K = the "
           "first of --arms) at --base_factor x capacity, --burst_factor x, "
@@ -1036,6 +1050,139 @@ SearchResult SearchMaxRate(const std::string& name, double start, double factor,
 
 }  // namespace
 
+// The learner's position from Drain (waiting at most 1 ms): logged - applied events.
+struct LearnerPosition {
+  bool ok = false;
+  uint64_t applied = 0, logged = 0;
+  bool caught_up = false;
+};
+LearnerPosition DrainOnce(v1::BanditService::Stub& stub, int wait_ms) {
+  v1::DrainRequest req;
+  req.mutable_max_wait()->set_nanos(wait_ms * 1000000);
+  v1::DrainResponse resp;
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  LearnerPosition p;
+  if (!stub.Drain(&ctx, req, &resp).ok()) return p;
+  p.ok = true;
+  p.applied = resp.applied();
+  p.logged = resp.logged();
+  p.caught_up = resp.caught_up();
+  return p;
+}
+
+// --reward_stream: see the comment at the top. Returns the number of failed calls.
+int64_t RunRewardStream(const Workload& w, std::vector<Connection>& conns, int k, int64_t n,
+                        double fill_seconds, uint64_t seed) {
+  const int threads = static_cast<int>(conns.size());
+  std::vector<std::vector<std::string>> ids(threads);
+  std::atomic<int64_t> errors{0};
+  const double fill = RunClosed(ClosedLoop{threads, fill_seconds},
+                                [&](int) { return (n + threads - 1) / threads; },
+                                [&](int t, int64_t) {
+                                  thread_local std::mt19937_64 rng(seed + 7919 * t);
+                                  const v1::ChooseRequest req = w.Choose(k, rng);
+                                  v1::ChooseResponse resp;
+                                  grpc::ClientContext ctx;
+                                  w.SetDeadline(&ctx);
+                                  if (conns[t].stub->Choose(&ctx, req, &resp).ok()) {
+                                    ids[t].push_back(resp.event_id());
+                                  } else {
+                                    errors.fetch_add(1);
+                                  }
+                                });
+  int64_t made = 0;
+  for (const auto& v : ids) made += static_cast<int64_t>(v.size());
+  std::printf("reward_stream: %lld decisions made in %.1f s (%.0f Choose/s, K=%d)%s\n",
+              static_cast<long long>(made), fill, made / fill, k,
+              made < n ? " (fewer than asked: --fill_seconds bound)" : "");
+  // Let the learner apply the decisions first, so the lag below is the rewards' own.
+  for (int i = 0; i < 600 && !DrainOnce(*conns[0].stub, 1000).caught_up; ++i) {
+  }
+
+  std::atomic<bool> streaming{true};
+  std::vector<std::pair<double, int64_t>> lag;  // (seconds into the stream, logged - applied)
+  const Clock::time_point start = Clock::now();
+  std::thread sampler([&] {
+    while (streaming.load()) {
+      const LearnerPosition p = DrainOnce(*conns[0].stub, 1);
+      if (p.ok) {
+        lag.emplace_back(std::chrono::duration<double>(Clock::now() - start).count(),
+                         static_cast<int64_t>(p.logged - p.applied));
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(250));
+    }
+  });
+  std::vector<v1::RewardStreamSummary> summaries(threads);
+  std::vector<std::thread> writers;
+  for (int t = 0; t < threads; ++t) {
+    writers.emplace_back([&, t] {
+      std::mt19937_64 rng(seed + 104729 * t);
+      grpc::ClientContext ctx;
+      ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(3600));
+      std::unique_ptr<grpc::ClientWriter<v1::RewardRequest>> writer(
+          conns[t].stub->RewardStream(&ctx, &summaries[t]));
+      for (std::string& id : ids[t]) {
+        if (!writer->Write(w.Reward(std::move(id), rng))) break;
+      }
+      writer->WritesDone();
+      if (!writer->Finish().ok()) errors.fetch_add(1);
+    });
+  }
+  for (std::thread& th : writers) th.join();
+  const double streamed = std::chrono::duration<double>(Clock::now() - start).count();
+  streaming.store(false);
+  sampler.join();
+  const Clock::time_point stream_end = Clock::now();
+  LearnerPosition p;
+  for (int i = 0; i < 600; ++i) {
+    p = DrainOnce(*conns[0].stub, 1000);
+    if (p.caught_up) break;
+  }
+  const double catch_up = std::chrono::duration<double>(Clock::now() - stream_end).count();
+
+  v1::RewardStreamSummary total;
+  for (const auto& s : summaries) {
+    total.set_accepted(total.accepted() + s.accepted());
+    total.set_duplicate(total.duplicate() + s.duplicate());
+    total.set_unknown(total.unknown() + s.unknown());
+    total.set_late(total.late() + s.late());
+    total.set_invalid(total.invalid() + s.invalid());
+  }
+  std::printf("reward_stream: %d streams, %lld accepted (duplicate %lld, unknown %lld, late %lld, "
+              "invalid %lld) in %.2f s = %.0f rewards/s\n",
+              threads, static_cast<long long>(total.accepted()),
+              static_cast<long long>(total.duplicate()), static_cast<long long>(total.unknown()),
+              static_cast<long long>(total.late()), static_cast<long long>(total.invalid()),
+              streamed, total.accepted() / streamed);
+  int64_t max_lag = 0;
+  for (const auto& [at, l] : lag) max_lag = std::max(max_lag, l);
+  std::printf("reward_stream: learner lag (events logged - applied) while streaming: %zu samples, "
+              "max %lld",
+              lag.size(), static_cast<long long>(max_lag));
+  if (!lag.empty()) {
+    std::printf(", first %lld at %.1f s, last %lld at %.1f s", static_cast<long long>(lag.front().second),
+                lag.front().first, static_cast<long long>(lag.back().second), lag.back().first);
+    // Lag per second of stream: a learner that keeps up holds it level.
+    const size_t half = lag.size() / 2;
+    int64_t first_half = 0, second_half = 0;
+    for (size_t i = 0; i < lag.size(); ++i) {
+      int64_t& m = i < half ? first_half : second_half;
+      m = std::max(m, lag[i].second);
+    }
+    std::printf("; max in the first half %lld, second half %lld", static_cast<long long>(first_half),
+                static_cast<long long>(second_half));
+  }
+  std::printf("\nreward_stream: learner caught up %.2f s after the last reward (%s; ~%.1f ms of "
+              "lag at the stream's rate when it ended)\n",
+              catch_up, p.caught_up ? "caught_up" : "NOT caught up within 600 s",
+              lag.empty() || total.accepted() == 0
+                  ? 0.0
+                  : 1000.0 * lag.back().second / (total.accepted() / streamed));
+  std::fflush(stdout);
+  return errors.load();
+}
+
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "server_load [--mode=closed|open] [--rate=N] [--arms=20,100] [--context_dim=32] "
@@ -1208,6 +1355,14 @@ int main(int argc, char** argv) {
     }
     server.Stop();
     return 0;
+  }
+
+  if (const int64_t n = absl::GetFlag(FLAGS_reward_stream); n > 0) {
+    const int64_t failed = RunRewardStream(workload, conns, ks[0], n,
+                                           std::clamp(absl::GetFlag(FLAGS_fill_seconds), 1.0, kMaxPhaseSeconds),
+                                           o.seed);
+    server.Stop();
+    return failed == 0 ? 0 : 3;
   }
 
   if (absl::GetFlag(FLAGS_burst)) {

@@ -32,6 +32,9 @@ struct ChooseScratch {
   std::vector<const bandit::Posterior*> posteriors;
   std::unordered_set<std::string_view> seen;
   bandit::Decision decision;
+  // Reused (Clear keeps its strings' and repeated fields' capacity), so a warmed-up Choose
+  // builds its pending row without allocating.
+  storage::PendingDecision pending;
 };
 
 ChooseScratch& Scratch() {
@@ -227,10 +230,9 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   scratch.arm_features.resize(static_cast<size_t>(k) * a);
   for (int i = 0; i < k; ++i) {
     const bandit::v1::Candidate& cand = req.candidates(i);
-    if (absl::Status s =
-            spec::ValidateId(cand.arm_id(), absl::StrCat("candidates[", i, "].arm_id"));
-        !s.ok())
-      return s;
+    // The field's full name is built only for the error: a valid request allocates nothing here.
+    if (!spec::ValidateId(cand.arm_id(), "arm_id").ok())
+      return spec::ValidateId(cand.arm_id(), absl::StrCat("candidates[", i, "].arm_id"));
     if (!scratch.seen.insert(cand.arm_id()).second) {
       return absl::InvalidArgumentError(
           absl::StrCat("candidates[", i, "].arm_id \"", cand.arm_id(), "\" is duplicated"));
@@ -242,10 +244,10 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
       }
       continue;
     }
-    if (absl::Status s = spec::FeaturesToVector(
-            cand.features(), a, absl::StrCat("candidates[", i, "].features"), scratch.arm);
-        !s.ok())
-      return s;
+    if (!spec::FeaturesToVector(cand.features(), a, "features", scratch.arm).ok()) {
+      return spec::FeaturesToVector(cand.features(), a, absl::StrCat("candidates[", i, "].features"),
+                                    scratch.arm);
+    }
     std::copy(scratch.arm.data(), scratch.arm.data() + a,
               scratch.arm_features.begin() + static_cast<ptrdiff_t>(i) * a);
   }
@@ -280,7 +282,8 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   model.policy->Choose(candidates, rng, &d);
 
   // ---- the durable append, then the answer
-  storage::PendingDecision pending;
+  storage::PendingDecision& pending = scratch.pending;
+  pending.Clear();
   pending.set_model_id(model.id());
   pending.set_model(model.name());
   pending.set_event_id(event_id);

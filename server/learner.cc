@@ -63,7 +63,13 @@ absl::Status Learner::Drain() {
 
 void Learner::ApplyLoop() {
   while (!stop_) {
-    log_->WaitForEventsAfter(log_->applied_seq(), absl::Milliseconds(50));
+    const uint64_t applied = log_->applied_seq();
+    if (log_->WaitForEventsAfter(applied, absl::Milliseconds(50)) > applied &&
+        options_.batch_delay_us > 0 && !stop_) {
+      // Gather a batch (LearnerOptions::batch_delay_us); returns at once when one is visible.
+      log_->WaitForEventsAfter(applied + options_.batch_size - 1,
+                               absl::Microseconds(options_.batch_delay_us));
+    }
     absl::StatusOr<int> n = ApplyBatch(/*fold_all=*/false);
     if (!n.ok()) {
       counters_->CountError(ErrorKind::kLearnerBatch);

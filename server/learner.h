@@ -38,6 +38,11 @@ namespace server {
 
 struct LearnerOptions {
   int batch_size = 512;                          // events per WriteBatch
+  // After the first new event, how long the apply loop waits for a full batch before applying
+  // what is there: a batch reads, updates and writes each touched arm once, so one event per
+  // batch (what an idle wait-then-apply loop gets under load) costs the whole batch overhead
+  // per event. Adds at most this to the learner lag; 0 applies at once.
+  int64_t batch_delay_us = 2000;
   int expiry_interval_ms = 100;                  // expiry scan period
   int64_t retention_us = 7LL * 86400 * 1000000;  // decision-log retention
 };

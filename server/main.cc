@@ -15,6 +15,7 @@
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "google/protobuf/text_format.h"
@@ -149,6 +150,10 @@ int main(int argc, char** argv) {
   sigaddset(&stop_signals, SIGTERM);
   sigaddset(&stop_signals, SIGINT);
   pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
+  // Debian's Abseil is built without NDEBUG, so every absl::Mutex acquisition would also
+  // update the deadlock-detection graph (GraphCycles, ~2% of the server's CPU under Choose load
+  // in a perf profile). Lock-order bugs are the tests' and TSan's business, not production's.
+  absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
   absl::SetProgramUsageMessage("bandit-server --data_dir=DIR --port=PORT [--config=FILE]");
   absl::ParseCommandLine(argc, argv);
   absl::StatusOr<bandit::server::v1::ServerConfig> config = LoadConfig();

@@ -1085,17 +1085,20 @@ int64_t RunRewardStream(const Workload& w, std::vector<Connection>& conns, int k
                                   v1::ChooseResponse resp;
                                   grpc::ClientContext ctx;
                                   w.SetDeadline(&ctx);
-                                  if (conns[t].stub->Choose(&ctx, req, &resp).ok()) {
+                                  const grpc::Status st = conns[t].stub->Choose(&ctx, req, &resp);
+                                  if (st.ok()) {
                                     ids[t].push_back(resp.event_id());
-                                  } else {
-                                    errors.fetch_add(1);
+                                  } else if (errors.fetch_add(1) == 0) {
+                                    std::fprintf(stderr, "reward_stream: Choose: %s\n",
+                                                 st.error_message().c_str());
                                   }
                                 });
   int64_t made = 0;
   for (const auto& v : ids) made += static_cast<int64_t>(v.size());
-  std::printf("reward_stream: %lld decisions made in %.1f s (%.0f Choose/s, K=%d)%s\n",
+  std::printf("reward_stream: %lld decisions made in %.1f s (%.0f Choose/s, K=%d), %lld failed%s\n",
               static_cast<long long>(made), fill, made / fill, k,
-              made < n ? " (fewer than asked: --fill_seconds bound)" : "");
+              static_cast<long long>(errors.load()),
+              made + errors.load() < n ? " (fewer than asked: --fill_seconds bound)" : "");
   // Let the learner apply the decisions first, so the lag below is the rewards' own.
   for (int i = 0; i < 600 && !DrainOnce(*conns[0].stub, 1000).caught_up; ++i) {
   }

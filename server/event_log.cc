@@ -50,6 +50,25 @@ absl::Status EventLog::AppendLocked(const LogEvent& event) {
   return absl::OkStatus();
 }
 
+absl::Status EventLog::WriteUnlocked(const LogEvent& event) {
+  // Reserve the sequence number and write outside the lock (as AppendDecision), so concurrent
+  // rewards share RocksDB's group commit instead of queueing on mu_ for one write (and one
+  // fsync with sync_writes) each.
+  const uint64_t seq = next_seq_++;
+  in_flight_.insert(seq);
+  const std::string id = event.event_id();
+  writing_.insert(id);
+  mu_.Unlock();
+  storage::Batch batch = store_->NewBatch();
+  batch.PutEvent(seq, event);
+  const absl::Status committed = store_->Commit(batch);
+  mu_.Lock();
+  // A failed write leaves a hole in the sequence, which the learner reads past.
+  in_flight_.erase(seq);
+  writing_.erase(id);
+  return committed;
+}
+
 absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, bool client_id) {
   LogEvent event;
   event.set_type(::bandit::storage::v1::DECISION);
@@ -187,6 +206,11 @@ absl::StatusOr<RewardVerdict> EventLog::DecideLocked(std::string_view event_id,
                                                      const ModelState* expected_model,
                                                      Decide decide) {
   const std::string id(event_id);
+  // One reward or activation of an event is written at a time: a second one waits for the
+  // first's outcome, which its own verdict depends on (kDuplicate once the first is logged; a
+  // fresh decision if the first write failed).
+  auto idle = [this, &id]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return !writing_.contains(id); };
+  mu_.Await(absl::Condition(&idle));
   absl::StatusOr<Lookup> l = LookupLocked(id, models, expected_model);
   if (!l.ok()) return l.status();
   if (l->rejected.has_value()) return *l->rejected;
@@ -247,8 +271,12 @@ absl::StatusOr<RewardVerdict> EventLog::RewardLocked(const std::string& id, cons
   event.set_reward(reward);
   event.set_time_us(now_us);
   event.set_late(late);
-  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
+  // Marked before the write, so an expiry decided meanwhile sees the reward (and logs none).
   rewarded_.insert(id);
+  if (absl::Status s = WriteUnlocked(event); !s.ok()) {
+    rewarded_.erase(id);
+    return s;
+  }
   return Verdict(RewardVerdictKind::kAccepted, model);
 }
 
@@ -287,8 +315,11 @@ absl::StatusOr<RewardVerdict> EventLog::ActivateLocked(const std::string& id, co
   event.set_event_id(id);
   event.set_model_id(p.model_id());
   event.set_time_us(now_us);
-  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
   activated_.insert(id);
+  if (absl::Status s = WriteUnlocked(event); !s.ok()) {
+    activated_.erase(id);
+    return s;
+  }
   return Verdict(RewardVerdictKind::kAccepted, model);
 }
 

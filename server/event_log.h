@@ -10,12 +10,16 @@
 // `mu_` against one clock, so a reward accepted before the deadline is logged before any
 // EXPIRE of that decision, and an EXPIRE is never logged for a decision with a logged reward.
 //
-// Threading: thread-safe. Rewards, expiries and activations are decided and written under one
-// mutex (their order is the ordering argument above). A decision only reserves its sequence
-// number under it and writes outside it, so concurrent decisions share RocksDB's group commit;
-// they may then commit out of sequence order, so the learner reads only below visible_seq(), the
-// first sequence number whose write is still in flight (a failed write leaves a hole, which the
-// learner skips).
+// Threading: thread-safe. Rewards, expiries and activations are decided under one mutex (their
+// order is the ordering argument above: a reward is marked in `rewarded_` under it before its
+// write starts, so no EXPIRE of that decision is decided while the reward is in flight).
+// Decisions, rewards and activations only reserve their sequence number under it and write
+// outside it, so concurrent callers share RocksDB's group commit (one WAL write, and one fsync
+// with sync_writes, per group); expiries are written under it. Writes may then commit out of
+// sequence order, so the learner reads only below visible_seq(), the first sequence number
+// whose write is still in flight (a failed write leaves a hole, which the learner skips, and
+// undoes its marks). A second reward or activation of an event waits for the outcome of one in
+// flight before it is decided.
 #ifndef SERVER_EVENT_LOG_H_
 #define SERVER_EVENT_LOG_H_
 
@@ -141,6 +145,10 @@ class EventLog {
                                                int64_t now_us) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Appends one event at the next sequence number.
   absl::Status AppendLocked(const storage::LogEvent& event) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Appends the reward or activation `event` at a reserved sequence number, releasing mu_
+  // during the write (its event id is in writing_ meanwhile). The caller's marks (rewarded_,
+  // activated_) are set before and undone on error.
+  absl::Status WriteUnlocked(const storage::LogEvent& event) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   storage::Store* const store_;
   const int64_t max_lag_;
@@ -156,6 +164,8 @@ class EventLog {
   std::unordered_set<std::string> in_flight_ids_ ABSL_GUARDED_BY(mu_);
   // Deferred decisions whose activation is logged (until they are finalised).
   std::unordered_set<std::string> activated_ ABSL_GUARDED_BY(mu_);
+  // Events whose reward or activation write is in flight (at most one per event).
+  std::unordered_set<std::string> writing_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace server

@@ -18,6 +18,7 @@
 #include "server/model_registry.h"
 #include "spec/model_spec.h"
 #include "storage/store.h"
+#include "tests/testutil/fault_env.h"
 #include "tests/testutil/status_matchers.h"
 
 namespace server {
@@ -207,6 +208,45 @@ TEST_F(EventLogTest, RecoverRebuildsTheInFlightRewardsAndExpiries) {
   EXPECT_FALSE(Expire("rewarded", kDeadlineUs + 1));
   EXPECT_EQ(Reward("expired", 1.0, kDecisionUs).kind, RewardVerdictKind::kLate);
   EXPECT_EQ(log_->end_seq(), 4u);
+}
+
+// Rewards are written outside the lock at a reserved sequence number: a failed write leaves a
+// hole (visible to the learner, so it is read past) and undoes the reward's mark, so the
+// decision can still be rewarded (or expire) and a retry is accepted, not a duplicate.
+TEST_F(EventLogTest, FailedRewardWriteLeavesAHoleAndARetryIsAccepted) {
+  testutil::FaultInjectionEnv faults;
+  log_.reset();
+  store_.reset();
+  storage::StoreOptions options{.path = root_ + "/faulty"};
+  options.env = faults.env();
+  absl::StatusOr<std::unique_ptr<storage::Store>> s = storage::Store::Open(options);
+  ASSERT_THAT(s, IsOk());
+  store_ = *std::move(s);
+  NewLog();
+  ASSERT_THAT(log_->AppendDecision(Pending("e1"), true), IsOk());
+  faults.FailWrites(testutil::WriteFault::kIOError);
+  absl::StatusOr<RewardVerdict> failed = log_->AppendReward("e1", 1.0, kDecisionUs, models_, nullptr);
+  EXPECT_THAT(failed.status(), StatusIs(absl::StatusCode::kUnavailable));
+  faults.ClearFaults();
+  EXPECT_EQ(log_->end_seq(), 2u) << "the failed write's sequence number is not reused";
+  EXPECT_EQ(log_->visible_seq(), 2u) << "and is not in flight: a hole";
+  EXPECT_EQ(Reward("e1", 1.0).kind, RewardVerdictKind::kAccepted) << "the mark was undone";
+  EXPECT_EQ(Reward("e1", 0.0).kind, RewardVerdictKind::kDuplicate);
+  EXPECT_FALSE(Expire("e1", kDeadlineUs + 1));
+  std::vector<uint64_t> seqs;
+  ASSERT_THAT(store_->ScanEvents(0, 100,
+                                 [&](uint64_t seq, const storage::LogEvent&) {
+                                   seqs.push_back(seq);
+                                   return true;
+                                 })
+                  .status(),
+              IsOk());
+  EXPECT_THAT(seqs, ::testing::ElementsAre(0u, 2u));
+  NewLog();  // the hole survives a restart as a hole
+  EXPECT_EQ(log_->end_seq(), 3u);
+  EXPECT_EQ(Reward("e1", 1.0).kind, RewardVerdictKind::kDuplicate);
+  log_.reset();
+  store_.reset();  // before `faults`, which the store's env points into
 }
 
 }  // namespace

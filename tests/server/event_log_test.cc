@@ -226,7 +226,7 @@ TEST_F(EventLogTest, FailedRewardWriteLeavesAHoleAndARetryIsAccepted) {
   ASSERT_THAT(log_->AppendDecision(Pending("e1"), true), IsOk());
   faults.FailWrites(testutil::WriteFault::kIOError);
   absl::StatusOr<RewardVerdict> failed = log_->AppendReward("e1", 1.0, kDecisionUs, models_, nullptr);
-  EXPECT_THAT(failed.status(), StatusIs(absl::StatusCode::kUnavailable));
+  EXPECT_THAT(failed.status(), StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
   faults.ClearFaults();
   EXPECT_EQ(log_->end_seq(), 2u) << "the failed write's sequence number is not reused";
   EXPECT_EQ(log_->visible_seq(), 2u) << "and is not in flight: a hole";

@@ -1,11 +1,58 @@
 #include "server/grpc_service.h"
 
 #include <deque>
+#include <functional>
 #include <optional>
+#include <thread>
+#include <utility>
+#include <vector>
+
+#include "absl/synchronization/mutex.h"
 
 #include "server/rewards.h"
 
 namespace server {
+
+// A fixed set of threads running queued calls in order of arrival (see kBlockingWorkers).
+class BlockingWork {
+ public:
+  explicit BlockingWork(int threads) {
+    for (int i = 0; i < threads; ++i) threads_.emplace_back([this] { Loop(); });
+  }
+  ~BlockingWork() {
+    {
+      absl::MutexLock lock(&mu_);
+      stop_ = true;
+    }
+    for (std::thread& t : threads_) t.join();
+  }
+  void Run(std::function<void()> fn) {
+    absl::MutexLock lock(&mu_);
+    queue_.push_back(std::move(fn));
+  }
+
+ private:
+  void Loop() {
+    while (true) {
+      std::function<void()> fn;
+      {
+        absl::MutexLock lock(&mu_);
+        auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stop_ || !queue_.empty(); };
+        mu_.Await(absl::Condition(&ready));
+        if (queue_.empty()) return;  // stopping, and everything queued has run
+        fn = std::move(queue_.front());
+        queue_.pop_front();
+      }
+      fn();
+    }
+  }
+
+  absl::Mutex mu_;
+  std::deque<std::function<void()>> queue_ ABSL_GUARDED_BY(mu_);
+  bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  std::vector<std::thread> threads_;
+};
+
 namespace {
 
 // Decision records an export reads from the store at a time.
@@ -42,6 +89,24 @@ grpc::ServerUnaryReactor* Unary(BanditCore* core, grpc::CallbackServerContext*,
   return reactor;
 }
 
+// Unary, with fn run on a worker (fn must capture by value: the handler has returned by then).
+// A reactor may be finished from any thread, also before gRPC has bound it to the call.
+template <typename Fn>
+grpc::ServerUnaryReactor* BlockingUnary(BanditCore* core, BlockingWork* work,
+                                        GrpcService::Admitted admitted, Fn fn) {
+  grpc::ServerUnaryReactor* reactor = new AdmittedUnaryReactor(std::move(admitted.ticket));
+  if (!admitted.status.ok()) {
+    reactor->Finish(admitted.status);
+    return reactor;
+  }
+  work->Run([core, reactor, fn = std::move(fn)]() {
+    const absl::Status s = fn();
+    CountAnswer(core->counters(), s);
+    reactor->Finish(ToGrpcStatus(s));
+  });
+  return reactor;
+}
+
 template <typename T, typename Resp>
 absl::Status Assign(absl::StatusOr<T> result, Resp* resp) {
   if (!result.ok()) return result.status();
@@ -58,7 +123,12 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
 }
 
 GrpcService::GrpcService(BanditCore* core, TokenTable tokens, Admission* admission)
-    : core_(core), tokens_(std::move(tokens)), admission_(admission) {}
+    : core_(core),
+      tokens_(std::move(tokens)),
+      admission_(admission),
+      blocking_(std::make_unique<BlockingWork>(kBlockingWorkers)) {}
+
+GrpcService::~GrpcService() = default;
 
 GrpcService::Admitted GrpcService::Admit(grpc::CallbackServerContext* ctx, RpcClass c,
                                          std::string_view method) const {
@@ -118,14 +188,17 @@ grpc::ServerUnaryReactor* GrpcService::DeleteModel(grpc::CallbackServerContext* 
 grpc::ServerUnaryReactor* GrpcService::Choose(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::ChooseRequest* req,
                                               bandit::v1::ChooseResponse* resp) {
-  return Unary(core_, ctx, Admit(ctx, RpcClass::kChoose, "/bandit.v1.BanditService/Choose"),
-               [&] { return core_->decisions().Choose(*req, resp); });
+  return BlockingUnary(core_, blocking_.get(),
+                       Admit(ctx, RpcClass::kChoose, "/bandit.v1.BanditService/Choose"),
+                       [core = core_, req, resp] { return core->decisions().Choose(*req, resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::Reward(grpc::CallbackServerContext* ctx,
                                               const bandit::v1::RewardRequest* req,
                                               bandit::v1::RewardResponse* resp) {
-  return Unary(core_, ctx, Admit(ctx, RpcClass::kRewards, "/bandit.v1.BanditService/Reward"), [&]() -> absl::Status {
-    absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(*req);
+  return BlockingUnary(core_, blocking_.get(),
+                       Admit(ctx, RpcClass::kRewards, "/bandit.v1.BanditService/Reward"),
+                       [core = core_, req, resp]() -> absl::Status {
+    absl::StatusOr<RewardVerdict> v = core->rewards().Reward(*req);
     if (!v.ok()) return v.status();
     resp->set_duplicate(v->kind == RewardVerdictKind::kDuplicate);
     return VerdictStatus(*v);
@@ -160,8 +233,10 @@ grpc::ServerUnaryReactor* GrpcService::Drain(grpc::CallbackServerContext* ctx,
 grpc::ServerUnaryReactor* GrpcService::Activate(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::ActivateRequest* req,
                                                 bandit::v1::ActivateResponse* resp) {
-  return Unary(core_, ctx, Admit(ctx, RpcClass::kRewards, "/bandit.v1.BanditService/Activate"), [&]() -> absl::Status {
-    absl::StatusOr<RewardVerdict> v = core_->rewards().Activate(*req);
+  return BlockingUnary(core_, blocking_.get(),
+                       Admit(ctx, RpcClass::kRewards, "/bandit.v1.BanditService/Activate"),
+                       [core = core_, req, resp]() -> absl::Status {
+    absl::StatusOr<RewardVerdict> v = core->rewards().Activate(*req);
     if (!v.ok()) return v.status();
     resp->set_already_active(v->kind == RewardVerdictKind::kDuplicate);
     return VerdictStatus(*v);
@@ -200,8 +275,9 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     grpc::CallbackServerContext* ctx, bandit::v1::RewardStreamSummary* summary) {
   class Reactor : public grpc::ServerReadReactor<bandit::v1::RewardRequest> {
    public:
-    Reactor(BanditCore* core, bandit::v1::RewardStreamSummary* summary, Admitted admitted)
-        : core_(core), summary_(summary), ticket_(std::move(admitted.ticket)) {
+    Reactor(BanditCore* core, BlockingWork* work, bandit::v1::RewardStreamSummary* summary,
+            Admitted admitted)
+        : core_(core), work_(work), summary_(summary), ticket_(std::move(admitted.ticket)) {
       if (!admitted.status.ok()) {
         Finish(admitted.status);
         return;
@@ -213,6 +289,14 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
         Finish(grpc::Status::OK);
         return;
       }
+      // On a worker (the reward waits for its commit); it ends with StartRead or Finish, so
+      // OnDone cannot run before it has returned.
+      work_->Run([this] { Apply(); });
+    }
+    void OnDone() override { delete this; }
+
+   private:
+    void Apply() {
       absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(request_);
       if (!v.ok()) {
         // Shed load or a store failure: end the stream; the client retries what was not
@@ -243,15 +327,15 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
       }
       StartRead(&request_);
     }
-    void OnDone() override { delete this; }
 
-   private:
     BanditCore* core_;
+    BlockingWork* work_;
     bandit::v1::RewardStreamSummary* summary_;
     bandit::v1::RewardRequest request_;
     Admission::Ticket ticket_;  // held until OnDone
   };
-  return new Reactor(core_, summary, Admit(ctx, RpcClass::kStream, "/bandit.v1.BanditService/RewardStream"));
+  return new Reactor(core_, blocking_.get(), summary,
+                     Admit(ctx, RpcClass::kStream, "/bandit.v1.BanditService/RewardStream"));
 }
 
 // Server-streaming export: records are read in chunks so memory stays bounded, and written one

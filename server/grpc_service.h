@@ -1,10 +1,16 @@
 // gRPC adapter: each handler checks the caller's token, calls BanditCore, and converts the
 // absl::Status to a grpc::Status once. No behaviour lives here.
 //
-// Threading: handlers run on gRPC's callback threads; BanditCore is thread-safe.
+// Threading: handlers run on gRPC's callback threads; BanditCore is thread-safe. The calls that
+// wait for a storage commit (Choose, Reward, Activate, RewardStream's rewards) run on the
+// service's own worker threads instead (kBlockingWorkers): gRPC runs every callback handler on
+// a few threads (2 on a 2-core machine), so a handler waiting for its commit, an fsync with
+// sync_writes, would hold up every other call and leave RocksDB's group commit at most that
+// many writers to group.
 #ifndef SERVER_GRPC_SERVICE_H_
 #define SERVER_GRPC_SERVICE_H_
 
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -17,12 +23,21 @@ namespace server {
 
 grpc::Status ToGrpcStatus(const absl::Status& s);
 
+class BlockingWork;
+
 class GrpcService final : public bandit::v1::BanditService::CallbackService {
  public:
+  // Worker threads for the calls that wait for a commit: enough for RocksDB to group that many
+  // commits (one fsync each group with sync_writes); calls beyond queue for a worker (their
+  // number is bounded by the admission limits).
+  static constexpr int kBlockingWorkers = 16;
   // tokens: accepted bearer tokens and their roles (server/auth.h); empty disables
   // authentication. admission: the in-flight bounds and drain state (server/admission.h); null
   // admits every call.
   GrpcService(BanditCore* core, TokenTable tokens, Admission* admission = nullptr);
+  // Finishes the queued blocking calls, then joins the workers. Destroy after the gRPC server
+  // has shut down.
+  ~GrpcService() override;
 
   // A call past authentication and admission (status OK and a held ticket), or the status to
   // answer with.
@@ -96,6 +111,7 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
   BanditCore* const core_;
   const TokenTable tokens_;
   Admission* const admission_;
+  const std::unique_ptr<BlockingWork> blocking_;
 };
 
 }  // namespace server

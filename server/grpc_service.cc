@@ -26,7 +26,12 @@ class BlockingWork {
     }
     for (std::thread& t : threads_) t.join();
   }
+  // Runs fn on a worker, or at once on the calling thread when there are none.
   void Run(std::function<void()> fn) {
+    if (threads_.empty()) {
+      fn();
+      return;
+    }
     absl::MutexLock lock(&mu_);
     queue_.push_back(std::move(fn));
   }
@@ -122,11 +127,12 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
   return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
 }
 
-GrpcService::GrpcService(BanditCore* core, TokenTable tokens, Admission* admission)
+GrpcService::GrpcService(BanditCore* core, TokenTable tokens, Admission* admission,
+                         int blocking_workers)
     : core_(core),
       tokens_(std::move(tokens)),
       admission_(admission),
-      blocking_(std::make_unique<BlockingWork>(kBlockingWorkers)) {}
+      blocking_(std::make_unique<BlockingWork>(blocking_workers)) {}
 
 GrpcService::~GrpcService() = default;
 

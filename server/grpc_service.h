@@ -27,14 +27,17 @@ class BlockingWork;
 
 class GrpcService final : public bandit::v1::BanditService::CallbackService {
  public:
-  // Worker threads for the calls that wait for a commit: enough for RocksDB to group that many
-  // commits (one fsync each group with sync_writes); calls beyond queue for a worker (their
-  // number is bounded by the admission limits).
+  // Default number of worker threads for the calls that wait for a commit: enough for RocksDB
+  // to group that many commits (one fsync each group with sync_writes); calls beyond queue for
+  // a worker (their number is bounded by the admission limits).
   static constexpr int kBlockingWorkers = 16;
   // tokens: accepted bearer tokens and their roles (server/auth.h); empty disables
   // authentication. admission: the in-flight bounds and drain state (server/admission.h); null
   // admits every call.
-  GrpcService(BanditCore* core, TokenTable tokens, Admission* admission = nullptr);
+  // blocking_workers: threads for the calls that wait for a commit; 0 runs them on gRPC's
+  // callback threads.
+  GrpcService(BanditCore* core, TokenTable tokens, Admission* admission = nullptr,
+              int blocking_workers = kBlockingWorkers);
   // Finishes the queued blocking calls, then joins the workers. Destroy after the gRPC server
   // has shut down.
   ~GrpcService() override;

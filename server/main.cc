@@ -5,6 +5,7 @@
 #include <grpcpp/resource_quota.h>
 #include <signal.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -48,6 +49,9 @@ ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert");
 ABSL_FLAG(std::string, tls_client_ca, "", "PEM CA of client certificates: require mutual TLS");
 ABSL_FLAG(bool, allow_insecure, false, "allow a non-loopback listen address without TLS or tokens");
 ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
+ABSL_FLAG(int, blocking_workers, server::GrpcService::kBlockingWorkers,
+          "threads for Choose/Reward/Activate/RewardStream (they wait for a commit); 0 runs "
+          "them on gRPC's callback threads");
 ABSL_FLAG(int, shutdown_grace_ms, 0, "SIGTERM: time calls in flight get to finish (default 10000)");
 ABSL_FLAG(int64_t, max_inflight_choose, 0, "Choose calls in flight at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_rewards, 0,
@@ -179,7 +183,8 @@ int main(int argc, char** argv) {
   const std::string service_auth_summary =
       tokens->empty() ? std::string("no tokens") : absl::StrCat(tokens->size(), " bearer token(s)");
   server::Admission admission(server::AdmissionLimitsOf(*config));
-  server::GrpcService service(core->get(), *std::move(tokens), &admission);
+  server::GrpcService service(core->get(), *std::move(tokens), &admission,
+                              std::clamp(absl::GetFlag(FLAGS_blocking_workers), 0, 1024));
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();

@@ -5,7 +5,8 @@
 #   2. open loop at 2,000 Choose/s, K=20, d=32 (and Health, Reward unary at the same rate)
 #   3. find_max_rate: the highest open-loop rate with Choose p99 <= 1 ms (and Health's, for scale),
 #      then the same with p99 <= 10 ms, which still says something when the machine is busy
-#   4. sync_writes off and on: the closed-loop Choose + Reward set again, once per mode
+#   4. sync_writes off and on: the closed-loop Choose + Reward set again, once per mode, then
+#      both again with --blocking_workers=0 (the calls on gRPC's own callback threads)
 #   5. RewardStream: 100,000 decisions, then a Reward for each over 4 streams; the learner's lag
 # Sections of bench/RESULTS.md written by other tools (any "## " section other than this
 # script's "## Summary" and "## Full output") are kept, after this script's.
@@ -74,6 +75,13 @@ run "sync_writes off: closed loop, K=20, d=32, 4 client threads, Reward unary" \
 run "sync_writes on (every commit fsyncs the WAL): closed loop, K=20, d=32, 4 client threads, Reward unary" \
   --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
   --reward_fraction=0.1 --reward_delay=100 --server_args=--sync_writes
+
+run "sync_writes off, storage-bound calls on gRPC's callback threads (--blocking_workers=0), for comparison" \
+  --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
+  --reward_fraction=0.1 --reward_delay=100 --server_args=--blocking_workers=0
+run "sync_writes on, storage-bound calls on gRPC's callback threads (--blocking_workers=0), for comparison" \
+  --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
+  --reward_fraction=0.1 --reward_delay=100 "--server_args=--sync_writes --blocking_workers=0"
 
 run "RewardStream: 100,000 decisions, then one Reward each over 4 streams, learner lag" \
   --reward_stream=100000 --fill_seconds=60 --threads=4 --arms=20 --context_dim=32

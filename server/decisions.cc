@@ -4,7 +4,6 @@
 #include <algorithm>
 #include <memory>
 #include <string_view>
-#include <unordered_set>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
@@ -30,7 +29,8 @@ struct ChooseScratch {
   std::vector<double> features;      // dim x cols, column-major
   std::vector<std::shared_ptr<const bandit::Posterior>> holders;
   std::vector<const bandit::Posterior*> posteriors;
-  std::unordered_set<std::string_view> seen;
+  // (arm id, index) of every candidate, sorted to find duplicates without a node per id.
+  std::vector<std::pair<std::string_view, int>> ids;
   bandit::Decision decision;
   // Reused (Clear keeps its strings' and repeated fields' capacity), so a warmed-up Choose
   // builds its pending row without allocating.
@@ -225,7 +225,17 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
     if (absl::Status s = spec::ValidateId(req.event_id(), "event_id"); !s.ok()) return s;
   }
   const int a = layout.arm_feature_dim;
-  scratch.seen.clear();
+  // The first candidate whose id occurred earlier (k if none), found up front; reported at its
+  // place in the loop below, so the first problem in candidate order is the one named.
+  scratch.ids.clear();
+  for (int i = 0; i < k; ++i) scratch.ids.emplace_back(req.candidates(i).arm_id(), i);
+  std::sort(scratch.ids.begin(), scratch.ids.end());
+  int first_duplicate = k;
+  for (size_t j = 1; j < scratch.ids.size(); ++j) {
+    if (scratch.ids[j].first == scratch.ids[j - 1].first) {
+      first_duplicate = std::min(first_duplicate, scratch.ids[j].second);
+    }
+  }
   scratch.arm.resize(a);
   scratch.arm_features.resize(static_cast<size_t>(k) * a);
   for (int i = 0; i < k; ++i) {
@@ -233,7 +243,7 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
     // The field's full name is built only for the error: a valid request allocates nothing here.
     if (!spec::ValidateId(cand.arm_id(), "arm_id").ok())
       return spec::ValidateId(cand.arm_id(), absl::StrCat("candidates[", i, "].arm_id"));
-    if (!scratch.seen.insert(cand.arm_id()).second) {
+    if (i == first_duplicate) {
       return absl::InvalidArgumentError(
           absl::StrCat("candidates[", i, "].arm_id \"", cand.arm_id(), "\" is duplicated"));
     }

@@ -26,7 +26,7 @@ others="$(mktemp)"
 trap 'rm -f "$tmp" "$summary" "$tmp.run" "$others"' EXIT
 # Other tools' sections of the results file, kept as they are.
 if [ -f "$out" ]; then
-  awk '/^## /{keep = ($0 != "## Summary" && $0 != "## Full output")} keep' "$out" >"$others"
+  awk '/^## /{keep = ($0 != "## Summary" && $0 != "## Full output" && index($0, "## Notes (bench/server_load_notes.md") != 1)} keep' "$out" >"$others"
 fi
 started=$(date +%s)
 

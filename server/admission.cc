@@ -7,8 +7,9 @@ namespace {
 
 int Index(RpcClass c) { return static_cast<int>(c); }
 
-// The config field that bounds each class (named in the refusal).
-const char* LimitField(RpcClass c) {
+}  // namespace
+
+const char* RpcClassLimitField(RpcClass c) {
   switch (c) {
     case RpcClass::kChoose:
       return "max_inflight_choose";
@@ -23,7 +24,20 @@ const char* LimitField(RpcClass c) {
   return "max_inflight_other";
 }
 
-}  // namespace
+const char* RpcClassLabel(RpcClass c) {
+  switch (c) {
+    case RpcClass::kChoose:
+      return "choose";
+    case RpcClass::kRewards:
+      return "rewards";
+    case RpcClass::kStream:
+      return "streams";
+    case RpcClass::kOther:
+    case RpcClass::kNumClasses:
+      break;
+  }
+  return "other";
+}
 
 const char* RpcClassName(RpcClass c) {
   switch (c) {
@@ -93,7 +107,7 @@ absl::StatusOr<Admission::Ticket> Admission::Admit(RpcClass c) {
   if (in_flight_[i] >= limit) {
     ++shed_[i];
     return absl::ResourceExhaustedError(
-        absl::StrCat(LimitField(c), " (", limit, ") ", RpcClassName(c),
+        absl::StrCat(RpcClassLimitField(c), " (", limit, ") ", RpcClassName(c),
                      " calls are in flight: the server is past capacity; retry with backoff"));
   }
   ++in_flight_[i];

@@ -36,6 +36,11 @@ enum class RpcClass : int {
 };
 // "Choose", "Reward/Activate", ...: for messages.
 const char* RpcClassName(RpcClass c);
+// "choose", "rewards", "streams", "other": the class label of the admission metrics.
+const char* RpcClassLabel(RpcClass c);
+// The ServerConfig field bounding the class ("max_inflight_choose", ...): named in refusals and
+// the limit label of the admission metrics.
+const char* RpcClassLimitField(RpcClass c);
 
 // The in-flight bound of each class; every one >= 1. Defaults: those of ServerConfig.
 struct AdmissionLimits {
@@ -87,6 +92,8 @@ class Admission {
   // Blocks until no Ticket is held or `deadline` passes; true if idle.
   bool WaitIdle(absl::Time deadline) const;
 
+  // The configured bound of `c`.
+  int64_t limit(RpcClass c) const { return LimitOf(c); }
   int64_t in_flight(RpcClass c) const;
   // Calls refused with RESOURCE_EXHAUSTED (resp. UNAVAILABLE while draining) so far.
   int64_t shed(RpcClass c) const;

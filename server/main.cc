@@ -185,7 +185,7 @@ int main(int argc, char** argv) {
   builder.SetMaxReceiveMessageSize(64 << 20);
   std::unique_ptr<server::MetricsExporter> metrics;
   if (!config->metrics_address().empty()) {
-    metrics = std::make_unique<server::MetricsExporter>(core->get());
+    metrics = std::make_unique<server::MetricsExporter>(core->get(), &admission);
     std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> creators;
     creators.push_back(metrics->NewInterceptorFactory());
     builder.experimental().SetInterceptorCreators(std::move(creators));

@@ -78,11 +78,13 @@ ClientMetric LagHistogram(const LatencyHistogram& h) {
 // Reads the core at scrape time. Collect runs on the exposer's threads.
 class CoreCollector final : public prometheus::Collectable {
  public:
-  explicit CoreCollector(BanditCore* core) : core_(core) {}
+  CoreCollector(BanditCore* core, const Admission* admission)
+      : core_(core), admission_(admission) {}
   std::vector<MetricFamily> Collect() const override;
 
  private:
   BanditCore* const core_;
+  const Admission* const admission_;  // null: no admission metrics
 };
 
 std::vector<MetricFamily> CoreCollector::Collect() const {
@@ -204,13 +206,40 @@ std::vector<MetricFamily> CoreCollector::Collect() const {
                MetricType::Counter);
   Families::Add(stalls, {{"kind", "stop"}}, st.write_stops);
   Families::Add(stalls, {{"kind", "slowdown"}}, st.write_slowdowns);
+  f.Counter("bandit_storage_resumes_total",
+            "Times storage writes resumed (RocksDB DB::Resume) after a write or background fault.",
+            c.storage_resumes.load());
+
+  if (admission_ != nullptr) {
+    MetricFamily& in_flight = f.Family(
+        "bandit_admission_in_flight",
+        "Admitted calls in flight per RPC class (class), bounded by the config field (limit).",
+        MetricType::Gauge);
+    MetricFamily& limit = f.Family("bandit_admission_limit",
+                                   "The in-flight bound of each RPC class (the config field).",
+                                   MetricType::Gauge);
+    MetricFamily& shed = f.Family(
+        "bandit_admission_shed_total",
+        "Calls refused with RESOURCE_EXHAUSTED because their class was at its limit.",
+        MetricType::Counter);
+    for (int i = 0; i < static_cast<int>(RpcClass::kNumClasses); ++i) {
+      const auto rc = static_cast<RpcClass>(i);
+      const Labels labels = {{"class", RpcClassLabel(rc)}, {"limit", RpcClassLimitField(rc)}};
+      Families::Add(in_flight, labels, static_cast<double>(admission_->in_flight(rc)));
+      Families::Add(limit, labels, static_cast<double>(admission_->limit(rc)));
+      Families::Add(shed, labels, static_cast<double>(admission_->shed(rc)));
+    }
+    f.Counter("bandit_admission_refused_draining_total",
+              "Calls refused with UNAVAILABLE during a graceful shutdown.",
+              static_cast<double>(admission_->refused_draining()));
+  }
   return f.Take();
 }
 
-MetricsExporter::MetricsExporter(BanditCore* core)
+MetricsExporter::MetricsExporter(BanditCore* core, const Admission* admission)
     : rpc_registry_(std::make_shared<prometheus::Registry>()),
       rpc_metrics_(std::make_unique<RpcMetrics>(*rpc_registry_)),
-      core_collector_(std::make_shared<CoreCollector>(core)),
+      core_collector_(std::make_shared<CoreCollector>(core, admission)),
       health_registry_(std::make_shared<prometheus::Registry>()) {}
 
 MetricsExporter::~MetricsExporter() { Stop(); }

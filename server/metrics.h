@@ -8,8 +8,10 @@
 //    (server/rpc_metrics.h) that main.cc registers with the ServerBuilder;
 //  - the core's state, read only when Prometheus scrapes (a prometheus::Collectable over
 //    BanditCore): its counters, the learner lag, the hot-arm cache, each model's totals,
-//    pending decisions and regret estimate with its interval, and RocksDB's gauges. Nothing is
-//    pushed on the request path for these.
+//    pending decisions and regret estimate with its interval, RocksDB's gauges and the storage
+//    resumes after a fault, and admission (server/admission.h): per RPC class and limit, the
+//    calls in flight, the limit and the calls shed. Nothing is pushed on the request path for
+//    these.
 // The metric names, types and labels are listed in deploy/README.md ("Metrics").
 //
 // A scrape costs one GetRegret per model (re-scoring its regret samples unless the estimate
@@ -26,6 +28,7 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "server/admission.h"
 #include "server/bandit_core.h"
 #include "server/rpc_metrics.h"
 
@@ -40,8 +43,9 @@ class CoreCollector;
 
 class MetricsExporter {
  public:
-  // Registers the metrics; serves nothing until Serve. `core` must outlive this object.
-  explicit MetricsExporter(BanditCore* core);
+  // Registers the metrics; serves nothing until Serve. `core` and `admission` (null: no
+  // admission metrics) must outlive this object.
+  explicit MetricsExporter(BanditCore* core, const Admission* admission = nullptr);
   ~MetricsExporter();  // Stop()
   MetricsExporter(const MetricsExporter&) = delete;
   MetricsExporter& operator=(const MetricsExporter&) = delete;

@@ -156,8 +156,10 @@ class MetricsTest : public ::testing::Test {
     ASSERT_NE(::mkdtemp(tmpl), nullptr);
     dir_ = tmpl;
     ServerOptions options;
+    // One RewardStream at most, so that a test can make the server shed a call.
     options.extra_flags = {"--metrics_address=127.0.0.1:0",
-                           "--metrics_port_file=" + dir_ + "/metrics_port"};
+                           "--metrics_port_file=" + dir_ + "/metrics_port",
+                           "--max_reward_streams=1"};
     auto server = ServerHarness::Start(options);
     if (!server.ok() && server.status().code() == absl::StatusCode::kFailedPrecondition) {
       GTEST_SKIP() << server.status().ToString();
@@ -256,7 +258,12 @@ TEST_F(MetricsTest, ExpositionPassesPromtool) {
                            "bandit_rocksdb_memtable_bytes",
                            "bandit_rocksdb_pending_compaction_bytes",
                            "bandit_rocksdb_writes_stopped",
-                           "bandit_rocksdb_write_stalls_total"}) {
+                           "bandit_rocksdb_write_stalls_total",
+                           "bandit_storage_resumes_total",
+                           "bandit_admission_in_flight",
+                           "bandit_admission_limit",
+                           "bandit_admission_shed_total",
+                           "bandit_admission_refused_draining_total"}) {
     EXPECT_TRUE(e.Get(name).has_value()) << name << " missing from\n" << e.text();
   }
   if (::access(kPromtool, X_OK) != 0) {
@@ -407,6 +414,61 @@ TEST_F(MetricsTest, LearnedRewardsAndRegretIntervalAppearOnceApplied) {
   EXPECT_GT(e.Value("bandit_arm_cache_lookups_total", {{"result", "hit"}}) +
                 e.Value("bandit_arm_cache_lookups_total", {{"result", "miss"}}),
             0);
+}
+
+// A call refused by admission moves its class's shed counter by exactly one (and no other), the
+// in-flight gauge shows the call holding the slot, and the exposition still passes promtool.
+TEST_F(MetricsTest, AShedCallMovesItsClassShedCounterByOne) {
+  CreateModel("ads");
+  absl::StatusOr<v1::ChooseResponse> d = Choose("ads", 0);
+  ASSERT_THAT(d.status(), IsOk());
+  // Stream A takes the only slot (--max_reward_streams=1): once its reward is applied it is
+  // certainly admitted and open.
+  grpc::ClientContext a_ctx;
+  v1::RewardStreamSummary a_summary;
+  auto a = server_->stub().RewardStream(&a_ctx, &a_summary);
+  v1::RewardRequest reward;
+  reward.set_event_id(d->event_id());
+  reward.set_reward(1.0);
+  ASSERT_TRUE(a->Write(reward));
+  ASSERT_THAT(
+      WaitForRegret(*server_, "ads", "the stream's reward learned",
+                    [](const v1::GetRegretResponse& r) { return r.rewards_received() == 1; })
+          .status(),
+      IsOk());
+  const std::map<std::string, std::string> streams = {{"class", "streams"},
+                                                      {"limit", "max_reward_streams"}};
+  const std::map<std::string, std::string> choose = {{"class", "choose"},
+                                                     {"limit", "max_inflight_choose"}};
+  const Exposition before = Scrape();
+  EXPECT_EQ(before.Value("bandit_admission_in_flight", streams), 1);
+  EXPECT_EQ(before.Value("bandit_admission_limit", streams), 1);
+  EXPECT_EQ(before.Value("bandit_admission_limit", choose), 64);
+  {
+    grpc::ClientContext b_ctx;
+    v1::RewardStreamSummary b_summary;
+    auto b = server_->stub().RewardStream(&b_ctx, &b_summary);
+    b->WritesDone();
+    EXPECT_THAT(ToAbsl(b->Finish()), StatusIs(absl::StatusCode::kResourceExhausted,
+                                              ::testing::HasSubstr("max_reward_streams")));
+  }
+  const Exposition after = Scrape();
+  EXPECT_EQ(after.Value("bandit_admission_shed_total", streams) -
+                before.Value("bandit_admission_shed_total", streams),
+            1);
+  EXPECT_EQ(after.Value("bandit_admission_shed_total", choose),
+            before.Value("bandit_admission_shed_total", choose));
+  EXPECT_EQ(after.Value("bandit_admission_in_flight", streams), 1);
+  EXPECT_EQ(after.Value("grpc_server_handled_total", Rpc("RewardStream", "RESOURCE_EXHAUSTED")) -
+                before.Value("grpc_server_handled_total", Rpc("RewardStream", "RESOURCE_EXHAUSTED")),
+            1);
+  ASSERT_TRUE(a->WritesDone());
+  ASSERT_THAT(ToAbsl(a->Finish()), IsOk());
+  if (::access(kPromtool, X_OK) != 0) GTEST_SKIP() << kPromtool << " not installed";
+  const std::string file = dir_ + "/exposition_shed.txt";
+  std::ofstream(file) << after.text();
+  const auto [status, out] = RunCommand(std::string(kPromtool) + " check metrics < " + file);
+  EXPECT_EQ(status, 0) << "promtool check metrics:\n" << out << "\non:\n" << after.text();
 }
 
 TEST(MetricsConfigTest, MalformedMetricsAddressIsRefusedNamingTheField) {

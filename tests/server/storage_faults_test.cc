@@ -20,6 +20,7 @@
 #include "server/bandit_core.h"
 #include "server/clock.h"
 #include "server/config.h"
+#include "server/metrics.h"
 #include "tests/testutil/fault_env.h"
 #include "tests/testutil/status_matchers.h"
 
@@ -220,6 +221,9 @@ TEST_P(StorageFaultsTest, CallsFailUnavailableThenTheSameProcessRecoversToTheRef
     faults.ClearFaults();
     ASSERT_NO_FATAL_FAILURE(Epilogue(*core, &got_choices));
     EXPECT_EQ(c.storage_resumes.load(), 1) << "one resume of the store, on the first commit";
+    // ... and /metrics exports it.
+    EXPECT_THAT(MetricsExporter(core.get()).Render(),
+                ::testing::HasSubstr("\nbandit_storage_resumes_total 1\n"));
     EXPECT_EQ(got_choices, want_choices);
     ExpectSame(Observe(*core), want, "after the fault cleared");
   }

@@ -24,6 +24,7 @@ enum class ErrorKind : int {
   kStorageRead,        // a read failed with an I/O error
   kStorageCorruption,  // a checksum or value check failed
   kStorageBackground,  // a RocksDB flush or compaction failed; writes stop until resumed
+  kLearnerPoison,      // an event the learner cannot apply was quarantined (server/learner.h)
   kNumKinds
 };
 const char* ErrorKindName(ErrorKind kind);
@@ -110,6 +111,8 @@ inline const char* ErrorKindName(ErrorKind kind) {
       return "storage_corruption";
     case ErrorKind::kStorageBackground:
       return "storage_background";
+    case ErrorKind::kLearnerPoison:
+      return "learner_poison";
     case ErrorKind::kNumKinds:
       break;
   }

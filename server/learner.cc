@@ -75,29 +75,74 @@ void Learner::ApplyLoop() {
 
 absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
   absl::MutexLock lock(&apply_mu_);
+  // Bisection: the poison lies within the next `window` events; try the first half of them.
+  // Each attempt recomputes its batch from the store, so a committed prefix is applied once.
+  int window = options_.batch_size;
+  int limit = window;
+  int consumed = 0;
+  for (;;) {
+    Attempt a = TryBatch(fold_all, limit);
+    fold_all = false;
+    if (a.status.ok()) {
+      consumed += a.events;
+      if (limit == window || a.events < limit) return consumed;  // nothing suspect is left
+      window -= limit;
+      limit = (window + 1) / 2;
+      continue;
+    }
+    if (!a.poison) return a.status;
+    if (limit > 1) {
+      window = limit;
+      limit = (limit + 1) / 2;
+      continue;
+    }
+    if (absl::Status q = Quarantine(a.first_seq, a.first, a.status); !q.ok()) return q;
+    return consumed + 1;
+  }
+}
+
+Learner::Attempt Learner::TryBatch(bool fold_all, int limit) {
+  Attempt a;
   const uint64_t cursor = log_->applied_seq();
   std::vector<std::pair<uint64_t, storage::LogEvent>> events;
   // Only below the visible sequence: a decision written later may be committed before an
   // earlier one still in flight.
   const uint64_t visible = log_->visible_seq();
-  absl::StatusOr<int> scanned = store_->ScanEvents(cursor, options_.batch_size,
-                                                   [&](uint64_t seq, const storage::LogEvent& e) {
-                                                     if (seq >= visible) return false;
-                                                     events.emplace_back(seq, e);
-                                                     return true;
-                                                   });
-  if (!scanned.ok()) return scanned.status();
+  absl::StatusOr<int> scanned =
+      store_->ScanEvents(cursor, limit, [&](uint64_t seq, const storage::LogEvent& e) {
+        if (seq >= visible) return false;
+        events.emplace_back(seq, e);
+        return true;
+      });
+  if (!scanned.ok()) {
+    a.status = scanned.status();
+    return a;
+  }
+  if (!events.empty()) {
+    a.first_seq = events.front().first;
+    a.first = events.front().second;
+  }
+  // Failures of the events themselves (not of the store's availability) are the events' fault.
+  auto from_events = [&a](absl::Status s) {
+    a.poison = absl::IsDataLoss(s) || absl::IsInvalidArgument(s);
+    a.status = std::move(s);
+    return a;
+  };
 
   LearnerBatch work(store_, models_, counters_, clock_);
   for (const auto& [seq, e] : events) {
-    if (absl::Status s = work.Apply(e); !s.ok()) return s;
+    if (absl::Status s = work.Apply(e); !s.ok()) return from_events(std::move(s));
   }
-  if (absl::Status s = work.FoldRuntimeCounters(fold_all); !s.ok()) return s;
+  if (absl::Status s = work.CheckArms(); !s.ok()) return from_events(std::move(s));
+  if (absl::Status s = work.FoldRuntimeCounters(fold_all); !s.ok()) {
+    a.status = std::move(s);
+    return a;
+  }
   if (events.empty()) {
     // No event in [cursor, visible): only holes (decision writes that failed). Step over them
     // in memory, so the apply loop waits for the next event instead of spinning.
     if (visible > cursor) log_->MarkApplied(visible, {});
-    if (work.empty()) return 0;
+    if (work.empty()) return a;
   }
   work.Finish();
   uint64_t end = std::max(cursor, events.empty() ? visible : cursor);
@@ -106,7 +151,10 @@ absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
     work.batch().SetLearnerCursor(end);
     work.batch().TrimEvents(cursor, end);
   }
-  if (absl::Status s = store_->Commit(work.batch()); !s.ok()) return s;
+  if (absl::Status s = store_->Commit(work.batch()); !s.ok()) {
+    a.status = std::move(s);
+    return a;
+  }
 
   for (auto& [key, posterior] : work.arms()) {
     cache_->Put(key.first, key.second,
@@ -130,7 +178,55 @@ absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
   log_->MarkApplied(end, work.finalized_ids());
   batches_.fetch_add(1);
   events_.fetch_add(static_cast<int64_t>(events.size()));
-  return static_cast<int>(events.size());
+  a.events = static_cast<int>(events.size());
+  return a;
+}
+
+absl::Status Learner::Quarantine(uint64_t seq, const storage::LogEvent& e,
+                                 const absl::Status& why) {
+  const uint64_t cursor = log_->applied_seq();
+  storage::QuarantinedEvent q;
+  q.set_seq(seq);
+  *q.mutable_event() = e;
+  q.set_reason(why.ToString());
+  q.set_quarantine_time_us(clock_());
+  storage::Batch batch = store_->NewBatch();
+  batch.PutQuarantined(q);
+  batch.SetLearnerCursor(seq + 1);
+  batch.TrimEvents(cursor, seq + 1);
+  // The event's decision is dropped with it: were its pending row kept, its expiry (or the next
+  // event of it) would be applied against state that lacks this event, or be poison in turn and
+  // be logged again at every expiry scan. A corrupt row (DATA_LOSS) cannot be read to delete it
+  // and stays; availability errors are retried.
+  absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(e.event_id());
+  if (!pending.ok() && !absl::IsDataLoss(pending.status())) return pending.status();
+  const bool drop = pending.ok() && pending->has_value();
+  if (drop) batch.DeletePending(**pending);
+  if (std::shared_ptr<const ModelState> model = models_->ById(e.model_id());
+      model != nullptr && (drop || e.type() == records::DECISION)) {
+    // The decision was made (answered to a client) and is dropped: keep pending = decisions -
+    // finalised - dropped true.
+    absl::StatusOr<storage::ModelCounters> c = store_->GetCounters(model->id());
+    if (!c.ok() && !absl::IsDataLoss(c.status())) return c.status();
+    if (c.ok()) {
+      if (e.type() == records::DECISION) c->set_decisions(c->decisions() + 1);
+      if (drop) c->set_dropped(c->dropped() + 1);
+      batch.PutCounters(model->id(), *c);
+    }
+  }
+  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
+  counters_->CountError(ErrorKind::kLearnerPoison);
+  quarantined_.fetch_add(1);
+  std::fprintf(stderr,
+               "learner: event %llu (type %d, event id \"%s\", model %llu) quarantined, never "
+               "applied%s: %s\n",
+               static_cast<unsigned long long>(seq), static_cast<int>(e.type()),
+               e.event_id().c_str(), static_cast<unsigned long long>(e.model_id()),
+               drop ? ", its decision dropped" : "", why.ToString().c_str());
+  const bool finalizing = drop || e.type() == records::REWARD || e.type() == records::EXPIRE;
+  log_->MarkApplied(seq + 1, finalizing ? std::vector<std::string>{e.event_id()}
+                                        : std::vector<std::string>{});
+  return absl::OkStatus();
 }
 
 void Learner::ExpiryLoop() {

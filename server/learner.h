@@ -15,6 +15,19 @@
 // After the commit it publishes the new posteriors to the cache. Errors of the background loops
 // are counted by kind (ServerCounters::errors) and retried.
 //
+// Poison events: a batch whose events fail to apply with DATA_LOSS or INVALID_ARGUMENT (an arm
+// row that does not decode or has the wrong dimension, or an update that would leave an arm's
+// posterior non-finite: LearnerBatch::CheckArms) would fail the same way on every retry and stop
+// learning for every model. Such a batch is bisected instead: the longest prefix that applies is
+// committed, and an event that fails alone is quarantined: written to the store with the reason
+// (storage::QuarantinedEvent) in the batch that moves the cursor past it, so it is never applied,
+// also after a restart; counted as ErrorKind::kLearnerPoison and logged. Every other event is
+// still applied exactly once. The quarantined event's decision is dropped in the same commit
+// (its pending row deleted, counted as dropped; a DECISION still counts as a decision), so no
+// later event or expiry applies it against state that lacks the poison. Store errors outside
+// applying (the scan, a commit: UNAVAILABLE, or DATA_LOSS when RocksDB stops writes) are not
+// the events' fault and are retried as before.
+//
 // Threading: Start() launches two threads (apply, expiry); Stop() joins them. Drain,
 // RunExclusive and the accessors are thread-safe; batches never run concurrently.
 #ifndef SERVER_LEARNER_H_
@@ -70,11 +83,26 @@ class Learner {
 
   int64_t batches_applied() const { return batches_.load(); }
   int64_t events_applied() const { return events_.load(); }
+  // Events quarantined by this process (the store keeps every one ever: ScanQuarantined).
+  int64_t events_quarantined() const { return quarantined_.load(); }
 
  private:
-  // Applies up to batch_size events from the cursor; returns how many. `fold_all` stores every
+  // One attempt at committing up to `limit` events from the cursor.
+  struct Attempt {
+    absl::Status status;    // OK: committed
+    bool poison = false;    // failed applying the events (DATA_LOSS / INVALID_ARGUMENT)
+    int events = 0;         // events committed (OK)
+    uint64_t first_seq = 0;           // the first event read (a failed attempt of one event
+    storage::LogEvent first;          // is the poison)
+  };
+  // Applies up to batch_size events from the cursor, bisecting a poisoned batch (above);
+  // returns how many events it consumed (applied or quarantined). `fold_all` stores every
   // model's rejection totals (Drain), not only the changed ones.
   absl::StatusOr<int> ApplyBatch(bool fold_all);
+  Attempt TryBatch(bool fold_all, int limit) ABSL_EXCLUSIVE_LOCKS_REQUIRED(apply_mu_);
+  // Records `e` as quarantined for `why` and moves the cursor past it, in one commit.
+  absl::Status Quarantine(uint64_t seq, const storage::LogEvent& e, const absl::Status& why)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(apply_mu_);
   void ApplyLoop();
   void ExpiryLoop();
   absl::Status SweepRetention();
@@ -95,6 +123,7 @@ class Learner {
   std::thread expiry_thread_;
   std::atomic<int64_t> batches_{0};
   std::atomic<int64_t> events_{0};
+  std::atomic<int64_t> quarantined_{0};
   int64_t last_sweep_us_ = 0;
 };
 

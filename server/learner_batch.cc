@@ -1,5 +1,6 @@
 #include "server/learner_batch.h"
 
+#include <cmath>
 #include <cstdio>
 
 #include "absl/strings/str_cat.h"
@@ -308,6 +309,22 @@ absl::Status LearnerBatch::FoldRuntimeCounters(bool all) {
     c.set_duplicate_rewards(rc.duplicate.load());
     c.set_unknown_rewards(rc.unknown.load());
     c.set_late_rewards(rc.late.load());
+  }
+  return absl::OkStatus();
+}
+
+absl::Status LearnerBatch::CheckArms() const {
+  for (const auto& [key, p] : arms_) {
+    const bool finite = p.stats_xx().allFinite() && p.stats_xr().allFinite() &&
+                        p.covariance().allFinite() && p.theta().allFinite() &&
+                        std::isfinite(p.weight_sum()) && std::isfinite(p.reward_sum()) &&
+                        std::isfinite(p.reward_sq_sum());
+    if (finite) continue;
+    std::shared_ptr<const ModelState> model = models_->ById(key.first);
+    return absl::InvalidArgumentError(
+        absl::StrCat("arm \"", key.second, "\" of model \"",
+                     model != nullptr ? model->name() : absl::StrCat("#", key.first),
+                     "\": the update overflowed its posterior (not finite)"));
   }
   return absl::OkStatus();
 }

@@ -54,6 +54,10 @@ class LearnerBatch {
   // Stores the RPC path's rejection totals in the persisted counters: of models whose totals
   // changed, or that this batch touches, or of every model when `all` (with no events too).
   absl::Status FoldRuntimeCounters(bool all);
+  // Whether every arm this batch updated is still finite (S, b, A^-1, theta and the counters):
+  // an update that overflowed would be stored, then fail every later read of the arm.
+  // INVALID_ARGUMENT naming the arm and model otherwise. O(d^2) per updated arm.
+  absl::Status CheckArms() const;
   // Writes counters, arms and regret slots into the batch. Call once, after the last Apply.
   void Finish();
 

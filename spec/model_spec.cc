@@ -124,8 +124,9 @@ absl::Status ValidateSpec(const ModelSpec& spec) {
   if (!finite(spec.alpha()) || spec.alpha() < 0) return Bad("alpha", "must be >= 0", spec.alpha());
   if (!finite(spec.ts_scale()) || spec.ts_scale() <= 0)
     return Bad("ts_scale", "must be > 0", spec.ts_scale());
-  if (!finite(spec.ridge_lambda()) || spec.ridge_lambda() <= 0)
-    return Bad("ridge_lambda", "must be > 0", spec.ridge_lambda());
+  if (!finite(spec.ridge_lambda()) || !(spec.ridge_lambda() >= kMinRidgeLambda) ||
+      !(spec.ridge_lambda() <= kMaxRidgeLambda))
+    return Bad("ridge_lambda", "must be in [1e-100, 1e100]", spec.ridge_lambda());
   if (!finite(spec.exploration_floor()) || spec.exploration_floor() < 0 ||
       spec.exploration_floor() >= 1)
     return Bad("exploration_floor", "must be in [0, 1)", spec.exploration_floor());
@@ -256,6 +257,35 @@ absl::StatusOr<ModelSpec> MakeSpec(std::string_view name, const bandit::PolicyCo
   return m;
 }
 
+namespace {
+
+// Statistics within kMaxAbsStatistic (model_spec.h says why). InvalidArgument naming the first
+// that is not.
+absl::Status CheckStatistics(const bandit::Posterior& p, const std::string& field) {
+  auto bad = [&](const std::string& what, double v) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        field, " statistic ", what, " = ", v, " exceeds ", kMaxAbsStatistic,
+        " in magnitude: no learning reaches it, and updates from it could overflow"));
+  };
+  if (!(std::abs(p.weight_sum()) <= kMaxAbsStatistic)) return bad("weight_sum", p.weight_sum());
+  if (!(std::abs(p.reward_sum()) <= kMaxAbsStatistic)) return bad("reward_sum", p.reward_sum());
+  if (!(std::abs(p.reward_sq_sum()) <= kMaxAbsStatistic))
+    return bad("reward_sq_sum", p.reward_sq_sum());
+  for (int i = 0; i < p.dim(); ++i) {
+    if (!(std::abs(p.stats_xr()(i)) <= kMaxAbsStatistic)) {
+      return bad(absl::StrCat("b[", i, "]"), p.stats_xr()(i));
+    }
+    for (int j = i; j < p.dim(); ++j) {
+      if (!(std::abs(p.stats_xx()(i, j)) <= kMaxAbsStatistic)) {
+        return bad(absl::StrCat("S[", i, "][", j, "]"), p.stats_xx()(i, j));
+      }
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
 absl::StatusOr<std::vector<std::pair<std::string, bandit::Posterior>>> DecodeSnapshotArms(
     const bandit::v1::ModelSnapshot& snap, const ModelSpec& spec) {
   const bandit::FeatureLayout layout = ToFeatureLayout(spec);
@@ -284,6 +314,7 @@ absl::StatusOr<std::vector<std::pair<std::string, bandit::Posterior>>> DecodeSna
       return absl::InvalidArgumentError(absl::StrCat(
           field, ".posterior was trained with another ridge_lambda or forgetting_half_life"));
     }
+    if (absl::Status s = CheckStatistics(*p, field + ".posterior"); !s.ok()) return s;
     arms.emplace_back(a.arm_id(), *std::move(p));
   }
   return arms;

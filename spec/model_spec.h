@@ -33,6 +33,17 @@ void ApplySpecDefaults(bandit::v1::ModelSpec* spec);
 // w r^2, which larger values could overflow (see spec::kMaxAbsFeature in request_validation.h).
 inline constexpr double kMaxAbsReward = 1e12;
 
+// Bounds that keep every posterior the server updates finite (the learner would otherwise store
+// an arm it cannot read back, see server/learner.h "Poison events"). Learning from features and
+// rewards within 1e12 adds at most ~1e24 to a statistic per update, so 2^63 updates stay below
+// 1e43: a statistic beyond kMaxAbsStatistic cannot come from learning, and one within it stays
+// far from overflow however long it learns. ridge_lambda within [kMinRidgeLambda,
+// kMaxRidgeLambda] bounds A^-1 <= 1 / lambda, so A^-1 x (<= 1e112), the rank-one step
+// (<= 1e224) and theta = A^-1 b (<= 1e160) stay finite, and lambda + S cannot overflow.
+inline constexpr double kMaxAbsStatistic = 1e60;
+inline constexpr double kMinRidgeLambda = 1e-100;
+inline constexpr double kMaxRidgeLambda = 1e100;
+
 // InvalidArgument naming the field ("spec.alpha must be >= 0, got -1"). Expects defaults applied.
 absl::Status ValidateSpec(const bandit::v1::ModelSpec& spec);
 
@@ -65,7 +76,8 @@ absl::StatusOr<bandit::v1::ModelSpec> MakeSpec(std::string_view name,
 
 // Decodes and checks every arm of a snapshot against its spec (defaults applied): ids valid and
 // unique, posteriors decodable, of the spec's dimension and trained with its ridge_lambda and
-// forgetting_half_life. InvalidArgument naming the field ("snapshot.arms[3].posterior ...").
+// forgetting_half_life, statistics (S, b, weight and reward sums) within kMaxAbsStatistic in
+// magnitude. InvalidArgument naming the field ("snapshot.arms[3].posterior ...").
 absl::StatusOr<std::vector<std::pair<std::string, bandit::Posterior>>> DecodeSnapshotArms(
     const bandit::v1::ModelSnapshot& snapshot, const bandit::v1::ModelSpec& spec);
 

@@ -49,6 +49,7 @@ const char* const kCfNames[kNumCf] = {"default",  "models",   "arms",      "pend
 constexpr char kValueVersion = 1;
 constexpr std::string_view kCursorKey = "learner_cursor";
 constexpr std::string_view kNextModelIdKey = "next_model_id";
+constexpr std::string_view kQuarantinePrefix = "quarantine/";
 
 void AppendBe64(std::string* out, uint64_t v) {
   for (int i = 7; i >= 0; --i) out->push_back(static_cast<char>((v >> (8 * i)) & 0xFF));
@@ -299,6 +300,11 @@ void Batch::SetLearnerCursor(uint64_t seq) {
 }
 void Batch::SetNextModelId(uint64_t id) {
   batch_->Put(store_->cf(kMeta), S(kNextModelIdKey), Be64(id));
+}
+void Batch::PutQuarantined(const QuarantinedEvent& q) {
+  std::string key(kQuarantinePrefix);
+  AppendBe64(&key, q.seq());
+  batch_->Put(store_->cf(kMeta), key, Encode(q));
 }
 void Batch::TrimEvents(uint64_t begin, uint64_t end) {
   for (uint64_t seq = begin; seq < end; ++seq) batch_->Delete(store_->cf(kEvents), Be64(seq));
@@ -580,6 +586,17 @@ absl::Status Store::ScanPending(const std::function<bool(const PendingDecision&)
     PendingDecision p;
     if (auto s = Decode(it->value().ToStringView(), &p, "pending decision"); !s.ok()) return Corrupt(s);
     if (!fn(p)) break;
+  }
+  return Check(it->status(), StoreFault::kReadFailed);
+}
+
+absl::Status Store::ScanQuarantined(const std::function<bool(const QuarantinedEvent&)>& fn) {
+  std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(rocksdb::ReadOptions(), cf(kMeta)));
+  for (it->Seek(S(kQuarantinePrefix));
+       it->Valid() && it->key().starts_with(S(kQuarantinePrefix)); it->Next()) {
+    QuarantinedEvent q;
+    if (auto s = Decode(it->value().ToStringView(), &q, "quarantined event"); !s.ok()) return Corrupt(s);
+    if (!fn(q)) break;
   }
   return Check(it->status(), StoreFault::kReadFailed);
 }

@@ -60,6 +60,7 @@ using bandit::storage::v1::LogEvent;
 using bandit::storage::v1::ModelCounters;
 using bandit::storage::v1::OutcomeRecord;
 using bandit::storage::v1::PendingDecision;
+using bandit::storage::v1::QuarantinedEvent;
 using bandit::storage::v1::StoredGroup;
 using bandit::storage::v1::StoredModel;
 
@@ -136,6 +137,8 @@ class Batch {
   void DeleteGroup(std::string_view name);
   void SetLearnerCursor(uint64_t seq);
   void SetNextModelId(uint64_t id);
+  // An event the learner will never apply (meta "quarantine/" + seq; storage/FORMAT.md).
+  void PutQuarantined(const QuarantinedEvent& q);
   // Deletes the applied events with seq in [begin, end), one point delete each. Not a range
   // delete: every read of the events column family would re-fragment a growing pile of range
   // tombstones in the memtable (it cost ~40% of the server's CPU under Choose load), while
@@ -210,6 +213,8 @@ class Store {
   // Regret samples of a model for `part`, in slot order.
   absl::Status ScanRegretSlots(uint64_t model_id, RegretPart part,
                                const std::function<bool(int, bandit::RegretSample)>& fn);
+  // Every quarantined event, in seq order.
+  absl::Status ScanQuarantined(const std::function<bool(const QuarantinedEvent&)>& fn);
   // Every stored arm of a model.
   absl::Status ScanArms(uint64_t model_id,
                         const std::function<bool(std::string_view, bandit::Posterior)>& fn);

@@ -165,6 +165,14 @@ TEST_F(ModelAdminTest, CreateErrorsNameTheFieldAndStoreNothing) {
   spec.set_ridge_lambda(0);  // an explicit 0 is validated, not defaulted
   EXPECT_THAT(admin().CreateModel(CreateRequest(spec)),
               StatusIs(absl::StatusCode::kInvalidArgument, HasSubstr("spec.ridge_lambda")));
+  // A prior precision this small (or large) would overflow A^-1 x (or lambda + S) on an update.
+  for (double lambda : {1e-300, 1e300}) {
+    spec = BasicSpec("n");
+    spec.set_ridge_lambda(lambda);
+    EXPECT_THAT(admin().CreateModel(CreateRequest(spec)),
+                StatusIs(absl::StatusCode::kInvalidArgument,
+                         HasSubstr("spec.ridge_lambda must be in [1e-100, 1e100]")));
+  }
   spec = BasicSpec("n");
   spec.set_default_reward(2.0);
   EXPECT_THAT(admin().CreateModel(CreateRequest(spec)),
@@ -328,6 +336,20 @@ TEST_F(ModelAdminTest, ImportErrorsNameTheFieldAndReplaceNothing) {
       bandit::Posterior(kDim, bandit::PosteriorOptions{.ridge_lambda = 3.0}).Encode());
   EXPECT_THAT(admin().ImportModel(req), StatusIs(absl::StatusCode::kInvalidArgument,
                                                  HasSubstr("snapshot.arms[0].posterior was trained")));
+  // Finite statistics no learning reaches (S[0][0] = 1e300; learning adds <= ~1e24 per update):
+  // refused at the door, before the learner could overflow them.
+  req = ImportRequest(spec, {"a", "b"}, 5.0);
+  {
+    bandit::Posterior huge(kDim, bandit::PosteriorOptions{});
+    Eigen::VectorXd x = Eigen::VectorXd::Zero(kDim);
+    x(0) = 1e150;
+    huge.Update(x, 0.0);
+    ASSERT_THAT(bandit::Posterior::Decode(huge.Encode()), IsOk()) << "the decoder accepts it";
+    req.mutable_snapshot()->mutable_arms(1)->set_posterior(huge.Encode());
+  }
+  EXPECT_THAT(admin().ImportModel(req),
+              StatusIs(absl::StatusCode::kInvalidArgument,
+                       HasSubstr("snapshot.arms[1].posterior statistic S[0][0] = 1e+300 exceeds")));
   bandit::v1::ModelSpec immutable = spec;
   immutable.set_bias(false);
   req = ImportRequest(immutable, {}, 5.0);

@@ -103,9 +103,6 @@ data:
     # tls_key: "/etc/bandit/tls/tls.key"
     # tls_client_ca: "/etc/bandit/tls/ca.crt"
 
-    # Worker threads of the gRPC callback executor. Default 0 = gRPC's own default.
-    rpc_threads: 0
-
     # ---- Overload and shutdown (README "Overload and shutdown"). Defaults shown.
     # Calls in flight per RPC class, from admission until the answer is written; a call past its
     # limit is answered RESOURCE_EXHAUSTED naming the field, having done nothing (retry with

@@ -24,3 +24,9 @@ add_dependencies(server_load bandit-server)
 add_executable(scale_bench scale_bench.cc)
 target_link_libraries(scale_bench PRIVATE server_core storage absl::flags absl::flags_parse
   absl::strings)
+
+# The regret estimate on a loaded core, in process: a /metrics scrape (last estimate, re-scored in
+# the background) vs a re-scoring GetRegret (what each scrape did before), and Choose latency
+# beside each. Not a test: run build/bench/regret_bench.
+add_executable(regret_bench regret_bench.cc)
+target_link_libraries(regret_bench PRIVATE server_grpc server_core absl::flags absl::flags_parse)

@@ -9,11 +9,15 @@
 #include <deque>
 #include <exception>
 #include <limits>
+#include <set>
+#include <thread>
 #include <utility>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/mutex.h"
 #include "server/counters.h"
+#include "server/reports.h"
 
 namespace server {
 namespace {
@@ -73,18 +77,75 @@ ClientMetric LagHistogram(const LatencyHistogram& h) {
   return m;
 }
 
+// A scrape's regret estimate is re-scored at most this often per model, never by the scrape.
+constexpr int64_t kRegretRefreshUs = 10 * 1000000;
+
+// Re-scores the regret estimates that scrapes found older than kRegretRefreshUs, on its own
+// thread (started by the first request), one model at a time: a scrape answers at once with
+// the last estimate, and re-scoring competes with Choose for at most one core.
+class RegretRefresher {
+ public:
+  explicit RegretRefresher(BanditCore* core) : core_(core) {}
+  ~RegretRefresher() { Stop(); }
+
+  // Asks for `model`'s estimate to be re-scored (once, however often asked meanwhile).
+  void Want(const std::string& model) {
+    absl::MutexLock lock(&mu_);
+    if (stop_) return;
+    wanted_.insert(model);
+    if (!thread_.joinable()) thread_ = std::thread([this] { Loop(); });
+  }
+  // Joins the thread (after the re-score in progress). Idempotent; Want does nothing after it.
+  void Stop() {
+    {
+      absl::MutexLock lock(&mu_);
+      stop_ = true;
+    }
+    if (thread_.joinable()) thread_.join();
+  }
+
+ private:
+  void Loop() {
+    for (;;) {
+      bandit::v1::GetRegretRequest req;
+      {
+        absl::MutexLock lock(&mu_);
+        auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+          return stop_ || !wanted_.empty();
+        };
+        mu_.Await(absl::Condition(&ready));
+        if (stop_) return;
+        req.set_model(*wanted_.begin());
+        wanted_.erase(wanted_.begin());
+      }
+      // Deleted meanwhile, or a store error: the next scrape asks again.
+      (void)core_->reports().GetRegret(
+          req, RegretReuse{.max_age_us = kRegretRefreshUs,
+                           .max_behind_fraction = std::numeric_limits<double>::infinity()});
+    }
+  }
+
+  BanditCore* const core_;
+  absl::Mutex mu_;
+  std::set<std::string> wanted_ ABSL_GUARDED_BY(mu_);
+  bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  std::thread thread_;  // started and joined under the rules above (Want, Stop)
+};
+
 }  // namespace
 
 // Reads the core at scrape time. Collect runs on the exposer's threads.
 class CoreCollector final : public prometheus::Collectable {
  public:
   CoreCollector(BanditCore* core, const Admission* admission)
-      : core_(core), admission_(admission) {}
+      : core_(core), admission_(admission), refresher_(core) {}
   std::vector<MetricFamily> Collect() const override;
+  void StopRefresher() { refresher_.Stop(); }
 
  private:
   BanditCore* const core_;
   const Admission* const admission_;  // null: no admission metrics
+  mutable RegretRefresher refresher_;
 };
 
 std::vector<MetricFamily> CoreCollector::Collect() const {
@@ -164,12 +225,25 @@ std::vector<MetricFamily> CoreCollector::Collect() const {
   MetricFamily& rate_interval = f.Family(
       "bandit_regret_recent_rate_interval",
       "Bounds of the recent regret rate's interval (bound=lower|upper).", MetricType::Gauge);
+  MetricFamily& regret_age = f.Family(
+      "bandit_regret_estimate_age_seconds",
+      "Age of the regret estimate this scrape reports (re-scored in the background once older "
+      "than 10 s).",
+      MetricType::Gauge);
+  // Counters are read now; the regret estimate is the last one made (re-scored here only when
+  // the model has none yet), and a stale one is re-scored by the refresher for later scrapes.
+  const RegretReuse any_age{.max_age_us = std::numeric_limits<int64_t>::max(),
+                            .max_behind_fraction = std::numeric_limits<double>::infinity()};
   for (const auto& model : core_->models()) {
     bandit::v1::GetRegretRequest req;
     req.set_model(model->name());
-    absl::StatusOr<bandit::v1::GetRegretResponse> r = core_->reports().GetRegret(req);
+    int64_t age_us = 0;
+    absl::StatusOr<bandit::v1::GetRegretResponse> r =
+        core_->reports().GetRegret(req, any_age, &age_us);
     if (!r.ok()) continue;  // deleted meanwhile, or a store error: absent from this scrape
     const std::string& name = model->name();
+    if (age_us > kRegretRefreshUs) refresher_.Want(name);
+    Families::Add(regret_age, {{"model", name}}, static_cast<double>(age_us) / 1e6);
     Families::Add(decisions, {{"model", name}}, r->decisions());
     Families::Add(outcomes, {{"model", name}, {"verdict", "accepted"}}, r->rewards_received());
     Families::Add(outcomes, {{"model", name}, {"verdict", "defaulted"}}, r->defaulted());
@@ -272,7 +346,10 @@ absl::StatusOr<int> MetricsExporter::Serve(const std::string& address) {
   return ports.front();
 }
 
-void MetricsExporter::Stop() { exposer_.reset(); }
+void MetricsExporter::Stop() {
+  exposer_.reset();
+  core_collector_->StopRefresher();
+}
 
 std::string MetricsExporter::Render() const {
   std::vector<MetricFamily> families = rpc_registry_->Collect();

@@ -14,11 +14,15 @@
 //    these.
 // The metric names, types and labels are listed in deploy/README.md ("Metrics").
 //
-// A scrape costs one GetRegret per model (re-scoring its regret samples unless the estimate
-// is younger than 1 s; bandit/regret.h states that cost) and a few RocksDB property reads.
+// A scrape costs a counters read per model and a few RocksDB property reads. It reports each
+// model's last regret estimate (bandit_regret_estimate_age_seconds says how old) and never
+// re-scores one itself, except a model's first: an estimate older than 10 s is re-scored on a
+// background thread, one model at a time, for the next scrapes (re-scoring a 4,096-sample
+// reservoir took seconds under load, bandit/regret.h states its cost).
 //
 // Threading: the constructor, Serve and Stop on one thread (main); scrapes run on the
-// exposer's own threads and the interceptor on gRPC's; both only read the thread-safe core.
+// exposer's own threads, the interceptor on gRPC's and the regret refresher on its own; all
+// only read the thread-safe core. Stop before the core shuts down.
 #ifndef SERVER_METRICS_H_
 #define SERVER_METRICS_H_
 
@@ -58,7 +62,7 @@ class MetricsExporter {
   // HTTP threads and returns the bound port. Errors: UNAVAILABLE naming the address when it
   // cannot be bound (in use, no such interface); FAILED_PRECONDITION when already serving.
   absl::StatusOr<int> Serve(const std::string& address);
-  // Stops the HTTP threads (waits for a scrape in progress). Idempotent.
+  // Stops the HTTP threads (waits for a scrape in progress) and the regret refresher. Idempotent.
   void Stop();
 
   // The exposition text a scrape returns now (tests, debugging).

@@ -49,6 +49,8 @@ struct RegretTracker {
   absl::Mutex cache_mu;
   bandit::RegretEstimate cached ABSL_GUARDED_BY(cache_mu);
   int64_t cached_at_us ABSL_GUARDED_BY(cache_mu) = -1;
+  // A GetRegret is re-scoring now: others serve `cached` meanwhile (one re-score at a time).
+  bool refreshing ABSL_GUARDED_BY(cache_mu) = false;
 };
 
 struct ModelState {

@@ -16,7 +16,7 @@
 namespace server {
 
 absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
-    const bandit::v1::GetRegretRequest& req) {
+    const bandit::v1::GetRegretRequest& req, const RegretReuse& reuse, int64_t* estimate_age_us) {
   absl::StatusOr<std::shared_ptr<const ModelState>> found =
       core_->models.Find(req.model(), "model");
   if (!found.ok()) return found.status();
@@ -50,15 +50,23 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
     absl::MutexLock lock(&model.regret->mu);
     observed = model.regret->estimator.decisions();
   }
+  int64_t age_us = 0;
   {
-    // Reuse: exact when nothing new was observed; under traffic, younger than 1 s and within
-    // 1% of the decisions (the estimate moves less than its interval in that time).
+    // Reuse: exact when nothing new was observed; under traffic, within the caller's age and
+    // share of decisions (RPC default: 1 s and 1%: the estimate moves less than its interval in
+    // that time); and whenever another call is re-scoring it already.
     absl::MutexLock lock(&model.regret->cache_mu);
     const int64_t behind = observed - model.regret->cached.decisions;
+    const int64_t age = now - model.regret->cached_at_us;
     if (model.regret->cached_at_us >= 0 &&
-        (behind == 0 || (now - model.regret->cached_at_us < 1000000 && behind <= observed / 100))) {
+        (behind == 0 || model.regret->refreshing ||
+         (age < reuse.max_age_us &&
+          static_cast<double>(behind) <= reuse.max_behind_fraction * static_cast<double>(observed)))) {
       e = model.regret->cached;
+      age_us = std::max<int64_t>(age, 0);
       fresh = true;
+    } else {
+      model.regret->refreshing = true;
     }
   }
   if (!fresh) {
@@ -70,11 +78,13 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
       copy.emplace(model.regret->estimator);
     }
     e = copy->Estimate(lookup, *model.prior);
-    if (!read_error.ok()) return read_error;
     absl::MutexLock lock(&model.regret->cache_mu);
+    model.regret->refreshing = false;
+    if (!read_error.ok()) return read_error;
     model.regret->cached = e;
     model.regret->cached_at_us = now;
   }
+  if (estimate_age_us != nullptr) *estimate_age_us = age_us;
   bandit::v1::GetRegretResponse r;
   r.set_model(model.name());
   const int64_t finalized = c->rewarded() + c->defaulted();

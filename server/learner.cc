@@ -82,8 +82,8 @@ absl::StatusOr<int> Learner::ApplyBatch(bool fold_all) {
   int consumed = 0;
   for (;;) {
     Attempt a = TryBatch(fold_all, limit);
-    fold_all = false;
     if (a.status.ok()) {
+      fold_all = false;  // stored by this commit
       consumed += a.events;
       if (limit == window || a.events < limit) return consumed;  // nothing suspect is left
       window -= limit;

@@ -8,15 +8,21 @@
 //    (server/rpc_metrics.h) that main.cc registers with the ServerBuilder;
 //  - the core's state, read only when Prometheus scrapes (a prometheus::Collectable over
 //    BanditCore): its counters, the learner lag, the hot-arm cache, each model's totals,
-//    pending decisions and regret estimate with its interval, and RocksDB's gauges. Nothing is
-//    pushed on the request path for these.
+//    pending decisions and regret estimate with its interval, RocksDB's gauges and the storage
+//    resumes after a fault, and admission (server/admission.h): per RPC class and limit, the
+//    calls in flight, the limit and the calls shed. Nothing is pushed on the request path for
+//    these.
 // The metric names, types and labels are listed in deploy/README.md ("Metrics").
 //
-// A scrape costs one GetRegret per model (re-scoring its regret samples unless the estimate
-// is younger than 1 s; bandit/regret.h states that cost) and a few RocksDB property reads.
+// A scrape costs a counters read per model and a few RocksDB property reads. It reports each
+// model's last regret estimate (bandit_regret_estimate_age_seconds says how old) and never
+// re-scores one itself, except a model's first: an estimate older than 10 s is re-scored on a
+// background thread, one model at a time, for the next scrapes (re-scoring a 4,096-sample
+// reservoir took seconds under load, bandit/regret.h states its cost).
 //
 // Threading: the constructor, Serve and Stop on one thread (main); scrapes run on the
-// exposer's own threads and the interceptor on gRPC's; both only read the thread-safe core.
+// exposer's own threads, the interceptor on gRPC's and the regret refresher on its own; all
+// only read the thread-safe core. Stop before the core shuts down.
 #ifndef SERVER_METRICS_H_
 #define SERVER_METRICS_H_
 
@@ -26,6 +32,7 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "server/admission.h"
 #include "server/bandit_core.h"
 #include "server/rpc_metrics.h"
 
@@ -40,8 +47,9 @@ class CoreCollector;
 
 class MetricsExporter {
  public:
-  // Registers the metrics; serves nothing until Serve. `core` must outlive this object.
-  explicit MetricsExporter(BanditCore* core);
+  // Registers the metrics; serves nothing until Serve. `core` and `admission` (null: no
+  // admission metrics) must outlive this object.
+  explicit MetricsExporter(BanditCore* core, const Admission* admission = nullptr);
   ~MetricsExporter();  // Stop()
   MetricsExporter(const MetricsExporter&) = delete;
   MetricsExporter& operator=(const MetricsExporter&) = delete;
@@ -54,7 +62,7 @@ class MetricsExporter {
   // HTTP threads and returns the bound port. Errors: UNAVAILABLE naming the address when it
   // cannot be bound (in use, no such interface); FAILED_PRECONDITION when already serving.
   absl::StatusOr<int> Serve(const std::string& address);
-  // Stops the HTTP threads (waits for a scrape in progress). Idempotent.
+  // Stops the HTTP threads (waits for a scrape in progress) and the regret refresher. Idempotent.
   void Stop();
 
   // The exposition text a scrape returns now (tests, debugging).

@@ -50,6 +50,7 @@ absl::StatusOr<std::unique_ptr<BanditCore>> BanditCore::Create(
   LearnerOptions lo;
   lo.batch_size = config.learner_batch_size();
   lo.expiry_interval_ms = config.expiry_interval_ms();
+  lo.batch_delay_us = config.learner_batch_delay_us();
   lo.retention_us = config.decision_log_retention_s() * 1000000;
   c.learner = std::make_unique<Learner>(c.store.get(), &c.models, c.cache.get(), c.log.get(),
                                         &c.counters, lo, c.clock);

@@ -46,6 +46,8 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->rpc_memory_limit_mb() == 0) c->set_rpc_memory_limit_mb(1024);
   if (c->shutdown_grace_ms() == 0) c->set_shutdown_grace_ms(10000);
   if (c->memtable_budget_mb() == 0) c->set_memtable_budget_mb(128);
+  if (!c->has_blocking_workers()) c->set_blocking_workers(16);
+  if (!c->has_learner_batch_delay_us()) c->set_learner_batch_delay_us(2000);
   if (c->metrics_address().empty() && c->metrics_port() > 0 && c->metrics_port() <= 65535) {
     c->set_metrics_address(absl::StrCat("127.0.0.1:", c->metrics_port()));
     c->clear_metrics_port();
@@ -120,6 +122,10 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
   if (c.rpc_memory_limit_mb() < 16) return bad("rpc_memory_limit_mb", "must be >= 16");
   if (c.shutdown_grace_ms() < 1 || c.shutdown_grace_ms() > 3600000)
     return bad("shutdown_grace_ms", "must be in [1, 3600000]");
+  if (c.blocking_workers() < 0 || c.blocking_workers() > 1024)
+    return bad("blocking_workers", "must be in [0, 1024]");
+  if (c.learner_batch_delay_us() < 0 || c.learner_batch_delay_us() > 1000000)
+    return bad("learner_batch_delay_us", "must be in [0, 1000000]");
   if (c.memtable_budget_mb() < 8) return bad("memtable_budget_mb", "must be >= 8");
   return absl::OkStatus();
 }

@@ -49,9 +49,9 @@ ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert");
 ABSL_FLAG(std::string, tls_client_ca, "", "PEM CA of client certificates: require mutual TLS");
 ABSL_FLAG(bool, allow_insecure, false, "allow a non-loopback listen address without TLS or tokens");
 ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
-ABSL_FLAG(int, blocking_workers, server::GrpcService::kBlockingWorkers,
+ABSL_FLAG(int, blocking_workers, -1,
           "threads for Choose/Reward/Activate/RewardStream (they wait for a commit); 0 runs "
-          "them on gRPC's callback threads");
+          "them on gRPC's callback threads (default 16)");
 ABSL_FLAG(int, shutdown_grace_ms, 0, "SIGTERM: time calls in flight get to finish (default 10000)");
 ABSL_FLAG(int64_t, max_inflight_choose, 0, "Choose calls in flight at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_rewards, 0,
@@ -100,6 +100,7 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   }
   if (absl::GetFlag(FLAGS_sync_writes)) config.set_sync_writes(true);
   if (auto v = absl::GetFlag(FLAGS_shutdown_grace_ms); v > 0) config.set_shutdown_grace_ms(v);
+  if (auto v = absl::GetFlag(FLAGS_blocking_workers); v >= 0) config.set_blocking_workers(v);
   if (auto v = absl::GetFlag(FLAGS_max_inflight_choose); v > 0) config.set_max_inflight_choose(v);
   if (auto v = absl::GetFlag(FLAGS_max_inflight_rewards); v > 0) config.set_max_inflight_rewards(v);
   if (auto v = absl::GetFlag(FLAGS_max_reward_streams); v > 0) config.set_max_reward_streams(v);
@@ -184,7 +185,7 @@ int main(int argc, char** argv) {
       tokens->empty() ? std::string("no tokens") : absl::StrCat(tokens->size(), " bearer token(s)");
   server::Admission admission(server::AdmissionLimitsOf(*config));
   server::GrpcService service(core->get(), *std::move(tokens), &admission,
-                              std::clamp(absl::GetFlag(FLAGS_blocking_workers), 0, 1024));
+                              config->blocking_workers());
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();

@@ -217,7 +217,7 @@ void Posterior::Merge(const Posterior& other) {
   Refactor();
 }
 
-void Posterior::Refactor() {
+bool Posterior::Refactor() {
   const int d = dim();
   // The factor lives in a per-thread workspace, grown to the largest dimension seen and factored
   // in place, so that steady-state Update (which refactors every kRefactorInterval calls) does
@@ -228,6 +228,7 @@ void Posterior::Refactor() {
   a = s_;
   a.diagonal().array() += options_.ridge_lambda;
   Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>> llt(a);
+  if (llt.info() != Eigen::Success) return false;
   cov_.setIdentity(d, d);
   llt.solveInPlace(cov_);
   // Symmetrise: the solve leaves rounding asymmetry that Sherman-Morrison would amplify.
@@ -241,6 +242,7 @@ void Posterior::Refactor() {
   theta_ = b_;
   llt.solveInPlace(theta_);
   steps_since_refactor_ = 0;
+  return true;
 }
 
 Eigen::MatrixXd Posterior::Precision() const {
@@ -352,12 +354,12 @@ absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
     if (!std::isfinite(v)) return absl::InvalidArgumentError("posterior: non-finite b");
     p.b_(i) = v;
   }
-  // S must be positive semi-definite for A = lambda I + S to be invertible; LLT tells.
-  Eigen::MatrixXd a = p.Precision();
-  if (Eigen::LLT<Eigen::MatrixXd>(a).info() != Eigen::Success) {
+  // S must be positive semi-definite for A = lambda I + S to be invertible; the factorisation
+  // that derives A^-1 and theta tells (one O(d^3) factorisation per decode, in a per-thread
+  // workspace).
+  if (!p.Refactor()) {
     return absl::InvalidArgumentError("posterior: precision is not positive definite");
   }
-  p.Refactor();
   // Finite statistics can still overflow in the solve (e.g. a tiny lambda and a huge b).
   if (!p.theta_.allFinite() || !p.cov_.allFinite()) {
     return absl::InvalidArgumentError("posterior: statistics overflow when solved");

@@ -153,7 +153,9 @@ class Posterior {
   static absl::StatusOr<Posterior> Decode(std::string_view bytes);
 
  private:
-  void Refactor();
+  // Recomputes A^-1 and theta_hat from S and b by one Cholesky factorisation; false (state
+  // unchanged) when A is not positive definite, which only decoded statistics can be.
+  bool Refactor();
   void Rescale(double factor);
   // Advances T_ref to `time`'s quantum when later (rescaling, *rescaled = true) and returns the
   // weight factor of an observation at `time` relative to T_ref (1 without forgetting).

@@ -84,6 +84,35 @@ absl::StatusOr<std::shared_ptr<const bandit::Posterior>> ArmCache::GetOrLoad(
   return loaded;
 }
 
+std::shared_ptr<const bandit::Posterior> ArmCache::Lookup(uint64_t model_id, std::string_view arm,
+                                                          uint64_t* ticket) {
+  const std::string key = Key(model_id, arm);
+  Shard& s = ShardFor(key);
+  absl::MutexLock lock(&s.mu);
+  auto it = s.index.find(key);
+  if (it == s.index.end()) {
+    ++s.misses;
+    *ticket = s.writes;
+    return nullptr;
+  }
+  ++s.hits;
+  s.lru.splice(s.lru.begin(), s.lru, it->second);
+  return it->second->second;
+}
+
+std::shared_ptr<const bandit::Posterior> ArmCache::Fill(
+    uint64_t model_id, std::string_view arm, uint64_t ticket,
+    std::shared_ptr<const bandit::Posterior> loaded) {
+  std::string key = Key(model_id, arm);
+  Shard& s = ShardFor(key);
+  absl::MutexLock lock(&s.mu);
+  auto it = s.index.find(key);
+  if (it != s.index.end()) return it->second->second;  // a writer (or another fill) was first
+  if (s.writes != ticket) return loaded;                // maybe stale: serve, do not cache
+  InsertLocked(s, std::move(key), loaded);
+  return loaded;
+}
+
 void ArmCache::ReplaceIfCurrent(uint64_t model_id, std::string_view arm,
                                 const std::shared_ptr<const bandit::Posterior>& expected,
                                 std::shared_ptr<const bandit::Posterior> replacement) {

@@ -46,6 +46,16 @@ class ArmCache {
   absl::StatusOr<std::shared_ptr<const bandit::Posterior>> GetOrLoad(
       uint64_t model_id, std::string_view arm,
       absl::FunctionRef<absl::StatusOr<std::shared_ptr<const bandit::Posterior>>()> load);
+  // GetOrLoad in two halves, for a caller that loads several misses at once (one MultiGet):
+  // Lookup returns the cached posterior, or nullptr and sets *ticket (the shard's write count);
+  // Fill then returns what to use for that arm: the entry a writer published meanwhile if
+  // there is one, else `loaded`, which it caches unless a write reached the shard since the
+  // ticket (the same staleness rule as GetOrLoad). Lookup counts a hit or a miss.
+  std::shared_ptr<const bandit::Posterior> Lookup(uint64_t model_id, std::string_view arm,
+                                                  uint64_t* ticket);
+  std::shared_ptr<const bandit::Posterior> Fill(uint64_t model_id, std::string_view arm,
+                                                uint64_t ticket,
+                                                std::shared_ptr<const bandit::Posterior> loaded);
   // Replaces the entry with `replacement` only while it is still `expected` (a reader
   // publishing a derived view of the same state, e.g. a posterior aged to the current time
   // quantum; a learner write in between wins). Does not count as a write.

@@ -6,7 +6,9 @@
 
 #include <memory>
 #include <string_view>
+#include <vector>
 
+#include "absl/functional/function_ref.h"
 #include "absl/status/statusor.h"
 #include "bandit/posterior.h"
 #include "server/arm_cache.h"
@@ -29,6 +31,15 @@ absl::StatusOr<std::shared_ptr<const bandit::Posterior>> ReadArm(storage::Store&
                                                                  const ModelState& model,
                                                                  std::string_view arm,
                                                                  int64_t now_us);
+
+// ReadArm for the k arms arm_id(0..k-1) of one model, into (*out)[0..k) (resized to k): the
+// cached ones from the cache, all the others from the store in one MultiGet (Store::GetArms),
+// each then cached and aged as ReadArm does. Errors as ReadArm's (the first failing arm's; out
+// is then unspecified). Ids may repeat. The miss path allocates only the decoded posteriors
+// (per-thread buffers for the rest).
+absl::Status ReadArms(storage::Store& store, ArmCache& cache, const ModelState& model, int k,
+                      absl::FunctionRef<std::string_view(int)> arm_id, int64_t now_us,
+                      std::vector<std::shared_ptr<const bandit::Posterior>>* out);
 
 }  // namespace server
 

@@ -59,6 +59,11 @@ class BanditCore {
   int64_t cached_arms() const { return core_.cache->size(); }
   ArmCache::Lookups arm_cache_lookups() const { return core_.cache->lookups(); }
   storage::StoreStats store_stats() const { return core_.store->Stats(); }
+  // The store's background checksum pass (storage::Store::WaitForVerification): nullopt while
+  // it runs (waiting at most `timeout`), else OK or the DATA_LOSS naming the damaged file.
+  std::optional<absl::Status> WaitForStorageVerification(absl::Duration timeout) const {
+    return core_.store->WaitForVerification(timeout);
+  }
   std::vector<std::shared_ptr<const ModelState>> models() const { return core_.models.All(); }
 
  private:

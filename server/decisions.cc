@@ -258,15 +258,15 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
                         scratch.arm_features, k, x);
   // The decision time: arms are scored as of it (forgetting reaches arms nobody chose lately).
   const int64_t now = core_->clock();
-  scratch.holders.resize(k);
+  // One batched read for every candidate the arm cache misses (ReadArms).
+  if (absl::Status s = ReadArms(
+          *core_->store, *core_->cache, model, k,
+          [&req](int i) -> std::string_view { return req.candidates(i).arm_id(); }, now,
+          &scratch.holders);
+      !s.ok())
+    return s;
   scratch.posteriors.resize(k);
-  for (int i = 0; i < k; ++i) {
-    absl::StatusOr<std::shared_ptr<const bandit::Posterior>> p =
-        ReadArm(*core_->store, *core_->cache, model, req.candidates(i).arm_id(), now);
-    if (!p.ok()) return p.status();
-    scratch.holders[i] = *std::move(p);
-    scratch.posteriors[i] = scratch.holders[i].get();
-  }
+  for (int i = 0; i < k; ++i) scratch.posteriors[i] = scratch.holders[i].get();
 
   // ---- the policy
   std::string event_id = client_id ? req.event_id() : NewEventId();

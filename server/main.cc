@@ -5,10 +5,13 @@
 #include <grpcpp/resource_quota.h>
 #include <signal.h>
 
+#include <atomic>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <sstream>
+#include <thread>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
@@ -242,8 +245,26 @@ int main(int argc, char** argv) {
     if (!WriteAnnouncement(path, address, "port_file")) return 1;
   }
 
+  // The store checks every SST file's checksums in the background (so the start does not wait
+  // for a read of the whole directory): corruption it finds turns health NOT_SERVING; writes
+  // then fail with DATA_LOSS naming the file (storage/store.h).
+  std::atomic<bool> stopping{false};
+  std::thread verification_watch([&] {
+    while (!stopping.load()) {
+      std::optional<absl::Status> r = (*core)->WaitForStorageVerification(absl::Milliseconds(200));
+      if (!r.has_value()) continue;
+      if (!r->ok()) {
+        std::fprintf(stderr, "bandit-server: %s: NOT_SERVING\n", r->ToString().c_str());
+        grpc_server->GetHealthCheckService()->SetServingStatus(false);
+      }
+      return;
+    }
+  });
+
   int sig = 0;
   sigwait(&stop_signals, &sig);
+  stopping.store(true);
+  verification_watch.join();
   // Graceful stop: first tell load balancers (health NOT_SERVING) and refuse new calls
   // (UNAVAILABLE: retry elsewhere); admitted calls, open RewardStreams included, get the grace
   // time to finish; whatever is left is cancelled; then the learner applies its backlog.

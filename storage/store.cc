@@ -4,8 +4,10 @@
 #include <map>
 
 #include <rocksdb/cache.h>
+#include <rocksdb/convenience.h>
 #include <rocksdb/db.h>
 #include <rocksdb/env.h>
+#include <rocksdb/filter_policy.h>
 #include <rocksdb/listener.h>
 #include <rocksdb/options.h>
 #include <rocksdb/slice.h>
@@ -16,6 +18,8 @@
 #include <cstdarg>
 #include <cstdio>
 #include <cstring>
+#include <optional>
+#include <thread>
 
 #include "absl/base/thread_annotations.h"
 #include "absl/strings/str_cat.h"
@@ -240,6 +244,27 @@ class Store::Health : public rocksdb::EventListener {
   const std::function<void(StoreFault)> on_fault_;
 };
 
+// The background checksum pass: its thread, its outcome, and the stop flag the destructor sets.
+class Store::Verification {
+ public:
+  ~Verification() { Join(); }
+  void Join() {
+    {
+      absl::MutexLock lock(&mu);
+      stop = true;
+    }
+    if (thread.joinable()) thread.join();
+  }
+
+  mutable absl::Mutex mu;
+  std::optional<absl::Status> outcome ABSL_GUARDED_BY(mu);
+  bool stop ABSL_GUARDED_BY(mu) = false;
+  // Set once the pass found corruption: Commit refuses (the outcome's message).
+  std::atomic<bool> corrupt{false};
+  rocksdb::Options options;  // to read the files as the DB does (table factory, env)
+  std::thread thread;
+};
+
 // ---------------------------------------------------------------- Batch
 
 Batch::Batch(Store* store) : store_(store), batch_(std::make_unique<rocksdb::WriteBatch>()) {}
@@ -336,6 +361,7 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
   db_options.paranoid_checks = true;
   db_options.wal_recovery_mode = rocksdb::WALRecoveryMode::kTolerateCorruptedTailRecords;
   db_options.max_bgerror_resume_count = 0;  // Commit resumes (Health)
+  db_options.max_total_wal_size = static_cast<uint64_t>(options.max_total_wal_bytes);
   db_options.listeners.push_back(store->health_);
   std::shared_ptr<rocksdb::Logger> base_log;
   if (rocksdb::Status s = rocksdb::CreateLoggerFromOptions(options.path, db_options, &base_log);
@@ -350,8 +376,25 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
   table.block_cache = rocksdb::NewLRUCache(static_cast<size_t>(options.block_cache_bytes));
   cf_options.table_factory.reset(rocksdb::NewBlockBasedTableFactory(table));
 
+  // Arms are read by point lookups of random keys (Choose's candidates, most of them misses of
+  // the arm cache on a large catalogue): a whole-key Bloom filter per file (10 bits per key,
+  // ~1% false positives; ~1.2 MB per million arms, held with the table readers) spares the
+  // lookup an index seek and a data block read in every level that does not hold the key, and
+  // one on the memtables spares their skip lists; the hash index inside each data block
+  // replaces the binary search there. Filters change no stored value: older directories
+  // open as they are and files written before get no filter until compacted.
+  rocksdb::ColumnFamilyOptions arm_cf_options = cf_options;
+  rocksdb::BlockBasedTableOptions arm_table = table;
+  arm_table.filter_policy.reset(rocksdb::NewBloomFilterPolicy(10));
+  arm_table.data_block_index_type = rocksdb::BlockBasedTableOptions::kDataBlockBinaryAndHash;
+  arm_cf_options.table_factory.reset(rocksdb::NewBlockBasedTableFactory(arm_table));
+  arm_cf_options.memtable_whole_key_filtering = true;
+  arm_cf_options.memtable_prefix_bloom_size_ratio = 0.02;
+
   std::vector<rocksdb::ColumnFamilyDescriptor> cfs;
-  for (const char* name : kCfNames) cfs.emplace_back(name, cf_options);
+  for (int i = 0; i < kNumCf; ++i) {
+    cfs.emplace_back(kCfNames[i], i == kArms ? arm_cf_options : cf_options);
+  }
   rocksdb::DB* db = nullptr;
   rocksdb::Status s = rocksdb::DB::Open(rocksdb::DBOptions(db_options), options.path, cfs,
                                         &store->handles_, &db);
@@ -359,6 +402,22 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
     store->db_.reset(db);
     // ReadOptions verify checksums by default; this reads every block once.
     if (options.verify_checksums_on_open) s = db->VerifyChecksum();
+  }
+  if (s.ok() && !options.verify_checksums_on_open && options.verify_checksums_in_background) {
+    // The files live now; those compaction writes later are written from blocks it has read,
+    // and so checked, and files it deletes meanwhile are skipped.
+    std::vector<rocksdb::LiveFileMetaData> live;
+    db->GetLiveFilesMetaData(&live);
+    std::vector<std::pair<std::string, uint64_t>> files;
+    for (const rocksdb::LiveFileMetaData& f : live) {
+      files.emplace_back(f.db_path + f.name, f.largest_seqno);
+    }
+    store->verification_ = std::make_unique<Verification>();
+    store->verification_->options = rocksdb::Options(db_options, cf_options);
+    store->verification_->thread =
+        std::thread([st = store.get(), files = std::move(files)]() mutable {
+          st->VerifyFiles(std::move(files));
+        });
   }
   if (!s.ok()) {
     const absl::Status mapped = store->Check(s, StoreFault::kReadFailed);
@@ -375,6 +434,14 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
 }
 
 Store::~Store() {
+  if (verification_ != nullptr) verification_->Join();  // stops after the file it is reading
+  if (db_ && options_.flush_on_close && !health_->stopped.load()) {
+    // Memtables to SST files, so the next open replays no WAL; on failure the WAL still holds
+    // every commit and the next open replays it.
+    rocksdb::FlushOptions fo;
+    fo.wait = true;
+    db_->Flush(fo, handles_).PermitUncheckedError();
+  }
   for (auto* h : handles_) {
     if (db_) db_->DestroyColumnFamilyHandle(h);
   }
@@ -393,6 +460,45 @@ absl::Status Store::Corrupt(absl::Status s) const {
 }
 
 bool Store::writes_stopped() const { return health_->stopped.load(); }
+
+void Store::VerifyFiles(std::vector<std::pair<std::string, uint64_t>> files) {
+  Verification& v = *verification_;
+  absl::Status result;
+  rocksdb::ReadOptions ro;
+  ro.fill_cache = false;  // one pass over everything: keep the block cache for serving
+  for (const auto& [path, largest_seqno] : files) {
+    {
+      absl::MutexLock lock(&v.mu);
+      if (v.stop) return;  // closing: no outcome
+    }
+    rocksdb::Status s =
+        rocksdb::VerifySstFileChecksum(v.options, rocksdb::EnvOptions(), ro, path, largest_seqno);
+    if (s.ok()) continue;
+    // Deleted by a compaction since open: its keys were read (and checked) into newer files.
+    if (!s.IsCorruption() && v.options.env->FileExists(path).IsNotFound()) continue;
+    const absl::Status mapped = Check(s, StoreFault::kReadFailed);
+    result = absl::Status(mapped.code(), absl::StrCat("background checksum verification of ",
+                                                      path, ": ", s.ToString()));
+    break;
+  }
+  if (absl::IsDataLoss(result)) {
+    result = absl::DataLossError(
+        absl::StrCat(result.message(), "; writes are refused: restore the data directory"));
+    v.corrupt.store(true);
+  }
+  absl::MutexLock lock(&v.mu);
+  v.outcome = result;
+}
+
+std::optional<absl::Status> Store::WaitForVerification(absl::Duration timeout) const {
+  if (verification_ == nullptr) return absl::OkStatus();
+  Verification& v = *verification_;
+  absl::MutexLock lock(&v.mu);
+  v.mu.AwaitWithTimeout(
+      absl::Condition(+[](std::optional<absl::Status>* o) { return o->has_value(); }, &v.outcome),
+      timeout);
+  return v.outcome;
+}
 
 absl::Status Store::ResumeWrites() {
   if (!health_->resume_mu.TryLock()) {
@@ -419,6 +525,10 @@ absl::Status Store::ResumeWrites() {
 Batch Store::NewBatch() { return Batch(this); }
 
 absl::Status Store::Commit(Batch& batch) {
+  if (verification_ != nullptr && verification_->corrupt.load()) {
+    health_->Report(StoreFault::kCorruption);
+    return *WaitForVerification(absl::ZeroDuration());  // the DATA_LOSS naming the file
+  }
   if (health_->stopped.load()) {
     if (absl::Status s = ResumeWrites(); !s.ok()) return s;
   }
@@ -480,6 +590,47 @@ absl::StatusOr<std::optional<bandit::Posterior>> Store::GetArm(uint64_t model_id
   absl::StatusOr<bandit::Posterior> p = bandit::Posterior::Decode(value);
   if (!p.ok()) return Corrupt(absl::DataLossError(p.status().message()));
   return std::optional<bandit::Posterior>(*std::move(p));
+}
+
+absl::Status Store::GetArms(uint64_t model_id, absl::Span<const std::string_view> arms,
+                            std::vector<std::optional<bandit::Posterior>>* out) {
+  // Per-thread buffers: a Choose's misses cost no allocation here beyond the decoded values.
+  thread_local std::vector<std::string> keys;
+  thread_local std::vector<rocksdb::Slice> slices;
+  thread_local std::vector<rocksdb::PinnableSlice> values;
+  thread_local std::vector<rocksdb::Status> statuses;
+  const size_t n = arms.size();
+  if (keys.size() < n) keys.resize(n);
+  slices.resize(n);
+  if (values.size() < n) values.resize(n);
+  statuses.resize(n);
+  for (size_t i = 0; i < n; ++i) {
+    keys[i].clear();
+    AppendBe64(&keys[i], model_id);
+    keys[i].append(arms[i].data(), arms[i].size());
+    slices[i] = S(keys[i]);
+  }
+  db_->MultiGet(rocksdb::ReadOptions(), cf(kArms), n, slices.data(), values.data(),
+                statuses.data());
+  out->clear();
+  out->resize(n);
+  absl::Status result;
+  for (size_t i = 0; i < n; ++i) {
+    if (result.ok()) {
+      if (statuses[i].ok()) {
+        absl::StatusOr<bandit::Posterior> p = bandit::Posterior::Decode(values[i].ToStringView());
+        if (p.ok()) {
+          (*out)[i] = *std::move(p);
+        } else {
+          result = Corrupt(absl::DataLossError(p.status().message()));
+        }
+      } else if (!statuses[i].IsNotFound()) {
+        result = Check(statuses[i], StoreFault::kReadFailed);
+      }
+    }
+    values[i].Reset();  // releases the pinned block
+  }
+  return result;
 }
 
 absl::StatusOr<int64_t> Store::CountArms(uint64_t model_id) {

@@ -19,9 +19,10 @@
 //     the OS and may be replayed, whole, by a later open; a failed unsynced one is never visible.
 //   - A read that fails with an I/O error is UNAVAILABLE, never "absent"; it succeeds once the
 //     fault clears.
-//   - Corruption is DATA_LOSS, never served: block checksums are verified on every read and, at
-//     Open, over every SST file (verify_checksums_on_open); a damaged WAL record fails Open
-//     (WALRecoveryMode::kTolerateCorruptedTailRecords), except an incomplete record at the very
+//   - Corruption is DATA_LOSS, never served: block checksums are verified on every read and, in
+//     the background after Open (or at Open: StoreOptions), over every SST file; once the
+//     background pass finds a damaged file every Commit is DATA_LOSS. A damaged WAL record fails
+//     Open (WALRecoveryMode::kTolerateCorruptedTailRecords), except an incomplete record at the very
 //     end of the last WAL, which is what a crash in the middle of a write leaves and was never
 //     acknowledged. Messages name the damaged file. Corruption RocksDB meets in the background
 //     stops writes for good (DATA_LOSS) until the directory is restored.
@@ -41,6 +42,8 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/time/time.h"
+#include "absl/types/span.h"
 #include "bandit/posterior.h"
 #include "bandit/regret.h"
 #include "bandit/storage/v1/records.pb.h"
@@ -77,10 +80,22 @@ struct StoreOptions {
   std::string path;          // data directory; created if missing. Required.
   bool sync_writes = false;  // fsync the WAL on every commit
   int64_t block_cache_bytes = 64 << 20;  // RocksDB block cache
-  // Open reads every block of every SST file to check its checksum (DB::VerifyChecksum), so a
-  // damaged file stops the start instead of failing the first read of it. Costs one read of the
-  // directory at start (about a second per GB).
-  bool verify_checksums_on_open = true;
+  // Every block of every SST file is read once to check its checksum, so a damaged file is
+  // found even if nothing reads it. At open (DB::VerifyChecksum) a damaged file stops the start,
+  // but the start waits for one read of the whole directory (86 s on a 1.4 GB directory of a
+  // million arms on a loaded 2-core machine); in the background (the default) the store serves
+  // at once and a background thread checks the files live at open, one by one: what it finds is
+  // DATA_LOSS from WaitForVerification and from every later Commit (writes stop for good), and
+  // kCorruption to on_fault. Reads check the blocks they touch either way. At open wins if both.
+  bool verify_checksums_on_open = false;
+  bool verify_checksums_in_background = true;
+  // WAL bytes kept across all column families (RocksDB max_total_wal_size): past it, the
+  // column families whose memtables pin the oldest WAL are flushed. Bounds what a start after a
+  // crash replays. 0 = RocksDB's default (4 x the memtables' total, unbounded with a budget).
+  int64_t max_total_wal_bytes = 128 << 20;
+  // A clean close (the destructor) flushes every memtable first, so the next open replays no
+  // WAL. Tests of WAL recovery turn it off: a close without it leaves what a crash leaves.
+  bool flush_on_close = true;
   // Memory of all column families' memtables together (RocksDB db_write_buffer_size): past
   // it the largest is flushed. Without it each of the 11 column families may hold up to
   // 2 x 64 MiB. 0 = no overall bound.
@@ -162,7 +177,7 @@ class Store {
   // process; INTERNAL otherwise. The message names the path.
   // Corruption found at Open names the damaged file: a WAL record (kTolerateCorruptedTailRecords
   // reports any damage but an incomplete last record), a MANIFEST, or an SST block (every block
-  // is checked when verify_checksums_on_open).
+  // is checked when verify_checksums_on_open; otherwise the background pass reports it).
   static absl::StatusOr<std::unique_ptr<Store>> Open(const StoreOptions& options);
   ~Store();
 
@@ -180,6 +195,12 @@ class Store {
   absl::StatusOr<std::vector<StoredGroup>> ListGroups();
   // nullopt: no stored posterior (the arm is at its prior).
   absl::StatusOr<std::optional<bandit::Posterior>> GetArm(uint64_t model_id, std::string_view arm);
+  // The stored posteriors of several arms of one model, read with one RocksDB MultiGet (one
+  // snapshot, the lookups batched per file): (*out)[i] is arms[i]'s, nullopt when not stored.
+  // `out` is resized to arms.size(). Errors as GetArm's, for the first arm that fails (out is
+  // then unspecified). Arms may repeat.
+  absl::Status GetArms(uint64_t model_id, absl::Span<const std::string_view> arms,
+                       std::vector<std::optional<bandit::Posterior>>* out);
   // Number of stored arms of a model (a prefix scan; O(arms)).
   absl::StatusOr<int64_t> CountArms(uint64_t model_id);
   absl::StatusOr<std::optional<PendingDecision>> GetPending(std::string_view event_id);
@@ -223,6 +244,13 @@ class Store {
   // Whether writes are stopped by an earlier failure (the next Commit tries to resume them).
   bool writes_stopped() const;
 
+  // The background checksum pass (StoreOptions::verify_checksums_in_background), waiting at
+  // most `timeout` for it to end: nullopt while it runs, else its outcome: OK when every SST
+  // file live at open checked clean (also at once when the pass is off), DATA_LOSS naming the
+  // first damaged file, UNAVAILABLE when a file could not be read (an I/O error; not retried).
+  // Thread-safe.
+  std::optional<absl::Status> WaitForVerification(absl::Duration timeout) const;
+
  private:
   friend class Batch;
   class Health;
@@ -236,11 +264,15 @@ class Store {
   absl::StatusOr<std::optional<T>> GetProto(int cf, std::string_view key, std::string_view what);
   absl::StatusOr<uint64_t> GetU64(std::string_view key, uint64_t fallback);
   absl::Status ResumeWrites();
+  // The background checksum pass over `files` (paths, with each file's largest seqno).
+  void VerifyFiles(std::vector<std::pair<std::string, uint64_t>> files);
 
   StoreOptions options_;
   std::shared_ptr<Health> health_;            // shared with RocksDB's listener
   std::unique_ptr<rocksdb::DB> db_;
   std::vector<rocksdb::ColumnFamilyHandle*> handles_;
+  class Verification;
+  std::unique_ptr<Verification> verification_;  // the background checksum pass, if any
   rocksdb::ColumnFamilyHandle* cf(int i) const { return handles_[i]; }
 };
 

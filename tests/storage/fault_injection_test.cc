@@ -14,8 +14,9 @@
 //     "outcome unknown". Printed and checked all-or-nothing.
 //   - A failed SST read surfaces as UNAVAILABLE (never as an absent arm); it succeeds once the
 //     fault clears.
-//   - A corrupted data block fails Open (verify_checksums_on_open) or, with that check off, the
-//     first read of it, as DATA_LOSS naming the .sst file; a corrupted footer fails Open.
+//   - A corrupted data block fails Open (verify_checksums_on_open), or is found by the
+//     background pass after Open (which then refuses commits), or, with both checks off, fails
+//     the first read of it, as DATA_LOSS naming the .sst file; a corrupted footer fails Open.
 //   - A corrupted WAL record fails Open with DATA_LOSS naming the .log file
 //     (kTolerateCorruptedTailRecords); a WAL cut in the middle of its last record opens with
 //     every commit before it.
@@ -114,12 +115,16 @@ class FaultInjectionTest : public ::testing::Test {
     std::filesystem::remove_all(root_, ec);
   }
 
-  absl::Status Open(bool sync_writes = false, bool verify_on_open = true) {
+  absl::Status Open(bool sync_writes = false, bool verify_on_open = true,
+                    bool verify_in_background = false) {
     store_.reset();
     StoreOptions options;
     options.path = path_;
     options.sync_writes = sync_writes;
     options.verify_checksums_on_open = verify_on_open;
+    options.verify_checksums_in_background = verify_in_background;
+    // A close leaves the commits in the WAL, as a crash does (the WAL tests damage it).
+    options.flush_on_close = false;
     options.env = faults_.env();
     options.on_fault = faults_log_.Hook();
     absl::StatusOr<std::unique_ptr<Store>> s = Store::Open(options);
@@ -341,6 +346,43 @@ TEST_F(FaultInjectionTest, CorruptSstDataBlockIsDataLossOnReadWithoutTheOpenChec
   EXPECT_THAT(store_->GetArm(kModel, "flushed"),
               StatusIs(absl::StatusCode::kDataLoss, HasSubstr(".sst")));
   EXPECT_GE(faults_log_[StoreFault::kCorruption], 1);
+}
+
+// The background checksum pass (the default outside these tests): the open does not wait for
+// it, and what it finds is DATA_LOSS naming the file, reported as corruption, after which every
+// commit is refused with that status.
+TEST_F(FaultInjectionTest, CorruptSstDataBlockFoundInTheBackgroundStopsWritesNamingTheFile) {
+  ASSERT_THAT(Open(), IsOk());
+  ASSERT_THAT(PutArm("flushed", MakePosterior(1.0)), IsOk());
+  Close();
+  ASSERT_NO_FATAL_FAILURE(FlushToSst());
+  for (const auto& sst : FilesEndingIn(path_, ".sst")) ASSERT_NO_FATAL_FAILURE(FlipBytes(sst, 8, 4));
+
+  ASSERT_THAT(Open(/*sync_writes=*/false, /*verify_on_open=*/false, /*verify_in_background=*/true),
+              IsOk());
+  const std::optional<absl::Status> verified = store_->WaitForVerification(absl::Seconds(60));
+  ASSERT_TRUE(verified.has_value()) << "the background pass did not end";
+  std::cout << "[fault] background pass over a damaged SST block: " << *verified << std::endl;
+  EXPECT_THAT(*verified, StatusIs(absl::StatusCode::kDataLoss, HasSubstr(".sst")));
+  EXPECT_THAT(*verified, StatusIs(absl::StatusCode::kDataLoss, HasSubstr(path_)));
+  EXPECT_GE(faults_log_[StoreFault::kCorruption], 1);
+  EXPECT_THAT(PutArm("after", MakePosterior(2.0)),
+              StatusIs(absl::StatusCode::kDataLoss, HasSubstr(".sst")));
+}
+
+TEST_F(FaultInjectionTest, CleanSstFilesPassTheBackgroundCheckAndWritesGoOn) {
+  ASSERT_THAT(Open(), IsOk());
+  ASSERT_THAT(PutArm("flushed", MakePosterior(1.0)), IsOk());
+  Close();
+  ASSERT_NO_FATAL_FAILURE(FlushToSst());
+  ASSERT_THAT(Open(/*sync_writes=*/false, /*verify_on_open=*/false, /*verify_in_background=*/true),
+              IsOk());
+  const std::optional<absl::Status> verified = store_->WaitForVerification(absl::Seconds(60));
+  ASSERT_TRUE(verified.has_value()) << "the background pass did not end";
+  EXPECT_THAT(*verified, IsOk());
+  EXPECT_EQ(faults_log_[StoreFault::kCorruption], 0);
+  EXPECT_EQ(Arm("flushed"), Bytes(MakePosterior(1.0)));
+  EXPECT_THAT(PutArm("after", MakePosterior(2.0)), IsOk());
 }
 
 TEST_F(FaultInjectionTest, CorruptSstFooterIsDataLossOnOpen) {

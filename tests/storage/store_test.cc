@@ -248,6 +248,53 @@ TEST_F(StoreTest, ArmRoundTripCountAndScan) {
   EXPECT_THAT(names, ElementsAre("arm-a", "arm-b"));
 }
 
+// GetArms (one MultiGet) against GetArm one by one: stored arms, absent ones, another model's
+// arm of the same name and a repeated id, from the memtable and after a reopen.
+TEST_F(StoreTest, GetArmsReadsWhatGetArmReadsInOrder) {
+  Batch b = store_->NewBatch();
+  b.PutArm(7, "arm-a", MakePosterior(1.0));
+  b.PutArm(7, "arm-b", MakePosterior(-3.0));
+  b.PutArm(8, "arm-c", MakePosterior(2.0));
+  Commit(b);
+  const std::vector<std::string_view> arms = {"arm-b", "arm-c", "arm-a", "nope", "arm-b"};
+  for (int round = 0; round < 2; ++round) {
+    std::vector<std::optional<bandit::Posterior>> got;
+    ASSERT_THAT(store_->GetArms(7, arms, &got), IsOk());
+    ASSERT_EQ(got.size(), arms.size());
+    for (size_t i = 0; i < arms.size(); ++i) {
+      absl::StatusOr<std::optional<bandit::Posterior>> one = store_->GetArm(7, arms[i]);
+      ASSERT_THAT(one, IsOk());
+      ASSERT_EQ(got[i].has_value(), one->has_value()) << arms[i];
+      if (got[i].has_value()) ExpectSamePosterior(*got[i], **one);
+    }
+    EXPECT_FALSE(got[1].has_value()) << "arm-c belongs to model 8";
+    EXPECT_FALSE(got[3].has_value());
+    Reopen();
+  }
+  std::vector<std::optional<bandit::Posterior>> none;
+  ASSERT_THAT(store_->GetArms(7, {}, &none), IsOk());
+  EXPECT_TRUE(none.empty());
+}
+
+// A clean close flushes the memtables, so a reopen has no WAL to replay: the commits are in
+// SST files and every WAL left is empty.
+TEST_F(StoreTest, CleanCloseLeavesNoWalToReplay) {
+  Batch b = store_->NewBatch();
+  b.PutArm(1, "a", MakePosterior(1.0));
+  b.PutPending(MakePending("ev", 1, 77));
+  Commit(b);
+  store_.reset();
+  int ssts = 0;
+  for (const auto& e : std::filesystem::directory_iterator(path_)) {
+    if (e.path().extension() == ".sst") ++ssts;
+    if (e.path().extension() == ".log") EXPECT_EQ(e.file_size(), 0u) << e.path();
+  }
+  EXPECT_GT(ssts, 0);
+  Reopen();
+  ExpectSamePosterior(**store_->GetArm(1, "a"), MakePosterior(1.0));
+  EXPECT_TRUE(store_->GetPending("ev")->has_value());
+}
+
 TEST_F(StoreTest, PendingAndDeadlineIndex) {
   const PendingDecision p = MakePending("ev1", 4, 5'000'000);
   Batch b = store_->NewBatch();

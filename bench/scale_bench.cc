@@ -16,7 +16,11 @@
 //
 // Usage: build/bench/scale_bench [--arms=1000000] [--pending=5000000] [--dir=/tmp/scale_bench]
 // Prints figures; not a test. Takes a few minutes and a few GB of disk at the defaults.
+#include <signal.h>
+#include <spawn.h>
 #include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
@@ -24,6 +28,7 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -52,6 +57,12 @@ ABSL_FLAG(int64_t, arm_cache_capacity, 100000, "ServerConfig.arm_cache_capacity"
 ABSL_FLAG(std::string, dir, "/tmp/scale_bench", "scratch directory (removed first)");
 ABSL_FLAG(bool, skip_arms, false, "skip the arms phase");
 ABSL_FLAG(bool, skip_pending, false, "skip the pending phase");
+ABSL_FLAG(int64_t, block_cache_mb, 64, "ServerConfig.block_cache_mb");
+ABSL_FLAG(int64_t, crash_rewrites, 200000,
+          "arms the crashing writer rewrites before its SIGKILL (restart after a crash)");
+ABSL_FLAG(std::string, crash_writer, "",
+          "internal: rewrite --crash_rewrites arms of the big model in this directory, then "
+          "SIGKILL itself");
 
 namespace {
 
@@ -70,6 +81,16 @@ int64_t RssKb() {
     if (line.rfind("VmRSS:", 0) == 0) return std::stoll(line.substr(6));
   }
   return -1;
+}
+
+int64_t FilesBytes(const std::string& dir, const std::string& ext) {
+  int64_t total = 0;
+  for (const auto& e : std::filesystem::directory_iterator(dir)) {
+    if (e.is_regular_file() && e.path().extension() == ext) {
+      total += static_cast<int64_t>(e.file_size());
+    }
+  }
+  return total;
 }
 
 int64_t DirBytes(const std::string& dir) {
@@ -91,6 +112,7 @@ bandit::server::v1::ServerConfig Config(const std::string& dir) {
   bandit::server::v1::ServerConfig config;
   config.set_data_dir(dir);
   config.set_arm_cache_capacity(absl::GetFlag(FLAGS_arm_cache_capacity));
+  config.set_block_cache_mb(static_cast<int32_t>(absl::GetFlag(FLAGS_block_cache_mb)));
   server::ApplyConfigDefaults(&config);
   return config;
 }
@@ -114,9 +136,11 @@ void CreateModel(server::BanditCore& core, const std::string& name, int64_t wind
   Check(core.admin().CreateModel(req).status(), "create model");
 }
 
-// Writes `n` trained posteriors for arms a0..a{n-1} of `model` (64 variants, cycled) straight
-// into the store, with the arm count, as a long-running model would have them.
-void WriteArms(storage::Store& store, const std::string& model, int64_t n) {
+// Writes `n` trained posteriors for arms a0..a{n-1} of `model` (64 variants, cycled, shifted by
+// `variant_offset`) straight into the store, with the arm count, as a long-running model would
+// have them.
+void WriteArms(storage::Store& store, const std::string& model, int64_t n,
+               int variant_offset = 0) {
   absl::StatusOr<std::optional<storage::StoredModel>> m = store.GetModel(model);
   Check(m.status(), "get model");
   const uint64_t id = (*m)->model_id();
@@ -134,7 +158,7 @@ void WriteArms(storage::Store& store, const std::string& model, int64_t n) {
   for (int64_t begin = 0; begin < n; begin += 20000) {
     storage::Batch batch = store.NewBatch();
     for (int64_t i = begin; i < std::min(n, begin + 20000); ++i) {
-      batch.PutArm(id, absl::StrCat("a", i), variants[i % variants.size()]);
+      batch.PutArm(id, absl::StrCat("a", i), variants[(i + variant_offset) % variants.size()]);
     }
     Check(store.Commit(batch), "write arms");
   }
@@ -222,10 +246,52 @@ void ArmsPhase(const std::string& root) {
               disk / (big + small) / floor_bytes);
 
   const int64_t rss_before = RssKb();
+  // Restart after a crash: a child process rewrites --crash_rewrites arms (so the WAL holds as
+  // much as max_total_wal_size lets it) and SIGKILLs itself; then the clean-close restart.
+  {
+    const std::string self = std::filesystem::read_symlink("/proc/self/exe");
+    const std::string flag_dir = "--dir=" + root, flag_writer = "--crash_writer=" + dir;
+    const std::string flag_n = absl::StrCat("--crash_rewrites=", absl::GetFlag(FLAGS_crash_rewrites));
+    char* argv_child[] = {const_cast<char*>(self.c_str()), const_cast<char*>(flag_dir.c_str()),
+                          const_cast<char*>(flag_writer.c_str()), const_cast<char*>(flag_n.c_str()),
+                          nullptr};
+    pid_t pid = -1;
+    if (posix_spawn(&pid, self.c_str(), nullptr, nullptr, argv_child, environ) != 0) {
+      std::fprintf(stderr, "scale_bench: cannot spawn the crash writer\n");
+      std::exit(1);
+    }
+    int status = 0;
+    waitpid(pid, &status, 0);
+    if (!WIFSIGNALED(status) || WTERMSIG(status) != SIGKILL) {
+      std::fprintf(stderr, "scale_bench: the crash writer did not die by SIGKILL (%d)\n", status);
+      std::exit(1);
+    }
+    const int64_t wal = FilesBytes(dir, ".log");
+    double crash_open_s = 0;
+    std::unique_ptr<server::BanditCore> crashed = Open(dir, clock, &crash_open_s);
+    std::printf("  restart after SIGKILL (%lld arms rewritten, %.1f MB of WAL): %.2f s to serving\n",
+                static_cast<long long>(absl::GetFlag(FLAGS_crash_rewrites)), wal / 1e6,
+                crash_open_s);
+    const auto t_verify = std::chrono::steady_clock::now();
+    std::optional<absl::Status> verified;
+    while (!(verified = crashed->WaitForStorageVerification(absl::Seconds(1))).has_value()) {
+    }
+    std::printf("  background checksum pass: %s, %.1f s after serving began\n",
+                verified->ToString().c_str(), Seconds(t_verify) + 0.0);
+  }
+  const int64_t wal_clean = FilesBytes(dir, ".log");
   double open_s = 0;
   std::unique_ptr<server::BanditCore> core = Open(dir, clock, &open_s);
-  std::printf("  restart (open, restore, drain) on %.1f MB: %.2f s\n", DirBytes(dir) / 1e6,
-              open_s);
+  std::printf("  restart after a clean close on %.1f MB (%.1f MB of WAL): %.2f s to serving "
+              "(open, restore, drain; the checksum pass runs in the background)\n",
+              DirBytes(dir) / 1e6, wal_clean / 1e6, open_s);
+  {
+    const int64_t sst = FilesBytes(dir, ".sst");
+    std::printf("  stored: %.1f MB of SST files = %.0f bytes per arm (floor %.0f: x%.2f; all "
+                "column families, after compaction so far)\n",
+                sst / 1e6, static_cast<double>(sst) / (big + small), floor_bytes,
+                static_cast<double>(sst) / (big + small) / floor_bytes);
+  }
   Caller a{"small", small}, b{"big", big};
   bandit::Rng rng(5);
   for (int i = 0; i < 2000; ++i) {
@@ -239,15 +305,41 @@ void ArmsPhase(const std::string& root) {
   Check(core->Drain(), "drain");
   Report(a, b, "big vs small");
   const int64_t rss = RssKb();
-  const double per_cached =
-      static_cast<double>(sizeof(bandit::Posterior) + 8 * (2 * kDim * kDim + 3 * kDim));
-  std::printf("  RSS %.1f MB (%.1f MB before opening); arm cache holds at most %lld arms x "
-              "~%.0f bytes of posterior (x%.2f the floor) = %.1f MB, plus RocksDB's block cache "
-              "and memtables\n",
-              rss / 1024.0, rss_before / 1024.0,
+  const server::ArmCache::Lookups lookups = core->arm_cache_lookups();
+  // One cached arm: the Posterior (S, A^-1 full d x d; b, theta, scratch), its five Eigen heap
+  // blocks and the shared_ptr control block, the LRU node with its key, the index node; malloc
+  // rounds each block up by 16 bytes of header.
+  const double eigen_heap = 8.0 * (2 * kDim * kDim + 3 * kDim) + 5 * 16;
+  const double per_cached = sizeof(bandit::Posterior) + 16 /* control block */ + 16 + eigen_heap +
+                            (16 + 32 + 16 + 16) /* list node: links, key, shared_ptr */ +
+                            (8 + 16 + 8 + 16) /* hash node */ + 8 /* bucket */;
+  const storage::StoreStats st = core->store_stats();
+  const double caches_mb = absl::GetFlag(FLAGS_arm_cache_capacity) * per_cached / 1e6 +
+                           absl::GetFlag(FLAGS_block_cache_mb) * 1.048576 +
+                           st.memtable_bytes / 1e6;
+  std::printf("  arm cache: %lld entries, hit ratio %.3f; one entry ~%.0f bytes (x%.2f the floor "
+              "%.0f)\n",
+              static_cast<long long>(core->cached_arms()),
+              static_cast<double>(lookups.hits) / std::max<int64_t>(1, lookups.hits + lookups.misses),
+              per_cached, per_cached / floor_bytes, floor_bytes);
+  std::printf("  RSS %.1f MB (%.1f MB before opening) vs the configured caches %.1f MB: arm cache "
+              "%lld x %.0f B = %.1f MB + block cache %lld MiB + memtables %.1f MB now (budget "
+              "128 MiB)\n",
+              rss / 1024.0, rss_before / 1024.0, caches_mb,
               static_cast<long long>(absl::GetFlag(FLAGS_arm_cache_capacity)), per_cached,
-              per_cached / floor_bytes,
-              absl::GetFlag(FLAGS_arm_cache_capacity) * per_cached / 1e6);
+              absl::GetFlag(FLAGS_arm_cache_capacity) * per_cached / 1e6,
+              static_cast<long long>(absl::GetFlag(FLAGS_block_cache_mb)), st.memtable_bytes / 1e6);
+}
+
+// The crash writer (a child of ArmsPhase): rewrites arms of the big model, then dies by SIGKILL
+// with whatever its WAL holds.
+void CrashWriter(const std::string& dir) {
+  absl::StatusOr<std::unique_ptr<storage::Store>> store =
+      storage::Store::Open(server::StoreOptionsOf(Config(dir)));
+  Check(store.status(), "open store (crash writer)");
+  WriteArms(**store, "big", absl::GetFlag(FLAGS_crash_rewrites), /*variant_offset=*/7);
+  std::fflush(stdout);
+  raise(SIGKILL);
 }
 
 void WritePending(storage::Store& store, const std::string& model, int64_t n, int64_t now_us,
@@ -356,6 +448,10 @@ void PendingPhase(const std::string& root) {
 
 int main(int argc, char** argv) {
   absl::ParseCommandLine(argc, argv);
+  if (const std::string dir = absl::GetFlag(FLAGS_crash_writer); !dir.empty()) {
+    CrashWriter(dir);
+    return 1;  // not reached
+  }
   const std::string root = absl::GetFlag(FLAGS_dir);
   std::filesystem::remove_all(root);
   std::filesystem::create_directories(root);

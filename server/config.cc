@@ -46,6 +46,7 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->rpc_memory_limit_mb() == 0) c->set_rpc_memory_limit_mb(1024);
   if (c->shutdown_grace_ms() == 0) c->set_shutdown_grace_ms(10000);
   if (c->memtable_budget_mb() == 0) c->set_memtable_budget_mb(128);
+  if (c->block_cache_mb() == 0) c->set_block_cache_mb(64);
   if (c->metrics_address().empty() && c->metrics_port() > 0 && c->metrics_port() <= 65535) {
     c->set_metrics_address(absl::StrCat("127.0.0.1:", c->metrics_port()));
     c->clear_metrics_port();
@@ -121,6 +122,8 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
   if (c.shutdown_grace_ms() < 1 || c.shutdown_grace_ms() > 3600000)
     return bad("shutdown_grace_ms", "must be in [1, 3600000]");
   if (c.memtable_budget_mb() < 8) return bad("memtable_budget_mb", "must be >= 8");
+  if (c.block_cache_mb() < 8 || c.block_cache_mb() > (1 << 20))
+    return bad("block_cache_mb", "must be in [8, 1048576]");
   return absl::OkStatus();
 }
 
@@ -129,6 +132,7 @@ storage::StoreOptions StoreOptionsOf(const bandit::server::v1::ServerConfig& c) 
   o.path = c.data_dir();
   o.sync_writes = c.sync_writes();
   o.memtable_budget_bytes = static_cast<int64_t>(c.memtable_budget_mb()) << 20;
+  o.block_cache_bytes = static_cast<int64_t>(c.block_cache_mb()) << 20;
   return o;
 }
 

@@ -253,12 +253,14 @@ class Store::Verification {
       absl::MutexLock lock(&mu);
       stop = true;
     }
+    // Started (under mu) before stop was set, or never: no start can race with this join.
     if (thread.joinable()) thread.join();
   }
 
   mutable absl::Mutex mu;
   std::optional<absl::Status> outcome ABSL_GUARDED_BY(mu);
   bool stop ABSL_GUARDED_BY(mu) = false;
+  bool started ABSL_GUARDED_BY(mu) = false;
   // Set once the pass found corruption: Commit refuses (the outcome's message).
   std::atomic<bool> corrupt{false};
   rocksdb::Options options;  // to read the files as the DB does (table factory, env)
@@ -404,20 +406,8 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Open(const StoreOptions& options) 
     if (options.verify_checksums_on_open) s = db->VerifyChecksum();
   }
   if (s.ok() && !options.verify_checksums_on_open && options.verify_checksums_in_background) {
-    // The files live now; those compaction writes later are written from blocks it has read,
-    // and so checked, and files it deletes meanwhile are skipped.
-    std::vector<rocksdb::LiveFileMetaData> live;
-    db->GetLiveFilesMetaData(&live);
-    std::vector<std::pair<std::string, uint64_t>> files;
-    for (const rocksdb::LiveFileMetaData& f : live) {
-      files.emplace_back(f.db_path + f.name, f.largest_seqno);
-    }
     store->verification_ = std::make_unique<Verification>();
     store->verification_->options = rocksdb::Options(db_options, cf_options);
-    store->verification_->thread =
-        std::thread([st = store.get(), files = std::move(files)]() mutable {
-          st->VerifyFiles(std::move(files));
-        });
   }
   if (!s.ok()) {
     const absl::Status mapped = store->Check(s, StoreFault::kReadFailed);
@@ -488,6 +478,24 @@ void Store::VerifyFiles(std::vector<std::pair<std::string, uint64_t>> files) {
   }
   absl::MutexLock lock(&v.mu);
   v.outcome = result;
+}
+
+void Store::StartVerification() {
+  if (verification_ == nullptr) return;
+  Verification& v = *verification_;
+  absl::MutexLock lock(&v.mu);
+  if (v.started || v.stop) return;
+  v.started = true;
+  // The files live now; those compaction writes later are written from blocks it has read,
+  // and so checked, and files it deletes meanwhile are skipped.
+  std::vector<rocksdb::LiveFileMetaData> live;
+  db_->GetLiveFilesMetaData(&live);
+  std::vector<std::pair<std::string, uint64_t>> files;
+  for (const rocksdb::LiveFileMetaData& f : live) {
+    files.emplace_back(f.db_path + f.name, f.largest_seqno);
+  }
+  v.thread = std::thread(
+      [this, files = std::move(files)]() mutable { VerifyFiles(std::move(files)); });
 }
 
 std::optional<absl::Status> Store::WaitForVerification(absl::Duration timeout) const {

@@ -84,7 +84,7 @@ struct StoreOptions {
   // found even if nothing reads it. At open (DB::VerifyChecksum) a damaged file stops the start,
   // but the start waits for one read of the whole directory (86 s on a 1.4 GB directory of a
   // million arms on a loaded 2-core machine); in the background (the default) the store serves
-  // at once and a background thread checks the files live at open, one by one: what it finds is
+  // at once and, from StartVerification, a thread checks the live files one by one: what it finds is
   // DATA_LOSS from WaitForVerification and from every later Commit (writes stop for good), and
   // kCorruption to on_fault. Reads check the blocks they touch either way. At open wins if both.
   bool verify_checksums_on_open = false;
@@ -244,11 +244,15 @@ class Store {
   // Whether writes are stopped by an earlier failure (the next Commit tries to resume them).
   bool writes_stopped() const;
 
-  // The background checksum pass (StoreOptions::verify_checksums_in_background), waiting at
-  // most `timeout` for it to end: nullopt while it runs, else its outcome: OK when every SST
-  // file live at open checked clean (also at once when the pass is off), DATA_LOSS naming the
-  // first damaged file, UNAVAILABLE when a file could not be read (an I/O error; not retried).
-  // Thread-safe.
+  // Starts the background checksum pass (StoreOptions::verify_checksums_in_background) over
+  // the SST files live now; a no-op when the pass is off or already started. The server calls
+  // it once it has restored its state, so what the pass finds never races with start-up writes:
+  // it turns a serving server NOT_SERVING. Thread-safe.
+  void StartVerification();
+  // The background checksum pass, waiting at most `timeout` for it to end: nullopt until it
+  // has started and ended, else its outcome: OK when every SST file checked clean (also at
+  // once when the pass is off), DATA_LOSS naming the first damaged file, UNAVAILABLE when a
+  // file could not be read (an I/O error; not retried). Thread-safe.
   std::optional<absl::Status> WaitForVerification(absl::Duration timeout) const;
 
  private:

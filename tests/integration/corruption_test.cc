@@ -1,10 +1,15 @@
 // Damaged files in a real bandit-server's data directory, found at restart:
 //   - a byte flipped inside a WAL record (not at its end): the server refuses to start, exit
 //     code 1, with a DATA_LOSS message naming the WAL file;
-//   - a byte flipped in an SST data block: the same, naming the .sst file (every block is
-//     checked at open);
+//   - a byte flipped in an SST data block: the server starts (it does not wait for a read of
+//     the whole directory) and its background checksum pass, started once the server has
+//     restored its state, finds the block: health turns
+//     NOT_SERVING (seen on a Health/Watch stream, no clock) and a Choose is DATA_LOSS naming the
+//     .sst file, as is the server's log;
 //   - the WAL cut inside its last record, what a crash in the middle of a write leaves: the
 //     server starts and every decision is there.
+// The traffic ends with a SIGKILL, so the WAL holds every commit (a clean stop flushes the
+// memtables into SST files and leaves no WAL to damage).
 #include <sys/wait.h>
 
 #include <filesystem>
@@ -68,12 +73,14 @@ std::filesystem::path Wal(const std::string& dir) {
 class CorruptionTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    absl::StatusOr<std::unique_ptr<ServerHarness>> s = ServerHarness::Start(ServerOptions());
+    ServerOptions options;
+    options.accept_not_serving = true;  // the damaged SST's server may never answer SERVING
+    absl::StatusOr<std::unique_ptr<ServerHarness>> s = ServerHarness::Start(options);
     if (absl::IsFailedPrecondition(s.status())) GTEST_SKIP() << s.status();
     ASSERT_THAT(s.status(), IsOk());
     server_ = *std::move(s);
     ASSERT_NO_FATAL_FAILURE(Traffic());
-    ASSERT_THAT(server_->Stop(), IsOk());  // clean exit; the WAL holds everything
+    ASSERT_THAT(server_->Kill(), IsOk());  // a crash: the WAL holds everything
   }
 
   // A model, kDecisions decisions with known ids, half of them rewarded.
@@ -101,8 +108,8 @@ class CorruptionTest : public ::testing::Test {
         ASSERT_THAT(ToAbsl(server_->stub().Reward(MakeContext().get(), r, &rr)), IsOk());
       }
     }
-    // Everything applied, so the WAL's last record is a learner batch (whose events stay in the
-    // log until it commits), not an acknowledged reward.
+    // Everything applied, so the WAL's last record is the learner batch of the last reward
+    // (whose events stay in the log until it commits), not an acknowledged reward.
     ASSERT_THAT(WaitForRegret(*server_, "m", "every reward applied",
                               [](const v1::GetRegretResponse& r) {
                                 return r.rewards_received() == kDecisions / 2;
@@ -138,19 +145,43 @@ TEST_F(CorruptionTest, FlippedByteInsideAWalRecordStopsTheStartWithDataLossNamin
   ASSERT_NO_FATAL_FAILURE(ExpectRefusedNaming(wal));
 }
 
-TEST_F(CorruptionTest, FlippedByteInAnSstBlockStopsTheStartWithDataLossNamingTheSst) {
-  // A restart replays the WAL into SST files (RocksDB flushes what it recovers).
+TEST_F(CorruptionTest, FlippedByteInAnSstBlockTurnsTheServerNotServingWithDataLossNamingTheSst) {
+  // A restart replays the WAL into SST files (RocksDB flushes what it recovers), and a clean
+  // stop flushes the rest.
   ASSERT_THAT(server_->Restart(), IsOk());
   ASSERT_THAT(server_->Stop(), IsOk());
   const std::vector<std::filesystem::path> ssts = FilesEndingIn(server_->data_dir(), ".sst");
   ASSERT_FALSE(ssts.empty()) << "no SST in " << server_->data_dir();
-  // The largest SST: its first data block starts at offset 0.
-  std::filesystem::path sst = ssts[0];
+  // The arms column family's SST (its properties block holds the key ...column.family.name
+  // right before the value "arms"): the start reads no arm, so only the background pass (or a
+  // Choose) can find the damage. Its first data block starts at offset 0.
+  std::filesystem::path sst;
   for (const auto& s : ssts) {
-    if (std::filesystem::file_size(s) > std::filesystem::file_size(sst)) sst = s;
+    if (ReadAll(s).find("namearms") != std::string::npos) sst = s;
   }
+  ASSERT_FALSE(sst.empty()) << "no SST of the arms column family in " << server_->data_dir();
   ASSERT_NO_FATAL_FAILURE(XorByte(sst, 10));
-  ASSERT_NO_FATAL_FAILURE(ExpectRefusedNaming(sst));
+
+  ASSERT_THAT(server_->Restart(), IsOk());
+  HealthWatch watch(server_->channel());
+  absl::StatusOr<ServingStatus> health = watch.Next();  // the current status, then each change
+  for (int i = 0; i < 3 && health.ok() && *health != ServingStatus::kNotServing; ++i) {
+    health = watch.Next();
+  }
+  ASSERT_THAT(health.status(), IsOk());
+  EXPECT_EQ(*health, ServingStatus::kNotServing);
+
+  v1::ChooseRequest req;
+  req.set_model("m");
+  req.mutable_context()->add_dense(0.5);
+  req.mutable_context()->add_dense(1.0);
+  for (const char* arm : {"a", "b"}) req.add_candidates()->set_arm_id(arm);
+  v1::ChooseResponse resp;
+  const absl::Status choose = ToAbsl(server_->stub().Choose(MakeContext().get(), req, &resp));
+  std::cout << "[corruption] choose: " << choose.message().substr(0, 600) << std::endl;
+  EXPECT_THAT(choose, StatusIs(absl::StatusCode::kDataLoss, HasSubstr(sst.filename().string())));
+  EXPECT_THAT(server_->LogTail(), HasSubstr(sst.filename().string()));
+  EXPECT_THAT(server_->LogTail(), HasSubstr("NOT_SERVING"));
 }
 
 TEST_F(CorruptionTest, WalCutInsideItsLastRecordStartsWithEveryDecision) {

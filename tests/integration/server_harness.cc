@@ -168,7 +168,10 @@ absl::Status ServerHarness::Launch() {
         }
         return s;
       },
-      [](ServingStatus s) { return s == ServingStatus::kServing; },
+      [&](ServingStatus s) {
+        return s == ServingStatus::kServing ||
+               (options_.accept_not_serving && s == ServingStatus::kNotServing);
+      },
       [](ServingStatus s) { return absl::StrCat("status ", static_cast<int>(s)); },
       // Between checks: gRPC reports when the channel connects.
       [&] {

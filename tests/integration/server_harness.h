@@ -20,6 +20,8 @@
 #define TESTS_INTEGRATION_SERVER_HARNESS_H_
 
 #include <grpcpp/grpcpp.h>
+#include <grpcpp/impl/rpc_method.h>
+#include <grpcpp/support/sync_stream.h>
 #include <sys/types.h>
 
 #include <atomic>
@@ -46,6 +48,10 @@ struct ServerOptions {
   // Credentials of channel() (and the start-up health checks); null means plaintext. A server
   // started with --tls_cert needs grpc::SslCredentials here.
   std::shared_ptr<grpc::ChannelCredentials> credentials;
+  // Start and Restart return once Health/Check answers SERVING; with this set, once it answers
+  // NOT_SERVING too (a server whose background checksum pass found its data directory damaged
+  // may turn NOT_SERVING before the first check).
+  bool accept_not_serving = false;
 };
 
 // The server path the build configured, or "" when the build has no bandit-server target.
@@ -119,6 +125,36 @@ absl::StatusOr<ServingStatus> CheckHealth(const std::shared_ptr<grpc::Channel>& 
 // A grpc.health.v1.HealthCheckResponse, as raw bytes (the health proto's generated code is not
 // installed): its status, or INTERNAL for bytes that are not one.
 absl::StatusOr<ServingStatus> DecodeHealthResponse(const grpc::ByteBuffer& response);
+
+// grpc.health.v1.Health/Watch for the whole server: each Read returns the next status the
+// server reports (it sends one at once, then one per change). The health proto's generated code
+// is not installed, so the messages are raw bytes (see CheckHealth).
+class HealthWatch {
+ public:
+  explicit HealthWatch(std::shared_ptr<grpc::Channel> channel)
+      : channel_(std::move(channel)),
+        method_("/grpc.health.v1.Health/Watch", grpc::internal::RpcMethod::SERVER_STREAMING,
+                channel_),
+        context_(MakeContext(60000)) {
+    grpc::Slice empty;
+    const grpc::ByteBuffer request(&empty, 1);  // HealthCheckRequest{service: ""}
+    reader_.reset(grpc::internal::ClientReaderFactory<grpc::ByteBuffer>::Create(
+        channel_.get(), method_, context_.get(), request));
+  }
+  ~HealthWatch() { context_->TryCancel(); }
+
+  absl::StatusOr<ServingStatus> Next() {
+    grpc::ByteBuffer response;
+    if (!reader_->Read(&response)) return absl::UnavailableError("health watch ended");
+    return DecodeHealthResponse(response);
+  }
+
+ private:
+  std::shared_ptr<grpc::Channel> channel_;
+  grpc::internal::RpcMethod method_;
+  std::unique_ptr<grpc::ClientContext> context_;
+  std::unique_ptr<grpc::ClientReader<grpc::ByteBuffer>> reader_;
+};
 
 // How WaitFor polls: at most `max_polls` probes. Between two probes the caller's `between`
 // waits on the server, never on a client-side timer: WaitForRegret / WaitForArms call Drain,

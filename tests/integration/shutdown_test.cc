@@ -79,36 +79,6 @@ v1::RewardRequest RewardFor(int i) {
   return req;
 }
 
-// grpc.health.v1.Health/Watch for the whole server: each Read returns the next status the
-// server reports (it sends one at once, then one per change). The health proto's generated code
-// is not installed, so the messages are raw bytes (see CheckHealth).
-class HealthWatch {
- public:
-  explicit HealthWatch(std::shared_ptr<grpc::Channel> channel)
-      : channel_(std::move(channel)),
-        method_("/grpc.health.v1.Health/Watch", grpc::internal::RpcMethod::SERVER_STREAMING,
-                channel_),
-        context_(MakeContext(60000)) {
-    grpc::Slice empty;
-    const grpc::ByteBuffer request(&empty, 1);  // HealthCheckRequest{service: ""}
-    reader_.reset(grpc::internal::ClientReaderFactory<grpc::ByteBuffer>::Create(
-        channel_.get(), method_, context_.get(), request));
-  }
-  ~HealthWatch() { context_->TryCancel(); }
-
-  absl::StatusOr<ServingStatus> Next() {
-    grpc::ByteBuffer response;
-    if (!reader_->Read(&response)) return absl::UnavailableError("health watch ended");
-    return DecodeHealthResponse(response);
-  }
-
- private:
-  std::shared_ptr<grpc::Channel> channel_;
-  grpc::internal::RpcMethod method_;
-  std::unique_ptr<grpc::ClientContext> context_;
-  std::unique_ptr<grpc::ClientReader<grpc::ByteBuffer>> reader_;
-};
-
 // Decisions 0..kDecisions-1, rewards for 0..9 by unary Reward; then a RewardStream is opened
 // and rewards 10..19 sent on it, and the test waits until the learner applied all 20.
 struct Opened {

@@ -360,6 +360,7 @@ TEST_F(FaultInjectionTest, CorruptSstDataBlockFoundInTheBackgroundStopsWritesNam
 
   ASSERT_THAT(Open(/*sync_writes=*/false, /*verify_on_open=*/false, /*verify_in_background=*/true),
               IsOk());
+  store_->StartVerification();
   const std::optional<absl::Status> verified = store_->WaitForVerification(absl::Seconds(60));
   ASSERT_TRUE(verified.has_value()) << "the background pass did not end";
   std::cout << "[fault] background pass over a damaged SST block: " << *verified << std::endl;
@@ -377,6 +378,7 @@ TEST_F(FaultInjectionTest, CleanSstFilesPassTheBackgroundCheckAndWritesGoOn) {
   ASSERT_NO_FATAL_FAILURE(FlushToSst());
   ASSERT_THAT(Open(/*sync_writes=*/false, /*verify_on_open=*/false, /*verify_in_background=*/true),
               IsOk());
+  store_->StartVerification();
   const std::optional<absl::Status> verified = store_->WaitForVerification(absl::Seconds(60));
   ASSERT_TRUE(verified.has_value()) << "the background pass did not end";
   EXPECT_THAT(*verified, IsOk());

@@ -30,6 +30,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/flags/flag.h"
@@ -291,6 +292,17 @@ void ArmsPhase(const std::string& root) {
                 "column families, after compaction so far)\n",
                 sst / 1e6, static_cast<double>(sst) / (big + small), floor_bytes,
                 static_cast<double>(sst) / (big + small) / floor_bytes);
+  }
+  {
+    // A restart no longer waits for a read of the directory, so the compactions the bulk write
+    // and the crash writer left would run during the latency phase: let them finish first
+    // (their effect on Choose is the compaction's, not the arm count's).
+    const auto t_settle = std::chrono::steady_clock::now();
+    while (core->store_stats().pending_compaction_bytes > 0 && Seconds(t_settle) < 600) {
+      std::this_thread::sleep_for(std::chrono::seconds(1));
+    }
+    std::printf("  waited %.0f s for pending compactions (%.1f MB left); choose phase begins\n",
+                Seconds(t_settle), core->store_stats().pending_compaction_bytes / 1e6);
   }
   Caller a{"small", small}, b{"big", big};
   bandit::Rng rng(5);

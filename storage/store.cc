@@ -471,13 +471,15 @@ void Store::VerifyFiles(std::vector<std::pair<std::string, uint64_t>> files) {
                                                       path, ": ", s.ToString()));
     break;
   }
-  if (absl::IsDataLoss(result)) {
+  const bool corrupt = absl::IsDataLoss(result);
+  if (corrupt) {
     result = absl::DataLossError(
         absl::StrCat(result.message(), "; writes are refused: restore the data directory"));
-    v.corrupt.store(true);
   }
   absl::MutexLock lock(&v.mu);
   v.outcome = result;
+  // After the outcome: a Commit that sees the flag finds the status to return.
+  if (corrupt) v.corrupt.store(true);
 }
 
 void Store::StartVerification() {

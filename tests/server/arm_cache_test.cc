@@ -141,6 +141,34 @@ TEST(ArmCacheTest, PutToTheShardDuringALoadLeavesTheFillUncached) {
   EXPECT_EQ(cache.Get(kModel, arms[0]), loaded);
 }
 
+// Lookup + Fill (the batched miss path, ReadArms) keep GetOrLoad's rules: a writer's value
+// wins, a write to the shard since the ticket leaves the fill served but uncached, and a fill
+// with no write in between is cached.
+TEST(ArmCacheTest, LookupThenFillKeepsTheStalenessRulesOfGetOrLoad) {
+  const std::vector<std::string> arms = SameShardArms(2);
+  ASSERT_EQ(arms.size(), 2u);
+  ArmCache cache(1000);
+  const PosteriorPtr loaded = NewPosterior(), newer = NewPosterior(), other = NewPosterior();
+  uint64_t ticket = 0;
+
+  ASSERT_EQ(cache.Lookup(kModel, arms[0], &ticket), nullptr);
+  cache.Put(kModel, arms[0], newer);  // the learner publishes the same arm meanwhile
+  EXPECT_EQ(cache.Fill(kModel, arms[0], ticket, loaded), newer);
+  EXPECT_EQ(cache.Get(kModel, arms[0]), newer);
+
+  ASSERT_EQ(cache.Lookup(kModel, arms[1], &ticket), nullptr);
+  cache.Put(kModel, arms[0], other);  // a write to the shard, not to this arm
+  EXPECT_EQ(cache.Fill(kModel, arms[1], ticket, loaded), loaded);  // served
+  EXPECT_EQ(cache.Get(kModel, arms[1]), nullptr);                  // not cached: maybe stale
+
+  ASSERT_EQ(cache.Lookup(kModel, arms[1], &ticket), nullptr);
+  EXPECT_EQ(cache.Fill(kModel, arms[1], ticket, loaded), loaded);
+  EXPECT_EQ(cache.Lookup(kModel, arms[1], &ticket), loaded);  // cached, and a hit now
+  const ArmCache::Lookups lookups = cache.lookups();
+  EXPECT_EQ(lookups.misses, 4);  // three Lookups and the Get of the uncached fill
+  EXPECT_GE(lookups.hits, 1);
+}
+
 TEST(ArmCacheTest, EraseModelDropsOnlyThatModelsEntries) {
   ArmCache cache(1000);
   PosteriorPtr p = NewPosterior();

@@ -125,3 +125,12 @@ data:
     # largest is flushed. Bounds the server's RSS with arm_cache_capacity, the 64 MiB block cache and
     # rpc_memory_limit_mb.
     memtable_budget_mb: 128
+    # RocksDB's block cache (uncompressed SST blocks), in MiB, in [8, 1048576]. With
+    # arm_cache_capacity and memtable_budget_mb it bounds the server's memory beyond gRPC's.
+    block_cache_mb: 64
+    # Threads that run Choose, Reward, Activate and RewardStream, which wait for a commit (gRPC's
+    # callback API has about one thread per core); in [0, 1024], 0 runs them on gRPC's threads.
+    blocking_workers: 16
+    # The learner waits up to this long to gather a batch once an event is visible; in
+    # [0, 1000000] microseconds. Bounds what it adds to learner lag.
+    learner_batch_delay_us: 2000

@@ -40,9 +40,15 @@ constexpr int kContextDim = 6;  // + bias = 7 posterior dimensions
 constexpr int kDecisions = 1500;
 constexpr double kRewardedFraction = 0.75;
 constexpr double kDefaultReward = 0.25;
-// Long enough that the crash, the restart and the resends all happen inside the window of every
-// decision (the test checks this), short enough to keep the test under a minute.
-constexpr int kWindowSeconds = 10;
+// The rewarded decisions are made with a window no run of the test can outlast, so the crash, the
+// restart and the resends happen inside it however slow the machine (a sanitizer build runs
+// several times slower); the test checks that no reward was late.
+constexpr int kWindowSeconds = 3600;
+// The never-rewarded decisions are made last, after UpdateModel shortens the window (a decision
+// keeps the window it was made with), just before the rewards and the kill: they are still
+// pending at the crash and expire after the restart, which is what they test. The test waits for
+// this window (on the server's counters) and checks that some of them survived the kill pending.
+constexpr int kExpiryWindowSeconds = 10;
 // Kill once this fraction of the rewards has been acknowledged.
 constexpr double kKillAfterFraction = 0.4;
 
@@ -75,12 +81,12 @@ std::vector<Event> MakeEvents() {
 
 std::string ArmId(int a) { return "arm-" + std::to_string(a); }
 
-v1::ModelSpec Spec() {
+v1::ModelSpec Spec(int window_seconds) {
   v1::ModelSpec spec;
   spec.set_name("crash");
   spec.set_policy(v1::LINUCB);
   spec.set_context_dim(kContextDim);
-  spec.mutable_reward_window()->set_seconds(kWindowSeconds);
+  spec.mutable_reward_window()->set_seconds(window_seconds);
   spec.set_default_reward(kDefaultReward);
   spec.set_seed(5);
   return spec;
@@ -88,9 +94,16 @@ v1::ModelSpec Spec() {
 
 absl::Status CreateModel(ServerHarness& server) {
   v1::CreateModelRequest req;
-  *req.mutable_spec() = Spec();
+  *req.mutable_spec() = Spec(kWindowSeconds);
   v1::Model resp;
   return ToAbsl(server.stub().CreateModel(MakeContext().get(), req, &resp));
+}
+
+absl::Status ShortenWindow(ServerHarness& server) {
+  v1::UpdateModelRequest req;
+  *req.mutable_spec() = Spec(kExpiryWindowSeconds);
+  v1::Model resp;
+  return ToAbsl(server.stub().UpdateModel(MakeContext().get(), req, &resp));
 }
 
 absl::Status Choose(ServerHarness& server, const Event& e) {
@@ -106,6 +119,21 @@ absl::Status Choose(ServerHarness& server, const Event& e) {
                                ArmId(e.arm));
   }
   return s;
+}
+
+// The decisions of every event: the rewarded ones with the long window, then the others with the
+// short one (kExpiryWindowSeconds).
+absl::Status ChooseAll(ServerHarness& server, const std::vector<Event>& events) {
+  for (const Event& e : events) {
+    if (!e.rewarded) continue;
+    if (absl::Status s = Choose(server, e); !s.ok()) return s;
+  }
+  if (absl::Status s = ShortenWindow(server); !s.ok()) return s;
+  for (const Event& e : events) {
+    if (e.rewarded) continue;
+    if (absl::Status s = Choose(server, e); !s.ok()) return s;
+  }
+  return absl::OkStatus();
 }
 
 absl::Status Reward(ServerHarness& server, const std::string& id, double reward, bool* duplicate,
@@ -146,8 +174,8 @@ std::vector<std::string> ArmIds() {
 
 // Waits (a bounded number of polls) until the server reports every decision finalised and every
 // arm has learned from all of its decisions (the learner may trail the finalisation counters).
-// The decisions still pending wait for their reward window, which is wall-clock time on the
-// server, so this can take up to kWindowSeconds.
+// The never-rewarded decisions wait for their reward window, which is wall-clock time on the
+// server, so this can take up to kExpiryWindowSeconds.
 absl::Status WaitUntilAllLearned(ServerHarness& server) {
   absl::StatusOr<v1::GetRegretResponse> regret =
       WaitForRegret(server, "crash", "every decision finalised", [](const v1::GetRegretResponse& r) {
@@ -216,7 +244,7 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   const std::vector<Event> events = MakeEvents();
   ServerHarness& server = *crashed_;
   ASSERT_THAT(CreateModel(server), IsOk());
-  for (const Event& e : events) ASSERT_THAT(Choose(server, e), IsOk()) << e.id;
+  ASSERT_THAT(ChooseAll(server, events), IsOk());
 
   // Rewards in a shuffled order from four threads; kill the server once 40% are acknowledged.
   std::vector<int> order;
@@ -285,6 +313,13 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   v1::GetRegretResponse after_restart = Regret(server);
   EXPECT_EQ(after_restart.decisions(), kDecisions);
   EXPECT_LE(after_restart.rewards_received(), acked + unknown);
+  const int never_rewarded = static_cast<int>(
+      std::count_if(events.begin(), events.end(), [](const Event& e) { return !e.rewarded; }));
+  std::cout << "[crash] after restart: " << after_restart.defaulted() << " of " << never_rewarded
+            << " never-rewarded decisions already expired" << std::endl;
+  ASSERT_LT(after_restart.defaulted(), never_rewarded)
+      << "every never-rewarded decision expired before the kill, so expiry after a restart was "
+         "not tested (raise kExpiryWindowSeconds)";
 
   // First reward wins across the restart: an acknowledged reward resent with another value is a
   // duplicate, and the final sums below prove the original value stayed.
@@ -313,7 +348,7 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   const v1::GetRegretResponse after_resend = Regret(server);
   ASSERT_EQ(after_resend.late_rewards(), 0)
       << "rewards arrived after their window closed (the crash, the restart and the resends took "
-         "longer than the reward window; raise kWindowSeconds): "
+         "longer than the reward window, kWindowSeconds): "
       << RegretCounters(after_resend);
 
   // The decisions without a reward were pending at the crash: they must expire after the
@@ -368,7 +403,7 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   ASSERT_THAT(fresh.status(), IsOk());
   ServerHarness& clean = **fresh;
   ASSERT_THAT(CreateModel(clean), IsOk());
-  for (const Event& e : events) ASSERT_THAT(Choose(clean, e), IsOk()) << e.id;
+  ASSERT_THAT(ChooseAll(clean, events), IsOk());
   std::reverse(order.begin(), order.end());
   for (int i : order) {
     bool duplicate = true;
@@ -378,7 +413,7 @@ TEST_F(CrashRecoveryTest, KillDuringRewardIngestionLosesAndDuplicatesNothing) {
   const v1::GetRegretResponse clean_after_send = Regret(clean);
   ASSERT_EQ(clean_after_send.late_rewards(), 0)
       << "rewards arrived after their window closed (sending them took longer than the reward "
-         "window; raise kWindowSeconds): "
+         "window, kWindowSeconds): "
       << RegretCounters(clean_after_send);
   ASSERT_THAT(WaitUntilAllLearned(clean), IsOk());
   const v1::GetRegretResponse clean_regret = Regret(clean);

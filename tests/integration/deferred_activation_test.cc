@@ -33,6 +33,8 @@ using ::testutil::StatusIs;
 constexpr int kDecisions = 80;
 constexpr int kContextDim = 3;
 constexpr double kLambda = 1.0;
+// The window of the decisions that must expire; the test waits for it on the server's counters.
+constexpr int kExpiryWindowSeconds = 3;
 
 enum class Group { kActivated, kActivatedRewarded, kRewardedOnly, kNever };
 
@@ -67,8 +69,13 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
   spec.set_name("deferred");
   spec.set_context_dim(kContextDim);
   spec.set_ridge_lambda(kLambda);
-  // Long enough for every activation and reward below (a few RPCs each), short enough to wait.
-  spec.mutable_reward_window()->set_seconds(3);
+  // Two windows, so that nothing depends on the machine's speed (a sanitizer build runs several
+  // times slower; a decision keeps the window it was made with). The rewarded decisions are made
+  // first with a window no run outlasts, and activated and rewarded in shuffled order. Those that
+  // must expire (activated only: DEFAULTED; never activated: DROPPED) are made afterwards with
+  // kExpiryWindowSeconds, each activated right after its Choose (one RPC, not the whole
+  // shuffle, inside its window), and the test then waits for their expiry.
+  spec.mutable_reward_window()->set_seconds(3600);
   spec.set_epsilon(0.5);
   spec.set_policy(v1::EPSILON_GREEDY);  // spreads the choices over the arms
   v1::Model model;
@@ -84,25 +91,31 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
   };
   std::vector<Decision> decisions;
   for (int t = 0; t < kDecisions; ++t) {
+    Eigen::VectorXd x(kContextDim + 1);
+    x(0) = 1.0;
+    for (int j = 1; j <= kContextDim; ++j) x(j) = rng.Normal();
+    const Group group = static_cast<Group>(rng.Below(4));
+    decisions.push_back({"d-" + std::to_string(t), -1, x, group, 0.25 + 0.5 * rng.Uniform()});
+  }
+  auto choose = [&](Decision& d) {
     v1::ChooseRequest req;
     req.set_model("deferred");
     req.set_defer_learning(true);
-    req.set_event_id("d-" + std::to_string(t));
-    Eigen::VectorXd x(kContextDim + 1);
-    x(0) = 1.0;
-    for (int j = 1; j <= kContextDim; ++j) {
-      x(j) = rng.Normal();
-      req.mutable_context()->add_dense(x(j));
-    }
+    req.set_event_id(d.event_id);
+    for (int j = 1; j <= kContextDim; ++j) req.mutable_context()->add_dense(d.x(j));
     for (const std::string& a : arms) req.add_candidates()->set_arm_id(a);
     v1::ChooseResponse resp;
     ASSERT_THAT(ToAbsl(server.stub().Choose(MakeContext().get(), req, &resp)), IsOk());
-    const int arm =
-        static_cast<int>(std::find(arms.begin(), arms.end(), resp.arm_id()) - arms.begin());
-    decisions.push_back(
-        {resp.event_id(), arm, x, static_cast<Group>(rng.Below(4)), 0.25 + 0.5 * rng.Uniform()});
+    d.arm = static_cast<int>(std::find(arms.begin(), arms.end(), resp.arm_id()) - arms.begin());
+    ASSERT_LT(d.arm, static_cast<int>(arms.size())) << "not a candidate: " << resp.arm_id();
+  };
+  auto expires = [](const Decision& d) {
+    return d.group == Group::kActivated || d.group == Group::kNever;
+  };
+  for (Decision& d : decisions) {
+    if (!expires(d)) ASSERT_NO_FATAL_FAILURE(choose(d));
   }
-  // Activations and rewards, out of order.
+  // Activations and rewards of the rewarded ones, out of order.
   std::vector<int> order(kDecisions);
   for (int i = 0; i < kDecisions; ++i) order[i] = i;
   std::shuffle(order.begin(), order.end(), rng);
@@ -111,13 +124,6 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
     const Decision& d = decisions[i];
     v1::ActivateResponse act;
     switch (d.group) {
-      case Group::kActivated:
-        ASSERT_THAT(Activate(server, d.event_id, &act), IsOk());
-        EXPECT_FALSE(act.already_active());
-        ASSERT_THAT(Activate(server, d.event_id, &act), IsOk());
-        EXPECT_TRUE(act.already_active()) << "a second activation changes nothing";
-        ++activated;
-        break;
       case Group::kActivatedRewarded:
         ASSERT_THAT(Activate(server, d.event_id, &act), IsOk());
         ASSERT_THAT(Reward(server, d.event_id, d.reward), IsOk());
@@ -129,10 +135,29 @@ TEST(DeferredActivationTest, OnlyActivatedDecisionsAreLearnedAndTheRestDropped) 
         EXPECT_TRUE(act.already_active()) << "a reward activates a deferred decision";
         ++rewarded;
         break;
+      case Group::kActivated:
       case Group::kNever:
-        ++dropped;
         break;
     }
+  }
+  // The decisions that expire.
+  v1::UpdateModelRequest update;
+  *update.mutable_spec() = spec;
+  update.mutable_spec()->mutable_reward_window()->set_seconds(kExpiryWindowSeconds);
+  ASSERT_THAT(ToAbsl(server.stub().UpdateModel(MakeContext().get(), update, &model)), IsOk());
+  for (Decision& d : decisions) {
+    if (!expires(d)) continue;
+    ASSERT_NO_FATAL_FAILURE(choose(d));
+    if (d.group == Group::kNever) {
+      ++dropped;
+      continue;
+    }
+    v1::ActivateResponse act;
+    ASSERT_THAT(Activate(server, d.event_id, &act), IsOk());
+    EXPECT_FALSE(act.already_active());
+    ASSERT_THAT(Activate(server, d.event_id, &act), IsOk());
+    EXPECT_TRUE(act.already_active()) << "a second activation changes nothing";
+    ++activated;
   }
   v1::ActivateResponse unknown;
   EXPECT_THAT(Activate(server, "no-such-event", &unknown),

@@ -41,6 +41,32 @@ if(BANDIT_SANITIZE)
   endif()
 endif()
 
+# BANDIT_TSAN_ABSEIL_PREFIX: with -DBANDIT_SANITIZE=thread, build and run against the
+# TSan-instrumented Abseil that sanitizers/build_tsan_abseil.sh installed there (Debian's
+# libabsl is not instrumented, so TSan cannot see absl::Mutex and reports correctly locked code).
+# find_package(absl) then finds that copy first (headers identical to Debian's: same patched
+# source), and every executable gets a DT_RPATH (not RUNPATH: --disable-new-dtags) to
+# <prefix>/lib. DT_RPATH also governs the libraries' own dependencies, so libgrpc's libabsl_*
+# resolve to the same instrumented copies (same SONAMEs): one Abseil in the process, in ctest,
+# in the bandit-server children the integration tests start and in a shell, with no
+# LD_LIBRARY_PATH (which would also reach /usr/bin/python3 in the Python client's test and load
+# the instrumented libraries into an uninstrumented interpreter without the TSan runtime).
+set(BANDIT_TSAN_ABSEIL_PREFIX "" CACHE PATH
+    "TSan-instrumented Abseil from sanitizers/build_tsan_abseil.sh (with BANDIT_SANITIZE=thread)")
+if(BANDIT_TSAN_ABSEIL_PREFIX)
+  if(NOT "thread" IN_LIST BANDIT_SANITIZERS)
+    message(FATAL_ERROR "BANDIT_TSAN_ABSEIL_PREFIX is for -DBANDIT_SANITIZE=thread builds")
+  endif()
+  get_filename_component(_bandit_absl_prefix "${BANDIT_TSAN_ABSEIL_PREFIX}" ABSOLUTE)
+  if(NOT EXISTS "${_bandit_absl_prefix}/lib/cmake/absl/abslConfig.cmake")
+    message(FATAL_ERROR "BANDIT_TSAN_ABSEIL_PREFIX: no Abseil in ${_bandit_absl_prefix} "
+                        "(run sanitizers/build_tsan_abseil.sh ${_bandit_absl_prefix})")
+  endif()
+  message(STATUS "TSan-instrumented Abseil: ${_bandit_absl_prefix}")
+  list(PREPEND CMAKE_PREFIX_PATH "${_bandit_absl_prefix}")
+  add_link_options(-Wl,--disable-new-dtags "-Wl,-rpath,${_bandit_absl_prefix}/lib")
+endif()
+
 # Adds the sanitizer runtime defaults to every executable target defined under `dir`.
 function(bandit_sanitizer_hooks dir)
   if(NOT BANDIT_SANITIZERS)

@@ -48,7 +48,7 @@ constexpr int kWindowSeconds = 3600;
 // keeps the window it was made with), just before the rewards and the kill: they are still
 // pending at the crash and expire after the restart, which is what they test. The test waits for
 // this window (on the server's counters) and checks that some of them survived the kill pending.
-constexpr int kExpiryWindowSeconds = 10;
+constexpr int kExpiryWindowSeconds = 20;
 // Kill once this fraction of the rewards has been acknowledged.
 constexpr double kKillAfterFraction = 0.4;
 

@@ -103,9 +103,10 @@ class ServerHarness {
   std::unique_ptr<bandit::v1::BanditService::Stub> stub_;
 };
 
-// A ClientContext with a deadline `timeout_ms` from now (default 10 s), so a hung server fails a
-// test instead of blocking it.
-std::unique_ptr<grpc::ClientContext> MakeContext(int timeout_ms = 10000);
+// A ClientContext with a deadline `timeout_ms` from now (default 60 s), so a hung server fails a
+// test instead of blocking it. Generous because a slow call is not a failure: under ASan on a
+// loaded 2-core machine one GetRegret over 20,000 pending decisions took more than 10 s.
+std::unique_ptr<grpc::ClientContext> MakeContext(int timeout_ms = 60000);
 
 // The same code and message as an absl::Status, so testutil::StatusIs applies to RPC results.
 absl::Status ToAbsl(const grpc::Status& status);
@@ -151,7 +152,7 @@ absl::StatusOr<T> WaitFor(const std::string& what, const std::function<absl::Sta
   }
 }
 
-// GetRegret / GetArm for a model on the running server (a 10 s RPC deadline).
+// GetRegret / GetArm for a model on the running server (MakeContext's default deadline).
 absl::StatusOr<bandit::v1::GetRegretResponse> GetRegret(ServerHarness& server,
                                                         const std::string& model);
 absl::StatusOr<bandit::v1::GetArmResponse> GetArm(ServerHarness& server, const std::string& model,

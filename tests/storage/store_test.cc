@@ -102,7 +102,10 @@ PendingDecision MakePending(const std::string& event_id, uint64_t model_id, int6
   p.set_model_id(model_id);
   p.set_model("m");
   p.set_event_id(event_id);
-  p.set_decision_time_us(deadline_us - 1000);
+  // 1 ms before the deadline, but not below int64's minimum (the deadline scan test uses it).
+  p.set_decision_time_us(deadline_us >= std::numeric_limits<int64_t>::min() + 1000
+                             ? deadline_us - 1000
+                             : deadline_us);
   p.set_deadline_us(deadline_us);
   p.add_context(0.5);
   p.add_context(-2.25);

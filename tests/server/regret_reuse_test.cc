@@ -5,6 +5,7 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <string>
 
 #include "bandit/v1/bandit.pb.h"
@@ -85,7 +86,11 @@ TEST_F(RegretReuseTest, AScrapeReportsTheLastEstimateWithItsAgeAndNeverReScoresI
   // ... and the next scrape reports that one.
   text = exporter.Render();
   EXPECT_EQ(Series(text, "bandit_regret_estimate_age_seconds{model=\"m\"}"), 0.5);
-  EXPECT_EQ(Series(text, "bandit_regret_cumulative{model=\"m\"}"), rpc->cumulative_regret());
+  // The text exposition prints 16 significant digits (prometheus-cpp's serializer), which does
+  // not always round-trip a double: equal to that precision. (A re-scored estimate differs in
+  // its first digits: a different reservoir total.)
+  EXPECT_NEAR(Series(text, "bandit_regret_cumulative{model=\"m\"}"), rpc->cumulative_regret(),
+              1e-15 * std::abs(rpc->cumulative_regret()));
   exporter.Stop();
 }
 

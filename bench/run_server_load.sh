@@ -110,8 +110,8 @@ outstanding, and latency is measured from the *scheduled* send time (coordinated
 corrected), so queueing shows in the tail; "send lag" is how late the generator itself was.
 choose_K rows are Choose with K candidates and a d=32 dense context, top_n 1; reward_in_K are the
 Rewards mixed into that phase (10% of decisions, 100 decisions after their Choose); reward_unary
-is Reward alone for decisions that got none. getmodel is not a second empty RPC: it counts the
-model's arms with a RocksDB range scan. find_max_rate steps the rate x1.25 from 200/s (each step at
+is Reward alone for decisions that got none. getmodel is our own service's read path (a registry
+lookup and one RocksDB point read of the model's counters, no write). find_max_rate steps the rate x1.25 from 200/s (each step at
 least 2 s and 1,000 calls) and stops at the first step whose p99 exceeds 1 ms in three attempts,
 so the figure is within 20% below the limit the machine allowed at the time. When even the
 empty RPC misses 1 ms at the lowest rate, the machine's noise floor is above the target and the

@@ -16,8 +16,8 @@
 //
 // Phases, in both modes, all at the same concurrency (closed) or the same rate (open):
 //   health        grpc.health.v1.Health/Check, the "empty" RPC: gRPC + loopback alone
-//   getmodel      BanditService/GetModel, our own service; no write, but it counts the model's
-//                 arms in RocksDB (a range scan, O(arms)), so it is not free (closed only)
+//   getmodel      BanditService/GetModel, our own service's read path: a registry lookup and
+//                 one RocksDB point read of the model's counters, no write (closed only)
 //   choose_K      Choose with a random dense context (d values) and K random candidates out of
 //                 --arm_pool, top_n 1 by default, one phase per K in --arms; mixed with a Reward
 //                 for --reward_fraction of the decisions, sent --reward_delay decisions later

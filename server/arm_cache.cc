@@ -20,17 +20,8 @@ ArmCache::Shard& ArmCache::ShardFor(std::string_view key) {
 }
 
 std::shared_ptr<const bandit::Posterior> ArmCache::Get(uint64_t model_id, std::string_view arm) {
-  const std::string key = Key(model_id, arm);
-  Shard& s = ShardFor(key);
-  absl::MutexLock lock(&s.mu);
-  auto it = s.index.find(key);
-  if (it == s.index.end()) {
-    ++s.misses;
-    return nullptr;
-  }
-  ++s.hits;
-  s.lru.splice(s.lru.begin(), s.lru, it->second);
-  return it->second->second;
+  uint64_t unused_ticket = 0;
+  return Lookup(model_id, arm, &unused_ticket);
 }
 
 void ArmCache::InsertLocked(Shard& s, std::string key, std::shared_ptr<const bandit::Posterior> p) {
@@ -60,28 +51,13 @@ void ArmCache::Put(uint64_t model_id, std::string_view arm,
 absl::StatusOr<std::shared_ptr<const bandit::Posterior>> ArmCache::GetOrLoad(
     uint64_t model_id, std::string_view arm,
     absl::FunctionRef<absl::StatusOr<std::shared_ptr<const bandit::Posterior>>()> load) {
-  std::string key = Key(model_id, arm);
-  Shard& s = ShardFor(key);
-  uint64_t writes_before = 0;
-  {
-    absl::MutexLock lock(&s.mu);
-    auto it = s.index.find(key);
-    if (it != s.index.end()) {
-      ++s.hits;
-      s.lru.splice(s.lru.begin(), s.lru, it->second);
-      return it->second->second;
-    }
-    ++s.misses;
-    writes_before = s.writes;
+  uint64_t ticket = 0;
+  if (std::shared_ptr<const bandit::Posterior> cached = Lookup(model_id, arm, &ticket)) {
+    return cached;
   }
   absl::StatusOr<std::shared_ptr<const bandit::Posterior>> loaded = load();
   if (!loaded.ok()) return loaded.status();
-  absl::MutexLock lock(&s.mu);
-  auto it = s.index.find(key);
-  if (it != s.index.end()) return it->second->second;  // a writer published meanwhile
-  if (s.writes != writes_before) return loaded;        // maybe stale: serve, do not cache
-  InsertLocked(s, std::move(key), *loaded);
-  return loaded;
+  return Fill(model_id, arm, ticket, *std::move(loaded));
 }
 
 std::shared_ptr<const bandit::Posterior> ArmCache::Lookup(uint64_t model_id, std::string_view arm,

@@ -1,3 +1,7 @@
+# bench/quantile.h: the latency quantile the in-process tools share (header only).
+add_library(bench_quantile INTERFACE)
+bandit_module(bench_quantile bench)
+
 # Microbenchmarks of the scoring kernel, the policies and the posterior update, with the
 # machine's GEMM rate and memory bandwidth measured in the same run for comparison.
 add_executable(bandit_bench bandit_bench.cc)
@@ -22,11 +26,11 @@ add_dependencies(server_load bandit-server)
 # ratio, RSS, bytes per arm, restart time) and 5,000,000 pending decisions vs none (Choose latency
 # ratio, expiry sweep rate). Not a test: run build/bench/scale_bench (minutes, a few GB of disk).
 add_executable(scale_bench scale_bench.cc)
-target_link_libraries(scale_bench PRIVATE server_core storage absl::flags absl::flags_parse
+target_link_libraries(scale_bench PRIVATE bench_quantile server_core storage absl::flags absl::flags_parse
   absl::strings)
 
 # The regret estimate on a loaded core, in process: a /metrics scrape (last estimate, re-scored in
 # the background) vs a re-scoring GetRegret (what each scrape did before), and Choose latency
 # beside each. Not a test: run build/bench/regret_bench.
 add_executable(regret_bench regret_bench.cc)
-target_link_libraries(regret_bench PRIVATE server_grpc server_core absl::flags absl::flags_parse)
+target_link_libraries(regret_bench PRIVATE bench_quantile server_grpc server_core absl::flags absl::flags_parse)

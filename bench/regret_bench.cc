@@ -22,6 +22,7 @@
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "bandit/v1/bandit.pb.h"
+#include "bench/quantile.h"
 #include "server/bandit_core.h"
 #include "server/config.h"
 #include "server/metrics.h"
@@ -40,15 +41,8 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-double Micros(Clock::duration d) {
-  return std::chrono::duration<double, std::micro>(d).count();
-}
-
-double Quantile(std::vector<double> v, double q) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  return v[std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size())))];
-}
+using bench::Micros;
+using bench::Quantile;
 
 struct Load {
   server::BanditCore* core;

@@ -42,6 +42,7 @@
 #include "bandit/v1/bandit.pb.h"
 #include "server/bandit_core.h"
 #include "server/clock.h"
+#include "bench/quantile.h"
 #include "server/config.h"
 #include "server/decisions.h"
 #include "server/model_admin.h"
@@ -203,10 +204,7 @@ void Call(server::BanditCore& core, Caller& c, bandit::Rng& rng, int candidates,
   if (record) c.latencies_us.push_back(us);
 }
 
-double Quantile(std::vector<double> v, double q) {
-  std::sort(v.begin(), v.end());
-  return v.empty() ? 0.0 : v[std::min(v.size() - 1, static_cast<size_t>(q * v.size()))];
-}
+using bench::Quantile;
 
 void Report(const Caller& a, const Caller& b, const char* label) {
   const double a50 = Quantile(a.latencies_us, 0.5), a99 = Quantile(a.latencies_us, 0.99);

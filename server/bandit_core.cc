@@ -52,6 +52,7 @@ absl::StatusOr<std::unique_ptr<BanditCore>> BanditCore::Create(
   lo.expiry_interval_ms = config.expiry_interval_ms();
   lo.batch_delay_us = config.learner_batch_delay_us();
   lo.retention_us = config.decision_log_retention_s() * 1000000;
+  lo.replicated = config.has_replicated_log();
   c.learner = std::make_unique<Learner>(c.store.get(), &c.models, c.cache.get(), c.log.get(),
                                         &c.counters, lo, c.clock);
   std::random_device rd;
@@ -82,6 +83,20 @@ void BanditCore::Shutdown() {
 }
 
 bandit::v1::DrainResponse BanditCore::WaitForLearner(const bandit::v1::DrainRequest& req) {
+  if (core_.shared_log != nullptr) {
+    // On a replicated log: caught up with what the stream holds, not with this replica's log.
+    absl::Duration wait = absl::Seconds(1);
+    if (req.has_max_wait()) {
+      wait = std::clamp(absl::Seconds(req.max_wait().seconds()) +
+                            absl::Nanoseconds(req.max_wait().nanos()),
+                        absl::ZeroDuration(), absl::Seconds(1));
+    }
+    bandit::v1::DrainResponse resp;
+    resp.set_caught_up(core_.shared_log->WaitCaughtUp(wait));
+    resp.set_applied(core_.log->applied_seq());
+    resp.set_logged(core_.log->end_seq());
+    return resp;
+  }
   const uint64_t logged_before = core_.log->visible_seq();
   uint64_t target = logged_before;
   if (req.has_after_applied()) target = std::max(target, req.after_applied() + 1);

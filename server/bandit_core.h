@@ -66,6 +66,12 @@ class BanditCore {
   }
   std::vector<std::shared_ptr<const ModelState>> models() const { return core_.models.All(); }
 
+  // The replicated log (config.replicated_log): its replica reads and writes the core's parts
+  // (server/replicated/replica.h) and, once attached, Choose, Reward, Activate, model admin and
+  // Drain go through it. REQUIRES: before serving; `log` outlives the core's use of it.
+  CoreContext& context() { return core_; }
+  void AttachSharedLog(SharedLog* log) { core_.shared_log = log; }
+
  private:
   BanditCore() = default;
   absl::Status Restore();

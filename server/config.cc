@@ -49,6 +49,16 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->block_cache_mb() == 0) c->set_block_cache_mb(64);
   if (!c->has_blocking_workers()) c->set_blocking_workers(16);
   if (!c->has_learner_batch_delay_us()) c->set_learner_batch_delay_us(2000);
+  if (c->has_replicated_log()) {
+    auto* r = c->mutable_replicated_log();
+    if (r->stream().empty()) r->set_stream("BANDIT_EVENTS");
+    if (r->stream_replicas() == 0) r->set_stream_replicas(3);
+    if (r->publish_timeout_ms() == 0) r->set_publish_timeout_ms(2000);
+    if (r->tick_interval_ms() == 0) r->set_tick_interval_ms(100);
+    if (r->apply_timeout_ms() == 0) r->set_apply_timeout_ms(5000);
+    if (r->max_publisher_lead_ms() == 0) r->set_max_publisher_lead_ms(5000);
+    if (r->duplicate_window_s() == 0) r->set_duplicate_window_s(120);
+  }
   if (c->metrics_address().empty() && c->metrics_port() > 0 && c->metrics_port() <= 65535) {
     c->set_metrics_address(absl::StrCat("127.0.0.1:", c->metrics_port()));
     c->clear_metrics_port();
@@ -128,6 +138,25 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
   if (c.learner_batch_delay_us() < 0 || c.learner_batch_delay_us() > 1000000)
     return bad("learner_batch_delay_us", "must be in [0, 1000000]");
   if (c.memtable_budget_mb() < 8) return bad("memtable_budget_mb", "must be >= 8");
+  if (c.has_replicated_log()) {
+    const auto& r = c.replicated_log();
+    if (r.nats_urls().empty()) return bad("replicated_log.nats_urls", "must name >= 1 URL");
+    for (const std::string& u : r.nats_urls()) {
+      if (u.empty()) return bad("replicated_log.nats_urls", "holds an empty URL");
+    }
+    for (char ch : r.stream()) {
+      if (ch == ' ' || ch == '.' || ch == '*' || ch == '>')
+        return bad("replicated_log.stream", "must not contain ' ', '.', '*' or '>'");
+    }
+    if (r.stream_replicas() < 1 || r.stream_replicas() > 5)
+      return bad("replicated_log.stream_replicas", "must be in [1, 5]");
+    if (r.publish_timeout_ms() < 1) return bad("replicated_log.publish_timeout_ms", "must be >= 1");
+    if (r.tick_interval_ms() < 1) return bad("replicated_log.tick_interval_ms", "must be >= 1");
+    if (r.apply_timeout_ms() < 1) return bad("replicated_log.apply_timeout_ms", "must be >= 1");
+    if (r.max_publisher_lead_ms() < 0)
+      return bad("replicated_log.max_publisher_lead_ms", "must be >= 0");
+    if (r.duplicate_window_s() < 1) return bad("replicated_log.duplicate_window_s", "must be >= 1");
+  }
   if (c.block_cache_mb() < 8 || c.block_cache_mb() > (1 << 20))
     return bad("block_cache_mb", "must be in [8, 1048576]");
   return absl::OkStatus();

@@ -18,6 +18,7 @@
 #include "server/event_log.h"
 #include "server/learner.h"
 #include "server/model_registry.h"
+#include "server/replicated/shared_log.h"
 #include "server/task_groups.h"
 #include "storage/store.h"
 
@@ -36,6 +37,9 @@ struct CoreContext {
   // Serialises model and group administration (ModelAdmin, GroupAdmin), so a model cannot be
   // deleted while a group that names it is being created.
   absl::Mutex admin_mu;
+  // The replicated log (server/replicated/shared_log.h) when config.replicated_log is set, else
+  // null: the embedded log. Set once, before serving (BanditCore::AttachSharedLog).
+  SharedLog* shared_log = nullptr;
 };
 
 }  // namespace server

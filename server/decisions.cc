@@ -310,7 +310,11 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   pending.set_imputed_reward(ImputedReward(model, *scratch.posteriors[d.chosen],
                                            x.col(bandit::FeatureColumn(layout, d.chosen))));
   pending.set_deferred(req.defer_learning());
-  if (absl::Status s = core_->log->AppendDecision(pending, client_id); !s.ok()) return s;
+  if (absl::Status s = core_->shared_log != nullptr
+                          ? core_->shared_log->PublishDecision(pending, client_id)
+                          : core_->log->AppendDecision(pending, client_id);
+      !s.ok())
+    return s;
   model.runtime->decisions.fetch_add(1);
   core_->counters.choose.fetch_add(1);
 

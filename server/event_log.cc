@@ -34,6 +34,7 @@ absl::Status EventLog::Recover() {
 }
 
 absl::Status EventLog::CheckLagLocked() const {
+  if (stage_ != nullptr) return absl::OkStatus();  // the replicated applier never sheds
   if (static_cast<int64_t>(next_seq_ - applied_seq_) >= max_lag_) {
     return absl::ResourceExhaustedError(absl::StrCat("max_learner_lag (", max_lag_,
                                                      "): the learner is ", next_seq_ - applied_seq_,
@@ -43,6 +44,10 @@ absl::Status EventLog::CheckLagLocked() const {
 }
 
 absl::Status EventLog::AppendLocked(const LogEvent& event) {
+  if (stage_ != nullptr) {
+    StageLocked(event);
+    return absl::OkStatus();
+  }
   storage::Batch batch = store_->NewBatch();
   batch.PutEvent(next_seq_, event);
   if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
@@ -51,6 +56,10 @@ absl::Status EventLog::AppendLocked(const LogEvent& event) {
 }
 
 absl::Status EventLog::WriteUnlocked(const LogEvent& event) {
+  if (stage_ != nullptr) {
+    StageLocked(event);
+    return absl::OkStatus();
+  }
   // Reserve the sequence number and write outside the lock (as AppendDecision), so concurrent
   // rewards share RocksDB's group commit instead of queueing on mu_ for one write (and one
   // fsync with sync_writes) each.
@@ -341,6 +350,67 @@ absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t 
   if (absl::Status s = AppendLocked(event); !s.ok()) return s;
   expired_.insert(id);
   return true;
+}
+
+void EventLog::StageLocked(const LogEvent& event) {
+  const uint64_t seq = next_seq_++;
+  in_flight_.insert(seq);
+  stage_->PutEvent(seq, event);
+  staged_.push_back(Staged{seq, event.type(), event.event_id()});
+}
+
+void EventLog::BeginStaging(storage::Batch* batch) {
+  absl::MutexLock lock(&mu_);
+  stage_ = batch;
+  staged_.clear();
+}
+
+void EventLog::EndStaging(bool committed) {
+  absl::MutexLock lock(&mu_);
+  for (const Staged& s : staged_) {
+    in_flight_.erase(s.seq);
+    if (committed) continue;
+    switch (s.type) {
+      case ::bandit::storage::v1::REWARD:
+        rewarded_.erase(s.event_id);
+        break;
+      case ::bandit::storage::v1::EXPIRE:
+        expired_.erase(s.event_id);
+        break;
+      case ::bandit::storage::v1::ACTIVATE:
+        activated_.erase(s.event_id);
+        break;
+      default:
+        break;
+    }
+  }
+  staged_.clear();
+  stage_ = nullptr;
+}
+
+absl::Status EventLog::StageDecision(const storage::PendingDecision& pending, bool client_id) {
+  absl::MutexLock lock(&mu_);
+  if (stage_ == nullptr) return absl::FailedPreconditionError("StageDecision outside staging");
+  if (client_id) {
+    absl::StatusOr<std::optional<storage::PendingDecision>> p =
+        store_->GetPending(pending.event_id());
+    if (!p.ok()) return p.status();
+    absl::StatusOr<std::optional<storage::OutcomeRecord>> o =
+        store_->GetOutcome(pending.event_id());
+    if (!o.ok()) return o.status();
+    if (p->has_value() || o->has_value()) {
+      return absl::AlreadyExistsError(
+          absl::StrCat("event_id \"", pending.event_id(), "\" was already used"));
+    }
+  }
+  LogEvent event;
+  event.set_type(::bandit::storage::v1::DECISION);
+  event.set_event_id(pending.event_id());
+  event.set_model_id(pending.model_id());
+  event.set_time_us(pending.decision_time_us());
+  stage_->PutPending(pending);
+  StageLocked(event);
+  return absl::OkStatus();
 }
 
 void EventLog::MarkApplied(uint64_t end_seq, const std::vector<std::string>& finalized_ids) {

@@ -109,6 +109,21 @@ class EventLog {
   // ids it finalised, so they leave the in-flight sets.
   void MarkApplied(uint64_t end_seq, const std::vector<std::string>& finalized_ids);
 
+  // ---- The replicated log (server/replicated/replica.h). Its applier thread is then the only
+  // appender: it turns each stream record into local events and commits them, with its stream
+  // cursor, in one WriteBatch of its own. Between BeginStaging and EndStaging (on that one
+  // thread), AppendReward, AppendActivate, AppendExpire and StageDecision put their events into
+  // `batch` instead of committing, skip the lag check (a verdict must not depend on how far this
+  // replica's learner is behind), and keep their sequence numbers in flight (invisible to the
+  // learner) until EndStaging.
+  void BeginStaging(storage::Batch* batch);
+  // `committed`: whether the caller's commit of the batch succeeded. If not, the staged marks
+  // are undone (the events never existed; their sequence numbers become holes).
+  void EndStaging(bool committed);
+  // Stages a decision: its DECISION event and pending row. ALREADY_EXISTS when `client_id` and
+  // the event id is pending or finalised. REQUIRES: between BeginStaging and EndStaging.
+  absl::Status StageDecision(const storage::PendingDecision& pending, bool client_id);
+
   uint64_t end_seq() const;  // next sequence number to be assigned
   // Every event below this is committed (or a hole): what the learner may apply.
   uint64_t visible_seq() const;
@@ -166,6 +181,16 @@ class EventLog {
   std::unordered_set<std::string> activated_ ABSL_GUARDED_BY(mu_);
   // Events whose reward or activation write is in flight (at most one per event).
   std::unordered_set<std::string> writing_ ABSL_GUARDED_BY(mu_);
+  // Staging (replicated log): the caller's batch, and what was staged into it.
+  struct Staged {
+    uint64_t seq;
+    ::bandit::storage::v1::EventType type;  // which mark EndStaging undoes on a failed commit
+    std::string event_id;
+  };
+  // Stages `event` at the next sequence number. REQUIRES: stage_ != nullptr.
+  void StageLocked(const storage::LogEvent& event) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  storage::Batch* stage_ ABSL_GUARDED_BY(mu_) = nullptr;
+  std::vector<Staged> staged_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace server

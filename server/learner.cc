@@ -36,7 +36,7 @@ void Learner::Start() {
     stopping_ = false;
   }
   apply_thread_ = std::thread([this] { ApplyLoop(); });
-  expiry_thread_ = std::thread([this] { ExpiryLoop(); });
+  if (!options_.replicated) expiry_thread_ = std::thread([this] { ExpiryLoop(); });
 }
 
 void Learner::Stop() {
@@ -136,6 +136,7 @@ Learner::Attempt Learner::TryBatch(bool fold_all, int limit) {
   };
 
   LearnerBatch work(store_, models_, counters_, clock_);
+  if (options_.replicated) work.FinalizeAtEventTime();
   for (const auto& [seq, e] : events) {
     if (absl::Status s = work.Apply(e); !s.ok()) return from_events(std::move(s));
   }
@@ -282,7 +283,10 @@ absl::Status Learner::ExpireDue() {
 }
 
 absl::Status Learner::SweepRetention() {
-  const int64_t cutoff = clock_() - options_.retention_us;
+  return SweepRetentionBefore(clock_() - options_.retention_us);
+}
+
+absl::Status Learner::SweepRetentionBefore(int64_t cutoff) {
   for (const auto& model : models_->All()) {
     storage::Batch batch = store_->NewBatch();
     absl::Status s =

@@ -58,6 +58,11 @@ struct LearnerOptions {
   int64_t batch_delay_us = 2000;
   int expiry_interval_ms = 100;                  // expiry scan period
   int64_t retention_us = 7LL * 86400 * 1000000;  // decision-log retention
+  // On a replicated log (server/replicated/replica.h): no expiry thread (the replica's applier
+  // derives expiries from the log clock and runs the retention sweep at log positions), and a
+  // decision is finalised at its REWARD / EXPIRE event's time (the log clock there), not at
+  // this replica's clock when it applies the batch, so every replica stores the same state.
+  bool replicated = false;
 };
 
 class Learner {
@@ -85,6 +90,10 @@ class Learner {
     absl::MutexLock lock(&apply_mu_);
     return fn();
   }
+
+  // Deletes the decision records (and outcomes) finalised before cutoff_us, what the expiry
+  // thread does once a minute with cutoff = clock - retention. Returns the store's error.
+  absl::Status SweepRetentionBefore(int64_t cutoff_us);
 
   int64_t batches_applied() const { return batches_.load(); }
   int64_t events_applied() const { return events_.load(); }

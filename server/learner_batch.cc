@@ -168,15 +168,17 @@ void LearnerBatch::Finalize(const ModelState& model, const storage::PendingDecis
   records::OutcomeRecord outcome;
   outcome.set_model_id(model.id());
   outcome.set_outcome(kind);
-  outcome.set_finalize_time_us(now_us_);
+  const int64_t at_us = FinalizeTime();
+  outcome.set_finalize_time_us(at_us);
   outcome.set_decision_time_us(p.decision_time_us());
-  records::DecisionLogRecord record = MakeDecisionLogRecord(p, reward, kind, now_us_);
+  records::DecisionLogRecord record = MakeDecisionLogRecord(p, reward, kind, at_us);
   batch_.PutOutcome(p.event_id(), outcome);
-  batch_.PutDecisionRecord(model.id(), now_us_, record);
+  batch_.PutDecisionRecord(model.id(), at_us, record);
   finalized_[p.event_id()] = {outcome, std::move(record)};
 }
 
 absl::Status LearnerBatch::Apply(const storage::LogEvent& e) {
+  event_us_ = e.time_us();
   std::shared_ptr<const ModelState> model = models_->ById(e.model_id());
   const bool finalizing = e.type() == records::REWARD || e.type() == records::EXPIRE;
   if (finalizing) finalized_ids_.push_back(e.event_id());

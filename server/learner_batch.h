@@ -48,6 +48,10 @@ class LearnerBatch {
   LearnerBatch(storage::Store* store, const ModelRegistry* models, ServerCounters* counters,
                Clock clock);
 
+  // Finalise decisions at their REWARD / EXPIRE event's time_us instead of the clock read at
+  // construction (a replicated log: server/learner.h, LearnerOptions::replicated).
+  void FinalizeAtEventTime() { event_time_ = true; }
+
   // Adds one event's effects. Errors: the store's (the whole batch must then be discarded);
   // DATA_LOSS for an arm stored with the wrong dimension.
   absl::Status Apply(const storage::LogEvent& event);
@@ -102,6 +106,9 @@ class LearnerBatch {
   ServerCounters* const counters_;
   const Clock clock_;
   const int64_t now_us_;
+  bool event_time_ = false;
+  int64_t event_us_ = 0;  // time_us of the event being applied
+  int64_t FinalizeTime() const { return event_time_ ? event_us_ : now_us_; }
   storage::Batch batch_;
   std::unordered_map<uint64_t, ModelWork> work_;
   std::map<std::pair<uint64_t, std::string>, bandit::Posterior> arms_;

@@ -17,6 +17,7 @@
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/clock.h"
@@ -29,6 +30,9 @@
 #include "server/grpc_service.h"
 #include "server/metrics.h"
 #include "server/tls.h"
+#ifdef BANDIT_HAVE_NATS
+#include "server/replicated/replica.h"
+#endif
 
 ABSL_FLAG(std::string, config, "",
           "ServerConfig in protobuf text format (see deploy/server.textproto)");
@@ -60,6 +64,10 @@ ABSL_FLAG(int64_t, max_inflight_rewards, 0,
           "Reward/Activate calls in flight at most (default 64)");
 ABSL_FLAG(int64_t, max_reward_streams, 0, "open RewardStreams at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_other, 0, "other calls in flight at most (default 64)");
+ABSL_FLAG(std::string, nats_urls, "",
+          "comma-separated NATS URLs: run as one replica on the JetStream log (replicated_log)");
+ABSL_FLAG(std::string, replicated_stream, "", "replicated_log.stream (default BANDIT_EVENTS)");
+ABSL_FLAG(int, stream_replicas, 0, "replicated_log.stream_replicas (default 3)");
 
 namespace {
 
@@ -117,6 +125,16 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   if (auto v = absl::GetFlag(FLAGS_tls_key); !v.empty()) config.set_tls_key(v);
   if (auto v = absl::GetFlag(FLAGS_tls_client_ca); !v.empty()) config.set_tls_client_ca(v);
   if (absl::GetFlag(FLAGS_allow_insecure)) config.set_allow_insecure(true);
+  if (auto v = absl::GetFlag(FLAGS_nats_urls); !v.empty()) {
+    auto* r = config.mutable_replicated_log();
+    r->clear_nats_urls();
+    for (absl::string_view u : absl::StrSplit(v, ',', absl::SkipEmpty()))
+      r->add_nats_urls(std::string(u));
+  }
+  if (auto v = absl::GetFlag(FLAGS_replicated_stream); !v.empty())
+    config.mutable_replicated_log()->set_stream(v);
+  if (auto v = absl::GetFlag(FLAGS_stream_replicas); v > 0)
+    config.mutable_replicated_log()->set_stream_replicas(v);
   server::ApplyConfigDefaults(&config);
   if (const int port = absl::GetFlag(FLAGS_port); port >= 0) {
     std::string host = config.listen_address();
@@ -178,11 +196,41 @@ int main(int argc, char** argv) {
     return 2;
   }
 
-  absl::StatusOr<std::unique_ptr<server::BanditCore>> core = server::BanditCore::Create(*config);
+  // On a replicated log the core's clock is the log clock (server/replicated/replica.h), which
+  // the replica moves as it applies the stream.
+  static std::atomic<int64_t> log_clock_us{0};
+  const bool replicated = config->has_replicated_log();
+#ifndef BANDIT_HAVE_NATS
+  if (replicated) {
+    std::fprintf(stderr,
+                 "bandit-server: config.replicated_log needs a build with the NATS C client "
+                 "(libnats-dev; server/replicated/README.md)\n");
+    return 2;
+  }
+#endif
+  absl::StatusOr<std::unique_ptr<server::BanditCore>> core =
+      replicated ? server::BanditCore::Create(*config, [] { return log_clock_us.load(); })
+                 : server::BanditCore::Create(*config);
   if (!core.ok()) {
     std::fprintf(stderr, "bandit-server: %s\n", core.status().ToString().c_str());
     return 1;
   }
+#ifdef BANDIT_HAVE_NATS
+  std::unique_ptr<server::replicated::Replica> replica;
+  if (replicated) {
+    absl::StatusOr<std::unique_ptr<server::replicated::Replica>> r =
+        server::replicated::Replica::Start(core->get(), config->replicated_log(), &log_clock_us);
+    if (!r.ok()) {
+      std::fprintf(stderr, "bandit-server: replicated log: %s\n", r.status().ToString().c_str());
+      return 1;
+    }
+    replica = *std::move(r);
+    (*core)->AttachSharedLog(replica.get());
+    std::printf("bandit-server: replica on stream %s (%s)\n",
+                config->replicated_log().stream().c_str(),
+                absl::StrJoin(config->replicated_log().nats_urls(), ",").c_str());
+  }
+#endif
   const std::string service_auth_summary =
       tokens->empty() ? std::string("no tokens") : absl::StrCat(tokens->size(), " bearer token(s)");
   server::Admission admission(server::AdmissionLimitsOf(*config));
@@ -271,10 +319,30 @@ int main(int argc, char** argv) {
     }
   });
 
+#ifdef BANDIT_HAVE_NATS
+  // A replica without its log can only answer UNAVAILABLE: NOT_SERVING meanwhile.
+  std::thread log_watch([&] {
+    bool serving = true;
+    while (replica != nullptr && !stopping.load()) {
+      const bool now = replica->serving();
+      if (now != serving) {
+        serving = now;
+        std::fprintf(stderr, "bandit-server: JetStream log %s: %s\n",
+                     now ? "reachable" : "lost", now ? "SERVING" : "NOT_SERVING");
+        grpc_server->GetHealthCheckService()->SetServingStatus(now);
+      }
+      absl::SleepFor(absl::Milliseconds(100));
+    }
+  });
+#endif
+
   int sig = 0;
   sigwait(&stop_signals, &sig);
   stopping.store(true);
   verification_watch.join();
+#ifdef BANDIT_HAVE_NATS
+  log_watch.join();
+#endif
   // Graceful stop: first tell load balancers (health NOT_SERVING) and refuse new calls
   // (UNAVAILABLE: retry elsewhere); admitted calls, open RewardStreams included, get the grace
   // time to finish; whatever is left is cancelled; then the learner applies its backlog.
@@ -292,6 +360,9 @@ int main(int argc, char** argv) {
   std::fflush(stdout);
   grpc_server->Shutdown(std::chrono::system_clock::now());
   if (metrics) metrics->Stop();
+#ifdef BANDIT_HAVE_NATS
+  if (replica != nullptr) replica->Stop();
+#endif
   (*core)->Shutdown();
   std::printf("bandit-server: learner flushed, exiting\n");
   return 0;

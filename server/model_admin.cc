@@ -43,6 +43,18 @@ absl::StatusOr<Model> ModelAdmin::WithArmCount(const ModelState& state) {
 }
 
 absl::StatusOr<Model> ModelAdmin::CreateModel(const bandit::v1::CreateModelRequest& req) {
+  if (core_->shared_log != nullptr) {
+    ModelSpec spec = req.spec();
+    spec::ApplySpecDefaults(&spec);
+    if (absl::Status s = spec::ValidateSpec(spec); !s.ok()) return s;
+    if (core_->models.ByName(spec.name()) != nullptr) return AlreadyExists(spec.name());
+    return core_->shared_log->CreateModel(req);
+  }
+  return ApplyCreateModel(req, nullptr);
+}
+
+absl::StatusOr<Model> ModelAdmin::ApplyCreateModel(const bandit::v1::CreateModelRequest& req,
+                                                   const AlsoCommit& also) {
   ModelSpec spec = req.spec();
   spec::ApplySpecDefaults(&spec);
   if (absl::Status s = spec::ValidateSpec(spec); !s.ok()) return s;
@@ -58,6 +70,7 @@ absl::StatusOr<Model> ModelAdmin::CreateModel(const bandit::v1::CreateModelReque
   storage::Batch batch = core_->store->NewBatch();
   batch.PutModel(ToStored(*id, m));
   batch.SetNextModelId(*id + 1);
+  if (also) also(batch);
   if (absl::Status s = core_->store->Commit(batch); !s.ok()) return s;
   core_->models.Put(MakeModelState(*id, m, RegretOptionsOf(core_->config), nullptr));
   return m;
@@ -80,6 +93,16 @@ absl::StatusOr<bandit::v1::ListModelsResponse> ModelAdmin::ListModels() {
 }
 
 absl::StatusOr<Model> ModelAdmin::UpdateModel(const bandit::v1::UpdateModelRequest& req) {
+  if (core_->shared_log != nullptr) {
+    if (absl::Status s = spec::ValidateModelName(req.spec().name(), "spec.name"); !s.ok()) return s;
+    if (core_->models.ByName(req.spec().name()) == nullptr) return NotFound(req.spec().name());
+    return core_->shared_log->UpdateModel(req);
+  }
+  return ApplyUpdateModel(req, nullptr);
+}
+
+absl::StatusOr<Model> ModelAdmin::ApplyUpdateModel(const bandit::v1::UpdateModelRequest& req,
+                                                   const AlsoCommit& also) {
   ModelSpec spec = req.spec();
   if (absl::Status s = spec::ValidateModelName(spec.name(), "spec.name"); !s.ok()) return s;
   spec::ApplySpecDefaults(&spec);
@@ -94,6 +117,7 @@ absl::StatusOr<Model> ModelAdmin::UpdateModel(const bandit::v1::UpdateModelReque
   SetTimestampMicros(core_->clock(), m.mutable_update_time());
   storage::Batch batch = core_->store->NewBatch();
   batch.PutModel(ToStored(current->id(), m));
+  if (also) also(batch);
   if (absl::Status s = core_->store->Commit(batch); !s.ok()) return s;
   core_->models.Put(
       MakeModelState(current->id(), m, RegretOptionsOf(core_->config), current.get()));
@@ -101,6 +125,17 @@ absl::StatusOr<Model> ModelAdmin::UpdateModel(const bandit::v1::UpdateModelReque
 }
 
 absl::Status ModelAdmin::DeleteModel(const bandit::v1::DeleteModelRequest& req) {
+  if (core_->shared_log != nullptr) {
+    if (absl::StatusOr<std::shared_ptr<const ModelState>> m = core_->models.Find(req.name(), "name");
+        !m.ok())
+      return m.status();
+    return core_->shared_log->DeleteModel(req);
+  }
+  return ApplyDeleteModel(req, nullptr);
+}
+
+absl::Status ModelAdmin::ApplyDeleteModel(const bandit::v1::DeleteModelRequest& req,
+                                          const AlsoCommit& also) {
   absl::MutexLock lock(&core_->admin_mu);
   absl::StatusOr<std::shared_ptr<const ModelState>> m = core_->models.Find(req.name(), "name");
   if (!m.ok()) return m.status();
@@ -114,6 +149,7 @@ absl::Status ModelAdmin::DeleteModel(const bandit::v1::DeleteModelRequest& req) 
     storage::Batch batch = core_->store->NewBatch();
     batch.DeleteModelRow((*m)->name());
     batch.DeleteModelData(id);
+    if (also) also(batch);
     if (absl::Status s = core_->store->Commit(batch); !s.ok()) return s;
     // Its pending decisions stay until they expire; the learner then drops them.
     core_->models.Remove(id);
@@ -124,6 +160,7 @@ absl::Status ModelAdmin::DeleteModel(const bandit::v1::DeleteModelRequest& req) 
 
 absl::StatusOr<bandit::v1::ImportModelResponse> ModelAdmin::ImportModel(
     const bandit::v1::ImportModelRequest& req) {
+  if (core_->shared_log != nullptr) return NotOnReplicatedLog("ImportModel");
   const bandit::v1::ModelSnapshot& snap = req.snapshot();
   if (snap.format_version() != spec::kSnapshotFormatVersion) {
     return absl::InvalidArgumentError(absl::StrCat("snapshot.format_version ",

@@ -9,6 +9,8 @@
 #ifndef SERVER_MODEL_ADMIN_H_
 #define SERVER_MODEL_ADMIN_H_
 
+#include <functional>
+
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
@@ -40,6 +42,19 @@ class ModelAdmin {
   // ("snapshot.arms[3].posterior ..."); NOT_FOUND without create; the store's error.
   absl::StatusOr<bandit::v1::ImportModelResponse> ImportModel(
       const bandit::v1::ImportModelRequest& req);
+
+  // On a replicated log (core->shared_log set) Create / Update / Delete publish the request
+  // (checked here first) and answer what this replica's applier made of it; ImportModel is
+  // FAILED_PRECONDITION. The applier (server/replicated/replica.h) applies the stream's admin
+  // records with the three below: the local change with the contracts above, `also` adding the
+  // applier's cursor to the change's WriteBatch (called just before the commit, not when the
+  // request is refused first; may be empty).
+  using AlsoCommit = std::function<void(storage::Batch&)>;
+  absl::StatusOr<bandit::v1::Model> ApplyCreateModel(const bandit::v1::CreateModelRequest& req,
+                                                     const AlsoCommit& also);
+  absl::StatusOr<bandit::v1::Model> ApplyUpdateModel(const bandit::v1::UpdateModelRequest& req,
+                                                     const AlsoCommit& also);
+  absl::Status ApplyDeleteModel(const bandit::v1::DeleteModelRequest& req, const AlsoCommit& also);
 
  private:
   absl::StatusOr<bandit::v1::Model> WithArmCount(const ModelState& state);

@@ -101,6 +101,10 @@ absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& r
     Count(v);
     return v;
   }
+  if (core_->shared_log != nullptr) {
+    // Judged at its position in the stream, and counted there (by every replica's applier).
+    return core_->shared_log->PublishReward(req.event_id(), req.reward(), named_model.get());
+  }
   absl::StatusOr<RewardVerdict> v =
       named_model != nullptr ? RewardNamed(req.event_id(), req.reward(), named_model)
                              : core_->log->AppendReward(req.event_id(), req.reward(),
@@ -129,6 +133,10 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
   std::shared_ptr<const ModelState> named_model;
   if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
     return *std::move(bad);
+  }
+  // No task groups on a replicated log (their admin is not on it).
+  if (core_->shared_log != nullptr) {
+    return core_->shared_log->PublishActivate(req.event_id(), named_model.get());
   }
   absl::StatusOr<std::optional<GroupEvent>> g = FindGroupEvent(req.event_id(), named_model.get());
   if (!g.ok()) return g.status();
@@ -172,7 +180,10 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
 }
 
 void Rewards::Count(const RewardVerdict& v) {
-  ServerCounters& c = core_->counters;
+  CountRewardVerdict(core_->counters, v);
+}
+
+void CountRewardVerdict(ServerCounters& c, const RewardVerdict& v) {
   RuntimeCounters* m = v.model != nullptr ? v.model->runtime.get() : nullptr;
   if (m != nullptr && v.kind != RewardVerdictKind::kAccepted &&
       v.kind != RewardVerdictKind::kInvalid) {

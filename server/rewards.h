@@ -70,6 +70,10 @@ class Rewards {
 // each with the verdict's message.
 absl::Status VerdictStatus(const RewardVerdict& verdict);
 
+// Counts a verdict once, server-wide and per model (what Reward does for each verdict; the
+// replicated log's applier counts each record's verdict with it).
+void CountRewardVerdict(ServerCounters& counters, const RewardVerdict& verdict);
+
 }  // namespace server
 
 #endif  // SERVER_REWARDS_H_

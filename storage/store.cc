@@ -53,6 +53,8 @@ const char* const kCfNames[kNumCf] = {"default",  "models",   "arms",      "pend
 constexpr char kValueVersion = 1;
 constexpr std::string_view kCursorKey = "learner_cursor";
 constexpr std::string_view kNextModelIdKey = "next_model_id";
+constexpr std::string_view kReplicaCursorKey = "replica_stream_cursor";
+constexpr std::string_view kReplicaClockKey = "replica_log_clock";
 constexpr std::string_view kQuarantinePrefix = "quarantine/";
 
 void AppendBe64(std::string* out, uint64_t v) {
@@ -327,6 +329,10 @@ void Batch::SetLearnerCursor(uint64_t seq) {
 }
 void Batch::SetNextModelId(uint64_t id) {
   batch_->Put(store_->cf(kMeta), S(kNextModelIdKey), Be64(id));
+}
+void Batch::SetReplicaCursor(uint64_t stream_sequence, int64_t log_clock_us) {
+  batch_->Put(store_->cf(kMeta), S(kReplicaCursorKey), Be64(stream_sequence));
+  batch_->Put(store_->cf(kMeta), S(kReplicaClockKey), Be64(static_cast<uint64_t>(log_clock_us)));
 }
 void Batch::PutQuarantined(const QuarantinedEvent& q) {
   std::string key(kQuarantinePrefix);
@@ -696,6 +702,13 @@ absl::StatusOr<uint64_t> Store::GetLearnerCursor() {
 }
 absl::StatusOr<uint64_t> Store::GetNextModelId() {
   return GetU64(kNextModelIdKey, 1);
+}
+absl::StatusOr<Store::ReplicaCursor> Store::GetReplicaCursor() {
+  absl::StatusOr<uint64_t> seq = GetU64(kReplicaCursorKey, 0);
+  if (!seq.ok()) return seq.status();
+  absl::StatusOr<uint64_t> clock = GetU64(kReplicaClockKey, 0);
+  if (!clock.ok()) return clock.status();
+  return ReplicaCursor{*seq, static_cast<int64_t>(*clock)};
 }
 
 absl::StatusOr<int> Store::ScanEvents(uint64_t from, int limit,

@@ -152,6 +152,9 @@ class Batch {
   void DeleteGroup(std::string_view name);
   void SetLearnerCursor(uint64_t seq);
   void SetNextModelId(uint64_t id);
+  // The replicated log (server/replicated/): the last stream sequence this directory reflects
+  // and the log clock there, committed with the local events that record produced.
+  void SetReplicaCursor(uint64_t stream_sequence, int64_t log_clock_us);
   // An event the learner will never apply (meta "quarantine/" + seq; storage/FORMAT.md).
   void PutQuarantined(const QuarantinedEvent& q);
   // Deletes the applied events with seq in [begin, end), one point delete each. Not a range
@@ -211,6 +214,12 @@ class Store {
   absl::StatusOr<ModelCounters> GetCounters(uint64_t model_id);  // zeros when absent
   absl::StatusOr<uint64_t> GetLearnerCursor();   // 0 when absent: next seq to apply is cursor
   absl::StatusOr<uint64_t> GetNextModelId();     // 1 when absent
+  // What Batch::SetReplicaCursor stored; zeros when absent (a fresh replica: read from 1).
+  struct ReplicaCursor {
+    uint64_t stream_sequence = 0;
+    int64_t log_clock_us = 0;
+  };
+  absl::StatusOr<ReplicaCursor> GetReplicaCursor();
 
   // Calls fn(seq, event) for events with seq >= from in order, at most `limit`; returns the
   // number visited. fn returns false to stop early.

@@ -23,6 +23,13 @@ if(BANDIT_HAVE_NATS)
   target_include_directories(bandit_replicated PUBLIC ${replicated_root})
   target_link_libraries(bandit_replicated PUBLIC absl::status absl::statusor absl::time
     PRIVATE PkgConfig::NATS absl::strings)
+  # bandit_replica: bandit-server as one replica on the JetStream log (replica.h): the core's
+  # SharedLog, the applier and the ticker. bandit-server links it and defines BANDIT_HAVE_NATS.
+  add_library(bandit_replica STATIC replica.cc)
+  target_link_libraries(bandit_replica PUBLIC server_core bandit_replicated PRIVATE absl::strings
+    absl::str_format absl::time)
+  target_link_libraries(bandit-server PRIVATE bandit_replica)
+  target_compile_definitions(bandit-server PRIVATE BANDIT_HAVE_NATS=1)
   # What the JetStream log costs against a running cluster (deploy/nats/README.md).
   add_executable(jetstream_load jetstream_load.cc)
   target_link_libraries(jetstream_load PRIVATE bandit_replicated PkgConfig::NATS absl::flags

@@ -1,0 +1,582 @@
+#include "server/replicated/replica.h"
+
+#include <algorithm>
+#include <cstdio>
+#include <random>
+
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/time/clock.h"
+#include "server/clock.h"
+#include "server/rewards.h"
+
+namespace server::replicated {
+namespace {
+
+namespace records = ::bandit::storage::v1;
+
+// Results kept for callers waiting on a sequence (a caller waits at most apply_timeout, so a
+// result older than this many records is for nobody; a later duplicate PubAck for it answers
+// "duplicate").
+constexpr size_t kMaxResults = 1 << 16;
+// The decision-log retention sweep runs when the log clock crosses a multiple of this.
+constexpr int64_t kSweepPeriodUs = 60LL * 1'000'000;
+constexpr int kFetchBatch = 256;
+
+std::string RandomId() {
+  static thread_local std::mt19937_64 rng(std::random_device{}() ^
+                                          static_cast<uint64_t>(WallClockMicros()));
+  return absl::StrFormat("%016x%016x", rng(), rng());
+}
+
+bool IsStoreRetry(const absl::Status& s) { return absl::IsUnavailable(s) || absl::IsDataLoss(s); }
+
+}  // namespace
+
+Replica::Replica(BanditCore* core, bandit::server::v1::ReplicatedLogConfig config,
+                 std::atomic<int64_t>* log_clock_us, std::unique_ptr<JetStreamClient> js)
+    : core_(core),
+      c_(core->context()),
+      config_(std::move(config)),
+      log_clock_us_(log_clock_us),
+      js_(std::move(js)) {}
+
+absl::StatusOr<std::unique_ptr<Replica>> Replica::Start(
+    BanditCore* core, const bandit::server::v1::ReplicatedLogConfig& config,
+    std::atomic<int64_t>* log_clock_us) {
+  if (config.nats_urls().empty()) {
+    return absl::InvalidArgumentError("replicated_log.nats_urls must name >= 1 URL");
+  }
+  JetStreamOptions jo;
+  jo.urls.assign(config.nats_urls().begin(), config.nats_urls().end());
+  jo.connection_name = "bandit-server replica";
+  absl::StatusOr<std::unique_ptr<JetStreamClient>> js = JetStreamClient::Connect(jo);
+  if (!js.ok()) return js.status();
+  StreamSpec spec;
+  spec.name = config.stream();
+  spec.subjects = {kSubjects};
+  spec.replicas = config.stream_replicas();
+  spec.duplicate_window = absl::Seconds(config.duplicate_window_s());
+  if (absl::Status s = (*js)->EnsureStream(spec); !s.ok()) return s;
+  auto replica = std::unique_ptr<Replica>(new Replica(core, config, log_clock_us, *std::move(js)));
+  if (absl::Status s = replica->Restore(); !s.ok()) return s;
+  replica->apply_thread_ = std::thread([r = replica.get()] { r->ApplyLoop(); });
+  replica->tick_thread_ = std::thread([r = replica.get()] { r->TickLoop(); });
+  return replica;
+}
+
+Replica::~Replica() { Stop(); }
+
+void Replica::Stop() {
+  {
+    absl::MutexLock lock(&mu_);
+    stopping_ = true;
+  }
+  if (tick_thread_.joinable()) tick_thread_.join();
+  if (apply_thread_.joinable()) apply_thread_.join();
+  reader_.reset();
+}
+
+absl::Status Replica::Restore() {
+  absl::StatusOr<storage::Store::ReplicaCursor> cursor = c_.store->GetReplicaCursor();
+  if (!cursor.ok()) return cursor.status();
+  {
+    absl::MutexLock lock(&mu_);
+    applied_seq_ = cursor->stream_sequence;
+  }
+  clock_us_ = cursor->log_clock_us;
+  log_clock_us_->store(clock_us_);
+  // BanditCore::Create applied the local tail, so every pending row is an open decision.
+  absl::Status s = c_.store->ScanPending([this](const storage::PendingDecision& p) {
+    open_.emplace(p.deadline_us(), p.event_id());
+    open_ids_[p.event_id()] = {p.deadline_us(), p.model_id()};
+    return true;
+  });
+  open_count_ = static_cast<int64_t>(open_.size());
+  return s;
+}
+
+bool Replica::Pause(absl::Duration d) {
+  absl::MutexLock lock(&mu_);
+  auto stopping = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stopping_; };
+  mu_.AwaitWithTimeout(absl::Condition(&stopping), d);
+  return !stopping_;
+}
+
+bool Replica::serving() const { return js_->connected() && !out_of_range_.load(); }
+
+ReplicaStats Replica::stats() const {
+  ReplicaStats s;
+  {
+    absl::MutexLock lock(&mu_);
+    s.applied_sequence = applied_seq_;
+  }
+  s.log_clock_us = log_clock_us_->load();
+  s.records_applied = records_.load();
+  s.expiries = expiries_.load();
+  s.apply_errors = errors_.load();
+  s.ticks_published = ticks_.load();
+  s.open_decisions = open_count_.load();
+  return s;
+}
+
+// ---------------------------------------------------------------- applier
+
+void Replica::ApplyLoop() {
+  for (;;) {
+    {
+      absl::MutexLock lock(&mu_);
+      if (stopping_) return;
+    }
+    if (reader_ == nullptr) {
+      uint64_t next = 0;
+      {
+        absl::MutexLock lock(&mu_);
+        next = applied_seq_ + 1;
+      }
+      absl::StatusOr<std::unique_ptr<StreamReader>> r =
+          js_->OpenReader(config_.stream(), kSubjects, next);
+      if (!r.ok()) {
+        if (absl::IsOutOfRange(r.status()) && !out_of_range_.exchange(true)) {
+          std::fprintf(stderr, "replica: %s: restore this replica from a snapshot\n",
+                       r.status().ToString().c_str());
+        }
+        errors_.fetch_add(1);
+        if (!Pause(absl::Milliseconds(200))) return;
+        continue;
+      }
+      reader_ = *std::move(r);
+    }
+    absl::StatusOr<std::vector<LogMessage>> msgs =
+        reader_->Next(kFetchBatch, absl::Milliseconds(200));
+    if (!msgs.ok()) {
+      if (absl::IsOutOfRange(msgs.status()) && !out_of_range_.exchange(true)) {
+        std::fprintf(stderr, "replica: %s: restore this replica from a snapshot\n",
+                     msgs.status().ToString().c_str());
+      }
+      errors_.fetch_add(1);
+      if (!Pause(absl::Milliseconds(200))) return;
+      continue;
+    }
+    for (const LogMessage& m : *msgs) {
+      for (;;) {
+        absl::Status s = ApplyMessage(m);
+        if (s.ok()) break;
+        // A store error: nothing of the record was committed; retry it.
+        errors_.fetch_add(1);
+        c_.counters.CountError(ErrorKind::kLearnerBatch);
+        std::fprintf(stderr, "replica: applying stream sequence %llu: %s\n",
+                     static_cast<unsigned long long>(m.sequence), s.ToString().c_str());
+        if (!Pause(absl::Milliseconds(100))) return;
+      }
+    }
+  }
+}
+
+void Replica::WaitForLearner() {
+  for (;;) {
+    const uint64_t visible = c_.log->visible_seq();
+    if (c_.log->WaitForApplied(visible, absl::Milliseconds(100)) >= visible) return;
+    absl::MutexLock lock(&mu_);
+    if (stopping_) return;
+  }
+}
+
+void Replica::Record(uint64_t seq, std::optional<Result> r) {
+  absl::MutexLock lock(&mu_);
+  applied_seq_ = std::max(applied_seq_, seq);
+  if (r.has_value()) {
+    results_[seq] = *std::move(r);
+    while (results_.size() > kMaxResults) results_.erase(results_.begin());
+  }
+}
+
+absl::Status Replica::SweepIfDue(int64_t t) {
+  if (clock_us_ <= 0 || t / kSweepPeriodUs == clock_us_ / kSweepPeriodUs) return absl::OkStatus();
+  // At a position every replica shares, and over the same finalised decisions: the learner
+  // has applied every earlier event first.
+  WaitForLearner();
+  const int64_t cutoff =
+      (t / kSweepPeriodUs) * kSweepPeriodUs - c_.config.decision_log_retention_s() * 1'000'000;
+  return c_.learner->SweepRetentionBefore(cutoff);
+}
+
+absl::Status Replica::ApplyMessage(const LogMessage& m) {
+  {
+    absl::MutexLock lock(&mu_);
+    if (m.sequence <= applied_seq_) return absl::OkStatus();  // delivered again
+  }
+  if (absl::StartsWith(m.subject, "bandit.events.admin.")) return ApplyAdmin(m, clock_us_);
+  enum class Kind { kDecision, kReward, kActivate, kTick, kUndecodable } kind = Kind::kUndecodable;
+  storage::PendingDecision p;
+  storage::LogEvent e;
+  int64_t publisher_us = 0;
+  if (m.subject == kDecisionSubject && p.ParseFromString(m.data) && !p.event_id().empty()) {
+    kind = Kind::kDecision;
+    publisher_us = p.decision_time_us();
+  } else if ((m.subject == kRewardSubject || m.subject == kActivateSubject) &&
+             e.ParseFromString(m.data) && !e.event_id().empty()) {
+    kind = m.subject == kRewardSubject ? Kind::kReward : Kind::kActivate;
+    publisher_us = e.time_us();
+  } else if (m.subject == kTickSubject && absl::SimpleAtoi(m.data, &publisher_us)) {
+    kind = Kind::kTick;
+  }
+  if (kind == Kind::kUndecodable) {
+    // Not ours (another writer on the subjects) or damaged: skipped by every replica alike.
+    errors_.fetch_add(1);
+    std::fprintf(stderr, "replica: stream sequence %llu (%s) is no record; skipped\n",
+                 static_cast<unsigned long long>(m.sequence), m.subject.c_str());
+  }
+  // The log clock at this position: a function of the stream prefix only.
+  int64_t t = clock_us_;
+  if (publisher_us > 0) {
+    const int64_t stored_us = m.stored_time_ns / 1000;
+    int64_t effective = publisher_us;
+    if (stored_us > 0) {
+      effective = std::min(effective, stored_us + int64_t{config_.max_publisher_lead_ms()} * 1000);
+    }
+    t = std::max(t, effective);
+  }
+  if (absl::Status s = SweepIfDue(t); !s.ok()) return s;
+  log_clock_us_->store(t);
+
+  storage::Batch batch = c_.store->NewBatch();
+  c_.log->BeginStaging(&batch);
+  absl::Status s = absl::OkStatus();
+  // Expiries first: every open decision whose deadline is before this record's clock.
+  std::vector<std::string> expired;
+  for (auto it = open_.begin(); it != open_.end() && it->first < t; ++it) {
+    const uint64_t model_id = open_ids_.at(it->second).second;
+    absl::StatusOr<bool> logged = c_.log->AppendExpire(it->second, model_id, t);
+    if (!logged.ok()) {
+      s = logged.status();
+      break;
+    }
+    expired.push_back(it->second);
+  }
+  std::optional<Result> result;
+  std::optional<std::pair<int64_t, std::string>> opened;
+  uint64_t opened_model = 0;
+  bool closed = false;  // a reward accepted: the decision will not expire
+  if (s.ok() && kind == Kind::kDecision) {
+    // Decision time and deadline from the log clock, with the window of the model as it is at
+    // this position (deleted since the publisher scored it: nothing to store).
+    if (std::shared_ptr<const ModelState> model = c_.models.ById(p.model_id()); model != nullptr) {
+      p.set_decision_time_us(t);
+      p.set_deadline_us(t + model->reward_window_us);
+      // Every id is checked: generated ones are unique, so only a client id reused after the
+      // stream's duplicate window is refused here (the Choose that published it was answered).
+      s = c_.log->StageDecision(p, /*client_id=*/true);
+      if (absl::IsAlreadyExists(s)) {
+        s = absl::OkStatus();
+      } else if (s.ok()) {
+        opened.emplace(p.deadline_us(), p.event_id());
+        opened_model = p.model_id();
+      }
+    }
+  } else if (s.ok() && (kind == Kind::kReward || kind == Kind::kActivate)) {
+    std::shared_ptr<const ModelState> named;
+    if (e.model_id() != 0) named = c_.models.ById(e.model_id());
+    absl::StatusOr<RewardVerdict> v;
+    if (e.model_id() != 0 && named == nullptr) {
+      v = RewardVerdict{RewardVerdictKind::kUnknown,
+                        absl::StrCat("model: the model named was deleted before event_id \"",
+                                     e.event_id(), "\" was judged"),
+                        nullptr};
+    } else if (kind == Kind::kReward) {
+      v = c_.log->AppendReward(e.event_id(), e.reward(), t, c_.models, named.get());
+    } else {
+      v = c_.log->AppendActivate(e.event_id(), t, c_.models, named.get());
+    }
+    if (!v.ok()) {
+      s = v.status();
+    } else {
+      if (v->kind == RewardVerdictKind::kUnknown && v->model == nullptr) v->model = named;
+      closed = kind == Kind::kReward && v->kind == RewardVerdictKind::kAccepted;
+      result.emplace();
+      result->verdict = *std::move(v);
+    }
+  }
+  if (s.ok()) {
+    batch.SetReplicaCursor(m.sequence, t);
+    s = c_.store->Commit(batch);
+  }
+  c_.log->EndStaging(s.ok());
+  if (!s.ok()) {
+    log_clock_us_->store(clock_us_);
+    return s;
+  }
+  clock_us_ = t;
+  for (const std::string& id : expired) {
+    auto it = open_ids_.find(id);
+    open_.erase({it->second.first, id});
+    open_ids_.erase(it);
+  }
+  expiries_.fetch_add(static_cast<int64_t>(expired.size()));
+  if (opened.has_value()) {
+    open_.insert(*opened);
+    open_ids_[opened->second] = {opened->first, opened_model};
+  }
+  if (closed) {
+    const std::string& id = e.event_id();
+    if (auto it = open_ids_.find(id); it != open_ids_.end()) {
+      open_.erase({it->second.first, id});
+      open_ids_.erase(it);
+    }
+  }
+  open_count_ = static_cast<int64_t>(open_.size());
+  if (result.has_value()) {
+    // Counted here, once per record, on every replica alike.
+    if (kind == Kind::kReward) CountRewardVerdict(c_.counters, *result->verdict);
+    if (kind == Kind::kActivate && result->verdict->kind == RewardVerdictKind::kAccepted) {
+      c_.counters.activations.fetch_add(1);
+    }
+  }
+  records_.fetch_add(1);
+  Record(m.sequence, std::move(result));
+  return absl::OkStatus();
+}
+
+absl::Status Replica::ApplyAdmin(const LogMessage& m, int64_t t) {
+  // The learner reads a model's spec when it applies an event: every event before this
+  // position is applied with the spec before it.
+  WaitForLearner();
+  bool hooked = false;
+  auto also = [&](storage::Batch& b) {
+    b.SetReplicaCursor(m.sequence, t);
+    hooked = true;
+  };
+  Result r;
+  if (m.subject == kCreateModelSubject) {
+    bandit::v1::CreateModelRequest req;
+    if (!req.ParseFromString(m.data)) {
+      r.status = absl::InvalidArgumentError("undecodable CreateModel record");
+    } else if (absl::StatusOr<bandit::v1::Model> model = core_->admin().ApplyCreateModel(req, also);
+               model.ok()) {
+      r.model = *std::move(model);
+    } else {
+      r.status = model.status();
+    }
+  } else if (m.subject == kUpdateModelSubject) {
+    bandit::v1::UpdateModelRequest req;
+    if (!req.ParseFromString(m.data)) {
+      r.status = absl::InvalidArgumentError("undecodable UpdateModel record");
+    } else if (absl::StatusOr<bandit::v1::Model> model = core_->admin().ApplyUpdateModel(req, also);
+               model.ok()) {
+      r.model = *std::move(model);
+    } else {
+      r.status = model.status();
+    }
+  } else if (m.subject == kDeleteModelSubject) {
+    bandit::v1::DeleteModelRequest req;
+    r.status = req.ParseFromString(m.data)
+                   ? core_->admin().ApplyDeleteModel(req, also)
+                   : absl::InvalidArgumentError("undecodable DeleteModel record");
+  } else {
+    r.status = absl::InvalidArgumentError(absl::StrCat("unknown admin subject ", m.subject));
+  }
+  if (hooked && !r.status.ok()) return r.status;  // the commit failed: retry the record
+  if (!hooked) {
+    // Refused before any write. A store error is this replica's, not the record's: retry, or
+    // this replica would diverge. Otherwise every replica refuses it alike.
+    if (IsStoreRetry(r.status)) return r.status;
+    storage::Batch b = c_.store->NewBatch();
+    b.SetReplicaCursor(m.sequence, t);
+    if (absl::Status s = c_.store->Commit(b); !s.ok()) return s;
+  }
+  records_.fetch_add(1);
+  Record(m.sequence, std::move(r));
+  return absl::OkStatus();
+}
+
+// ---------------------------------------------------------------- ticker
+
+void Replica::TickLoop() {
+  const int64_t interval_us = int64_t{config_.tick_interval_ms()} * 1000;
+  for (;;) {
+    const int64_t now = WallClockMicros();
+    const int64_t period = now / interval_us;
+    // Every replica publishes the same id for a period: the stream keeps one of them.
+    if (js_->Publish(config_.stream(), kTickSubject, absl::StrCat("tick:", period),
+                     absl::StrCat(now), absl::Milliseconds(config_.publish_timeout_ms()))
+            .ok()) {
+      ticks_.fetch_add(1);
+    }
+    const int64_t wait_us = (period + 1) * interval_us - WallClockMicros();
+    if (!Pause(absl::Microseconds(std::max<int64_t>(wait_us, 1000)))) return;
+  }
+}
+
+// ---------------------------------------------------------------- RPC paths
+
+absl::StatusOr<std::pair<PublishAck, std::optional<Replica::Result>>> Replica::PublishAndWait(
+    std::string_view subject, std::string message_id, const std::string& data) {
+  absl::StatusOr<PublishAck> ack = js_->Publish(config_.stream(), subject, message_id, data,
+                                                absl::Milliseconds(config_.publish_timeout_ms()));
+  if (!ack.ok()) return ack.status();
+  const uint64_t seq = ack->sequence;
+  absl::MutexLock lock(&mu_);
+  auto applied = [this, seq]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return stopping_ || applied_seq_ >= seq;
+  };
+  mu_.AwaitWithTimeout(absl::Condition(&applied),
+                       absl::Milliseconds(config_.apply_timeout_ms()));
+  if (applied_seq_ < seq) {
+    return absl::UnavailableError(absl::StrCat(
+        "stream ", config_.stream(), ": ", message_id, " is stored at sequence ", seq,
+        " but this replica has not applied it within apply_timeout_ms (",
+        config_.apply_timeout_ms(), "); retrying is safe (deduplicated)"));
+  }
+  std::optional<Result> r;
+  if (auto it = results_.find(seq); it != results_.end()) r = it->second;
+  return std::make_pair(*ack, std::move(r));
+}
+
+absl::Status Replica::PreCheckReward(std::string_view event_id, double reward, bool activate,
+                                     std::optional<RewardVerdict>* rejected) {
+  // Only what is certain before the log decides: a reward outside the range of a decision this
+  // replica already holds (a retry with a corrected value must not be deduplicated against it).
+  if (activate) return absl::OkStatus();
+  absl::StatusOr<std::optional<storage::PendingDecision>> p = c_.store->GetPending(event_id);
+  if (!p.ok()) return p.status();
+  if (!p->has_value()) return absl::OkStatus();
+  std::shared_ptr<const ModelState> model = c_.models.ById((*p)->model_id());
+  if (model == nullptr) return absl::OkStatus();
+  const auto& spec = model->spec();
+  if (reward < spec.reward_min() || reward > spec.reward_max()) {
+    *rejected = RewardVerdict{RewardVerdictKind::kInvalid,
+                              absl::StrCat("reward ", reward, " is outside the model's range [",
+                                           spec.reward_min(), ", ", spec.reward_max(), "]"),
+                              model};
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Replica::PublishDecision(const storage::PendingDecision& pending, bool client_id) {
+  if (client_id) {
+    absl::StatusOr<std::optional<storage::PendingDecision>> p =
+        c_.store->GetPending(pending.event_id());
+    if (!p.ok()) return p.status();
+    absl::StatusOr<std::optional<storage::OutcomeRecord>> o =
+        c_.store->GetOutcome(pending.event_id());
+    if (!o.ok()) return o.status();
+    if (p->has_value() || o->has_value()) {
+      return absl::AlreadyExistsError(
+          absl::StrCat("event_id \"", pending.event_id(), "\" was already used"));
+    }
+  }
+  // The publisher's wall clock moves the log clock; the core's clock is the log clock.
+  storage::PendingDecision record = pending;
+  record.set_decision_time_us(WallClockMicros());
+  absl::StatusOr<PublishAck> ack =
+      js_->Publish(config_.stream(), kDecisionSubject, absl::StrCat("d:", pending.event_id()),
+                   record.SerializeAsString(), absl::Milliseconds(config_.publish_timeout_ms()));
+  if (!ack.ok()) return ack.status();
+  if (ack->duplicate) {
+    return absl::AlreadyExistsError(absl::StrCat("event_id \"", pending.event_id(),
+                                                 "\" was already used (stream sequence ",
+                                                 ack->sequence, ")"));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<RewardVerdict> Replica::PublishReward(std::string_view event_id, double reward,
+                                                     const ModelState* model) {
+  std::optional<RewardVerdict> rejected;
+  if (absl::Status s = PreCheckReward(event_id, reward, false, &rejected); !s.ok()) return s;
+  if (rejected.has_value()) {
+    CountRewardVerdict(c_.counters, *rejected);
+    return *std::move(rejected);
+  }
+  storage::LogEvent e;
+  e.set_type(records::REWARD);
+  e.set_event_id(std::string(event_id));
+  e.set_model_id(model != nullptr ? model->id() : 0);
+  e.set_reward(reward);
+  e.set_time_us(WallClockMicros());
+  auto r = PublishAndWait(kRewardSubject, absl::StrCat("r:", bandit::Sv(event_id)), e.SerializeAsString());
+  if (!r.ok()) return r.status();
+  const PublishAck& ack = r->first;
+  if (!r->second.has_value() || !r->second->verdict.has_value()) {
+    RewardVerdict v{RewardVerdictKind::kDuplicate, "", nullptr};
+    CountRewardVerdict(c_.counters, v);
+    return v;
+  }
+  RewardVerdict v = *r->second->verdict;
+  if (ack.duplicate) {
+    // A retry the stream deduplicated: the first copy's verdict, counted server-wide only
+    // (the model's counters are the stream's, the same on every replica).
+    if (v.kind == RewardVerdictKind::kAccepted) v.kind = RewardVerdictKind::kDuplicate;
+    RewardVerdict counted = v;
+    counted.model = nullptr;
+    CountRewardVerdict(c_.counters, counted);
+  }
+  return v;
+}
+
+absl::StatusOr<RewardVerdict> Replica::PublishActivate(std::string_view event_id,
+                                                       const ModelState* model) {
+  storage::LogEvent e;
+  e.set_type(records::ACTIVATE);
+  e.set_event_id(std::string(event_id));
+  e.set_model_id(model != nullptr ? model->id() : 0);
+  e.set_time_us(WallClockMicros());
+  auto r = PublishAndWait(kActivateSubject, absl::StrCat("a:", bandit::Sv(event_id)), e.SerializeAsString());
+  if (!r.ok()) return r.status();
+  if (!r->second.has_value() || !r->second->verdict.has_value()) {
+    return RewardVerdict{RewardVerdictKind::kDuplicate, "", nullptr};
+  }
+  RewardVerdict v = *r->second->verdict;
+  if (r->first.duplicate && v.kind == RewardVerdictKind::kAccepted) {
+    v.kind = RewardVerdictKind::kDuplicate;
+  }
+  return v;
+}
+
+absl::StatusOr<bandit::v1::Model> Replica::CreateModel(const bandit::v1::CreateModelRequest& req) {
+  auto r = PublishAndWait(kCreateModelSubject, absl::StrCat("m:", RandomId()),
+                          req.SerializeAsString());
+  if (!r.ok()) return r.status();
+  if (!r->second.has_value()) return absl::AbortedError("CreateModel: outcome no longer known");
+  if (!r->second->status.ok()) return r->second->status;
+  return *r->second->model;
+}
+
+absl::StatusOr<bandit::v1::Model> Replica::UpdateModel(const bandit::v1::UpdateModelRequest& req) {
+  auto r = PublishAndWait(kUpdateModelSubject, absl::StrCat("m:", RandomId()),
+                          req.SerializeAsString());
+  if (!r.ok()) return r.status();
+  if (!r->second.has_value()) return absl::AbortedError("UpdateModel: outcome no longer known");
+  if (!r->second->status.ok()) return r->second->status;
+  return *r->second->model;
+}
+
+absl::Status Replica::DeleteModel(const bandit::v1::DeleteModelRequest& req) {
+  auto r = PublishAndWait(kDeleteModelSubject, absl::StrCat("m:", RandomId()),
+                          req.SerializeAsString());
+  if (!r.ok()) return r.status();
+  if (!r->second.has_value()) return absl::AbortedError("DeleteModel: outcome no longer known");
+  return r->second->status;
+}
+
+bool Replica::WaitCaughtUp(absl::Duration max_wait) {
+  const absl::Time deadline = absl::Now() + max_wait;
+  absl::StatusOr<StreamState> state = js_->GetStreamState(config_.stream());
+  if (!state.ok()) return false;
+  const uint64_t target = state->last_sequence;
+  {
+    absl::MutexLock lock(&mu_);
+    auto applied = [this, target]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+      return stopping_ || applied_seq_ >= target;
+    };
+    mu_.AwaitWithDeadline(absl::Condition(&applied), deadline);
+    if (applied_seq_ < target) return false;
+  }
+  const uint64_t visible = c_.log->visible_seq();
+  return c_.log->WaitForApplied(visible, std::max(deadline - absl::Now(), absl::ZeroDuration())) >=
+         visible;
+}
+
+}  // namespace server::replicated

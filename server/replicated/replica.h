@@ -1,0 +1,154 @@
+// One bandit-server replica on the JetStream log (issue 12; server/replicated/README.md,
+// "Server on the log"): the SharedLog the core's RPC paths call, and the applier that turns the
+// stream into this replica's local events.
+//
+// - RPC paths: Choose publishes the scored decision and answers after the PubAck; Reward,
+//   Activate and model admin publish, then wait until the applier has passed their sequence
+//   and answer the verdict (or admin result) recorded there.
+// - Applier (one thread): reads the stream in order from the replica's stream cursor. For each
+//   record it moves the log clock to T = max(clock, effective publisher time), expires (in
+//   (deadline, event id) order) every open decision with deadline < T, then applies the record
+//   through the embedded EventLog's own rules with now = T (EventLog::BeginStaging), and
+//   commits the local events it produced together with the stream cursor and T in one
+//   WriteBatch: a crash neither loses nor doubles a stream record. Verdicts are therefore a pure
+//   function of the stream prefix, the same on every replica. The learner applies the local
+//   events as on a single server (no expiry thread; finalised at the events' log times).
+// - Admin records wait until the learner has applied every earlier local event (the learner
+//   reads model specs at apply time), then apply with the cursor in the change's WriteBatch.
+//   The decision-log retention sweep runs the same way, when the log clock crosses a minute.
+// - Ticker (one thread): publishes tick:<floor(now / tick_interval)> each interval.
+//
+// Threading: the SharedLog methods are thread-safe; Start/Stop from one thread.
+#ifndef SERVER_REPLICATED_REPLICA_H_
+#define SERVER_REPLICATED_REPLICA_H_
+
+#include <atomic>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <set>
+#include <string>
+#include <thread>
+#include <utility>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_map.h"
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "bandit/server/v1/server_config.pb.h"
+#include "server/bandit_core.h"
+#include "server/replicated/jetstream_client.h"
+#include "server/replicated/shared_log.h"
+
+namespace server::replicated {
+
+// Subjects of the stream (README, "Stream and subject layout").
+inline constexpr char kSubjects[] = "bandit.events.>";
+inline constexpr char kDecisionSubject[] = "bandit.events.decision";
+inline constexpr char kRewardSubject[] = "bandit.events.reward";
+inline constexpr char kActivateSubject[] = "bandit.events.activate";
+inline constexpr char kCreateModelSubject[] = "bandit.events.admin.create_model";
+inline constexpr char kUpdateModelSubject[] = "bandit.events.admin.update_model";
+inline constexpr char kDeleteModelSubject[] = "bandit.events.admin.delete_model";
+inline constexpr char kTickSubject[] = "bandit.events.tick";
+
+// What a replica has done, for metrics, tests and the load tool.
+struct ReplicaStats {
+  uint64_t applied_sequence = 0;  // the stream cursor
+  int64_t log_clock_us = 0;
+  int64_t records_applied = 0;    // by this process
+  int64_t expiries = 0;           // derived by this process
+  int64_t apply_errors = 0;       // store errors retried, undecodable records skipped
+  int64_t ticks_published = 0;
+  int64_t open_decisions = 0;
+};
+
+class Replica final : public SharedLog {
+ public:
+  // Connects to config.nats_urls, creates or checks the stream, restores the cursor, the log
+  // clock and the open decisions from the core's store, writes the log clock to *log_clock_us
+  // (what the core's Clock reads: model times, scoring), and starts the applier and the ticker.
+  // The core must have been created with the same config (its learner without expiry thread).
+  // Errors: INVALID_ARGUMENT (config); UNAVAILABLE (no NATS server answers, no meta leader);
+  // FAILED_PRECONDITION (the stream exists with another configuration); the store's.
+  static absl::StatusOr<std::unique_ptr<Replica>> Start(
+      BanditCore* core, const bandit::server::v1::ReplicatedLogConfig& config,
+      std::atomic<int64_t>* log_clock_us);
+  ~Replica() override;  // Stop()
+
+  // Stops the ticker and the applier (a record being applied is finished or not committed).
+  // Idempotent. Call before the core shuts down.
+  void Stop();
+
+  // Whether this replica can serve: connected to NATS and its stream position still held by
+  // the stream (false after OUT_OF_RANGE: it must be restored from a snapshot).
+  bool serving() const;
+  ReplicaStats stats() const;
+
+  // SharedLog (server/replicated/shared_log.h).
+  absl::Status PublishDecision(const storage::PendingDecision& pending, bool client_id) override;
+  absl::StatusOr<RewardVerdict> PublishReward(std::string_view event_id, double reward,
+                                              const ModelState* model) override;
+  absl::StatusOr<RewardVerdict> PublishActivate(std::string_view event_id,
+                                                const ModelState* model) override;
+  absl::StatusOr<bandit::v1::Model> CreateModel(const bandit::v1::CreateModelRequest& req) override;
+  absl::StatusOr<bandit::v1::Model> UpdateModel(const bandit::v1::UpdateModelRequest& req) override;
+  absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req) override;
+  bool WaitCaughtUp(absl::Duration max_wait) override;
+
+ private:
+  // What the applier recorded for a record a caller may be waiting for.
+  struct Result {
+    absl::Status status;                  // admin: the local application's status
+    std::optional<RewardVerdict> verdict;  // reward / activate
+    std::optional<bandit::v1::Model> model;
+  };
+  Replica(BanditCore* core, bandit::server::v1::ReplicatedLogConfig config,
+          std::atomic<int64_t>* log_clock_us, std::unique_ptr<JetStreamClient> js);
+
+  absl::Status Restore();
+  void ApplyLoop();
+  void TickLoop();
+  // Applies one record (retried by the loop on a store error: nothing of it was committed).
+  absl::Status ApplyMessage(const LogMessage& m);
+  absl::Status ApplyAdmin(const LogMessage& m, int64_t t);
+  absl::Status SweepIfDue(int64_t t);
+  // Blocks until the learner has applied every local event logged so far (or stop).
+  void WaitForLearner();
+  // Publishes and waits for the applier's result at the acknowledged sequence.
+  absl::StatusOr<std::pair<PublishAck, std::optional<Result>>> PublishAndWait(
+      std::string_view subject, std::string message_id, const std::string& data);
+  void Record(uint64_t seq, std::optional<Result> r);
+  // Waits until the applier's sleep would end or Stop is called; false once stopping.
+  bool Pause(absl::Duration d);
+  absl::Status PreCheckReward(std::string_view event_id, double reward, bool activate,
+                              std::optional<RewardVerdict>* rejected);
+
+  BanditCore* const core_;
+  CoreContext& c_;
+  const bandit::server::v1::ReplicatedLogConfig config_;
+  std::atomic<int64_t>* const log_clock_us_;
+  std::unique_ptr<JetStreamClient> js_;
+
+  // Applier thread only.
+  std::unique_ptr<StreamReader> reader_;
+  int64_t clock_us_ = 0;
+  // Open decisions: (deadline, event id) in expiry order, and by id (deadline, model id).
+  std::set<std::pair<int64_t, std::string>> open_;
+  absl::flat_hash_map<std::string, std::pair<int64_t, uint64_t>> open_ids_;
+
+  mutable absl::Mutex mu_;
+  uint64_t applied_seq_ ABSL_GUARDED_BY(mu_) = 0;
+  std::map<uint64_t, Result> results_ ABSL_GUARDED_BY(mu_);  // bounded: kMaxResults newest
+  bool stopping_ ABSL_GUARDED_BY(mu_) = false;
+  std::atomic<bool> out_of_range_{false};
+  std::atomic<int64_t> records_{0}, expiries_{0}, errors_{0}, ticks_{0}, open_count_{0};
+  std::thread apply_thread_;
+  std::thread tick_thread_;
+};
+
+}  // namespace server::replicated
+
+#endif  // SERVER_REPLICATED_REPLICA_H_

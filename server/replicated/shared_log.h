@@ -1,0 +1,71 @@
+// The replicated log as the server core sees it (issue 12; server/replicated/README.md): what
+// Choose, Reward, Activate, model administration and Drain do instead of writing the embedded
+// event log when the server runs on a JetStream stream. Header-only, so server_core builds
+// without libnats; the implementation is server/replicated/replica.h.
+//
+// Threading: every method is thread-safe and may block (a publish, then a wait for this
+// replica's applier).
+#ifndef SERVER_REPLICATED_SHARED_LOG_H_
+#define SERVER_REPLICATED_SHARED_LOG_H_
+
+#include <string_view>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
+#include "absl/time/time.h"
+#include "bandit/absl_compat.h"
+#include "bandit/v1/bandit.pb.h"
+#include "server/event_log.h"
+#include "server/model_registry.h"
+#include "storage/store.h"
+
+namespace server {
+
+class SharedLog {
+ public:
+  virtual ~SharedLog() = default;
+
+  // Choose: appends the decision (the whole pending row, scored here) to the stream and returns
+  // once the stream acknowledged it (stored on a quorum); every replica's applier then stores it
+  // with the log clock's decision time and deadline. Errors: ALREADY_EXISTS when `client_id`
+  // and the event id is known here or the stream already holds a decision with it (a retry
+  // within the duplicate window); UNAVAILABLE when no acknowledgement came (no quorum, the
+  // connection down): outcome unknown, a retry with the same event id is deduplicated.
+  virtual absl::Status PublishDecision(const storage::PendingDecision& pending, bool client_id) = 0;
+
+  // Reward / Activate: appends the record, waits until this replica's applier has applied it,
+  // and returns the verdict given at its position (the same on every replica). A retry the
+  // stream deduplicates answers the first copy's verdict, kAccepted turned into kDuplicate.
+  // `model`: the model the request named (null: none). Not counted: the applier counts every
+  // record's verdict once, on every replica. Errors: UNAVAILABLE (no acknowledgement, or not
+  // applied here within the apply timeout: retry with the same event id).
+  virtual absl::StatusOr<RewardVerdict> PublishReward(std::string_view event_id, double reward,
+                                                      const ModelState* model) = 0;
+  virtual absl::StatusOr<RewardVerdict> PublishActivate(std::string_view event_id,
+                                                        const ModelState* model) = 0;
+
+  // Model administration through the stream: applied by every replica at the same position.
+  // Answers what the local application answered (ModelAdmin's contract), or UNAVAILABLE as
+  // above.
+  virtual absl::StatusOr<bandit::v1::Model> CreateModel(
+      const bandit::v1::CreateModelRequest& req) = 0;
+  virtual absl::StatusOr<bandit::v1::Model> UpdateModel(
+      const bandit::v1::UpdateModelRequest& req) = 0;
+  virtual absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req) = 0;
+
+  // The Drain RPC: waits at most max_wait until this replica has applied everything the stream
+  // held at the call (and its learner every local event that produced). Returns whether it did.
+  virtual bool WaitCaughtUp(absl::Duration max_wait) = 0;
+};
+
+// What an RPC the replicated log does not carry answers: FAILED_PRECONDITION naming it.
+inline absl::Status NotOnReplicatedLog(std::string_view rpc) {
+  return absl::FailedPreconditionError(
+      absl::StrCat(bandit::Sv(rpc), " is not supported with a replicated log (replicated_log is set): it "
+                        "would change one replica only"));
+}
+
+}  // namespace server
+
+#endif  // SERVER_REPLICATED_SHARED_LOG_H_

@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <random>
 
+#include "absl/time/clock.h"
 #include "server/config.h"
 #include "server/learner_batch.h"
 #include "server/stored_records.h"
@@ -91,8 +92,13 @@ bandit::v1::DrainResponse BanditCore::WaitForLearner(const bandit::v1::DrainRequ
                             absl::Nanoseconds(req.max_wait().nanos()),
                         absl::ZeroDuration(), absl::Seconds(1));
     }
+    const absl::Time deadline = absl::Now() + wait;
     bandit::v1::DrainResponse resp;
     resp.set_caught_up(core_.shared_log->WaitCaughtUp(wait));
+    if (req.has_after_applied()) {
+      core_.log->WaitForApplied(req.after_applied() + 1,
+                                std::max(deadline - absl::Now(), absl::ZeroDuration()));
+    }
     resp.set_applied(core_.log->applied_seq());
     resp.set_logged(core_.log->end_seq());
     return resp;

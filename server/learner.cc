@@ -136,7 +136,7 @@ Learner::Attempt Learner::TryBatch(bool fold_all, int limit) {
   };
 
   LearnerBatch work(store_, models_, counters_, clock_);
-  if (options_.replicated) work.FinalizeAtEventTime();
+  if (options_.replicated) work.ForReplicatedLog();
   for (const auto& [seq, e] : events) {
     if (absl::Status s = work.Apply(e); !s.ok()) return from_events(std::move(s));
   }

@@ -360,7 +360,16 @@ void LearnerBatch::Finish() {
                            static_cast<int>(s.index % ro.recent_window), s);
     }
   }
-  for (const auto& [key, posterior] : arms_) batch_.PutArm(key.first, key.second, posterior);
+  for (auto& [key, posterior] : arms_) {
+    if (event_time_) {
+      // Canonical derived state (ForReplicatedLog): what any replica decodes from these stats.
+      if (absl::StatusOr<bandit::Posterior> canonical = bandit::Posterior::Decode(posterior.Encode());
+          canonical.ok()) {
+        posterior = *std::move(canonical);
+      }
+    }
+    batch_.PutArm(key.first, key.second, posterior);
+  }
 }
 
 }  // namespace server

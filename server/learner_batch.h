@@ -48,9 +48,13 @@ class LearnerBatch {
   LearnerBatch(storage::Store* store, const ModelRegistry* models, ServerCounters* counters,
                Clock clock);
 
-  // Finalise decisions at their REWARD / EXPIRE event's time_us instead of the clock read at
-  // construction (a replicated log: server/learner.h, LearnerOptions::replicated).
-  void FinalizeAtEventTime() { event_time_ = true; }
+  // For a replicated log (server/learner.h, LearnerOptions::replicated), where every replica
+  // must store the same bytes whatever its batch boundaries: decisions are finalised at their
+  // REWARD / EXPIRE event's time_us instead of the clock read at construction, and Finish
+  // stores each arm as Decode(Encode()) (A^-1 and theta refactorised from S and b, which are
+  // exact functions of the event sequence; the incremental rank-one updates of a batch are not
+  // bit-identical to the factorisation a batch boundary elsewhere would have made).
+  void ForReplicatedLog() { event_time_ = true; }
 
   // Adds one event's effects. Errors: the store's (the whole batch must then be discarded);
   // DATA_LOSS for an arm stored with the wrong dimension.

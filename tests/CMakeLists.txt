@@ -47,7 +47,7 @@ target_compile_definitions(integration_harness PRIVATE
 file(GLOB integration_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/integration/*_test.cc)
 # The JetStream tests need the NATS C client (server/replicated); without it they are not built.
 if(NOT BANDIT_HAVE_NATS)
-  list(FILTER integration_srcs EXCLUDE REGEX "/jetstream_[^/]*_test\\.cc$")
+  list(FILTER integration_srcs EXCLUDE REGEX "/(jetstream_[^/]*|replicated)_test\\.cc$")
 endif()
 foreach(src ${integration_srcs})
   get_filename_component(name ${src} NAME_WE)
@@ -75,4 +75,6 @@ if(BANDIT_HAVE_NATS)
   target_link_libraries(nats_cluster PUBLIC integration_harness absl::status absl::statusor
     PRIVATE absl::strings nlohmann_json::nlohmann_json)
   target_link_libraries(integration_jetstream_client_test PRIVATE nats_cluster bandit_replicated)
+  # bandit-server replicas on the cluster (server/replicated/replica.h), through gRPC only.
+  target_link_libraries(integration_replicated_test PRIVATE nats_cluster)
 endif()

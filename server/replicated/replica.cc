@@ -208,8 +208,8 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
     absl::MutexLock lock(&mu_);
     if (m.sequence <= applied_seq_) return absl::OkStatus();  // delivered again
   }
-  if (absl::StartsWith(m.subject, "bandit.events.admin.")) return ApplyAdmin(m, clock_us_);
-  enum class Kind { kDecision, kReward, kActivate, kTick, kUndecodable } kind = Kind::kUndecodable;
+  enum class Kind { kDecision, kReward, kActivate, kTick, kAdmin, kUndecodable } kind =
+      Kind::kUndecodable;
   storage::PendingDecision p;
   storage::LogEvent e;
   int64_t publisher_us = 0;
@@ -222,6 +222,11 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
     publisher_us = e.time_us();
   } else if (m.subject == kTickSubject && absl::SimpleAtoi(m.data, &publisher_us)) {
     kind = Kind::kTick;
+  } else if (absl::StartsWith(m.subject, "bandit.events.admin.")) {
+    // An admin record carries no time of its own: the stream's store time is its time (model
+    // create and update times come from the log clock).
+    kind = Kind::kAdmin;
+    publisher_us = m.stored_time_ns / 1000;
   }
   if (kind == Kind::kUndecodable) {
     // Not ours (another writer on the subjects) or damaged: skipped by every replica alike.
@@ -300,7 +305,9 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
     }
   }
   if (s.ok()) {
-    batch.SetReplicaCursor(m.sequence, t);
+    // An admin record commits its change with its own cursor (ApplyAdmin); the expiries due
+    // before it are committed here first, re-derived alike should the change fail to commit.
+    batch.SetReplicaCursor(kind == Kind::kAdmin ? m.sequence - 1 : m.sequence, t);
     s = c_.store->Commit(batch);
   }
   c_.log->EndStaging(s.ok());
@@ -334,6 +341,7 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
       c_.counters.activations.fetch_add(1);
     }
   }
+  if (kind == Kind::kAdmin) return ApplyAdmin(m, t);
   records_.fetch_add(1);
   Record(m.sequence, std::move(result));
   return absl::OkStatus();
@@ -564,7 +572,14 @@ absl::Status Replica::DeleteModel(const bandit::v1::DeleteModelRequest& req) {
 bool Replica::WaitCaughtUp(absl::Duration max_wait) {
   const absl::Time deadline = absl::Now() + max_wait;
   absl::StatusOr<StreamState> state = js_->GetStreamState(config_.stream());
-  if (!state.ok()) return false;
+  if (!state.ok()) {
+    // The cluster cannot say (no leader): wait out max_wait, so a caller polling Drain waits
+    // on the server rather than spinning.
+    absl::MutexLock lock(&mu_);
+    auto stopping = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stopping_; };
+    mu_.AwaitWithDeadline(absl::Condition(&stopping), deadline);
+    return false;
+  }
   const uint64_t target = state->last_sequence;
   {
     absl::MutexLock lock(&mu_);

@@ -1,0 +1,353 @@
+// bandit-server replicas on one JetStream log (issue 12; server/replicated/replica.h): real
+// bandit-server processes on loopback, each with its own RocksDB directory, on a real 3-node
+// nats-server cluster (tests/integration/nats_cluster.h), driven through gRPC only.
+//
+//   1. Choose and Reward through random replicas (rewards mostly through another replica than
+//      the decision's), a replica SIGKILLed and restarted, a NATS node SIGKILLed and restarted,
+//      then windows run out: every acknowledged decision and reward is applied exactly once on
+//      every replica (counters), and the replicas' posteriors, decision logs and regret
+//      estimates are identical, byte for byte.
+//   2. Two of three NATS nodes down: Choose and Reward answer UNAVAILABLE and nothing is applied
+//      anywhere; after recovery the same calls (same event ids) succeed, once.
+//   3. A new, empty replica started later reads the stream from its start and converges.
+//
+// Waiting: never on the wall clock. Drain (caught up with what the stream holds), counters,
+// and the cluster's monitoring endpoints (NatsCluster). Skips when nats-server is missing.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <map>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "tests/integration/nats_cluster.h"
+#include "tests/integration/server_harness.h"
+#include "tests/testutil/status_matchers.h"
+
+namespace {
+
+namespace v1 = ::bandit::v1;
+using integration::GetArm;
+using integration::GetRegret;
+using integration::MakeContext;
+using integration::NatsCluster;
+using integration::ServerHarness;
+using integration::ServerOptions;
+using integration::ToAbsl;
+using testutil::IsOk;
+
+constexpr char kStream[] = "BANDIT_EVENTS";
+constexpr char kModel[] = "rep";
+constexpr int kArms = 4;
+constexpr int kContextDim = 3;
+constexpr double kDefaultReward = 0.25;
+// Rewarded decisions get a window no run outlasts (crashes and elections happen inside it);
+// only the decisions meant to expire are made after UpdateModel shortens it.
+constexpr int kWindowSeconds = 3600;
+constexpr int kExpiryWindowSeconds = 3;
+// Attempts of a call answered UNAVAILABLE (an election, a restart): what a client retries.
+constexpr int kAttempts = 30;
+
+std::string ArmId(int a) { return absl::StrCat("arm-", a); }
+
+v1::ModelSpec Spec(int window_seconds) {
+  v1::ModelSpec spec;
+  spec.set_name(kModel);
+  spec.set_policy(v1::LINEAR_TS);
+  spec.set_context_dim(kContextDim);
+  spec.mutable_reward_window()->set_seconds(window_seconds);
+  spec.set_default_reward(kDefaultReward);
+  spec.set_seed(11);
+  return spec;
+}
+
+class ReplicatedTest : public testing::Test {
+ protected:
+  void SetUp() override {
+    if (integration::FindNatsServer().empty()) {
+      GTEST_SKIP() << "nats-server is not installed (Debian: apt-get install nats-server, or set "
+                      "BANDIT_NATS_SERVER): the replicated-log tests need a real cluster";
+    }
+    absl::StatusOr<std::unique_ptr<NatsCluster>> cluster = NatsCluster::Start({});
+    ASSERT_THAT(cluster, IsOk());
+    cluster_ = *std::move(cluster);
+  }
+
+  // Starts one more replica (empty data directory) on the cluster.
+  ServerHarness* AddReplica() {
+    ServerOptions options;
+    options.extra_flags = {"--nats_urls=" + absl::StrJoin(cluster_->client_urls(), ","),
+                           absl::StrCat("--replicated_stream=", kStream)};
+    absl::StatusOr<std::unique_ptr<ServerHarness>> s = ServerHarness::Start(options);
+    EXPECT_THAT(s, IsOk());
+    if (!s.ok()) return nullptr;
+    replicas_.push_back(*std::move(s));
+    return replicas_.back().get();
+  }
+
+  // Drain until the replica has applied everything the stream held (bounded polls; each waits
+  // on the server up to 1 s).
+  absl::Status CatchUp(ServerHarness& s) {
+    for (int poll = 0; poll < 600; ++poll) {
+      v1::DrainRequest req;
+      req.mutable_max_wait()->set_seconds(1);
+      v1::DrainResponse resp;
+      absl::Status st = ToAbsl(s.stub().Drain(MakeContext().get(), req, &resp));
+      if (!st.ok()) return st;
+      if (resp.caught_up()) return absl::OkStatus();
+    }
+    return absl::DeadlineExceededError("replica never caught up with the stream:\n" + s.LogTail());
+  }
+  void CatchUpAll() {
+    for (auto& r : replicas_) {
+      if (r->running()) {
+        ASSERT_THAT(CatchUp(*r), IsOk());
+      }
+    }
+  }
+
+  absl::Status CreateModel(ServerHarness& s) {
+    v1::CreateModelRequest req;
+    *req.mutable_spec() = Spec(kWindowSeconds);
+    v1::Model resp;
+    return ToAbsl(s.stub().CreateModel(MakeContext().get(), req, &resp));
+  }
+  absl::Status ShortenWindow(ServerHarness& s) {
+    v1::UpdateModelRequest req;
+    *req.mutable_spec() = Spec(kExpiryWindowSeconds);
+    v1::Model resp;
+    return ToAbsl(s.stub().UpdateModel(MakeContext().get(), req, &resp));
+  }
+
+  v1::ChooseRequest ChooseRequest(const std::string& id) {
+    v1::ChooseRequest req;
+    req.set_model(kModel);
+    req.set_event_id(id);
+    for (int j = 0; j < kContextDim; ++j) req.mutable_context()->add_dense(normal_(rng_));
+    for (int a = 0; a < kArms; ++a) req.add_candidates()->set_arm_id(ArmId(a));
+    return req;
+  }
+  // Between two attempts of a call: waits on the server (a Drain waits up to 1 s there while
+  // the replica cannot reach its stream), never on a client-side timer.
+  void WaitOnServer(ServerHarness& s) {
+    v1::DrainRequest req;
+    req.mutable_max_wait()->set_seconds(1);
+    v1::DrainResponse resp;
+    (void)s.stub().Drain(MakeContext().get(), req, &resp);
+  }
+  // One Choose, retried with the same event id while UNAVAILABLE; ALREADY_EXISTS after such a
+  // retry means the first attempt was stored after all (outcome unknown, then known).
+  absl::Status Choose(ServerHarness& s, const v1::ChooseRequest& req) {
+    absl::Status last;
+    for (int attempt = 0; attempt < kAttempts; ++attempt) {
+      if (attempt > 0) WaitOnServer(s);
+      v1::ChooseResponse resp;
+      last = ToAbsl(s.stub().Choose(MakeContext().get(), req, &resp));
+      if (last.ok()) return last;
+      if (attempt > 0 && absl::IsAlreadyExists(last)) return absl::OkStatus();
+      if (!absl::IsUnavailable(last)) return last;
+    }
+    return last;
+  }
+  absl::Status Reward(ServerHarness& s, const std::string& id, double reward) {
+    absl::Status last;
+    for (int attempt = 0; attempt < kAttempts; ++attempt) {
+      if (attempt > 0) WaitOnServer(s);
+      v1::RewardRequest req;
+      req.set_event_id(id);
+      req.set_reward(reward);
+      v1::RewardResponse resp;
+      last = ToAbsl(s.stub().Reward(MakeContext().get(), req, &resp));
+      // A retry of a stored reward is answered "duplicate": still this reward, applied once.
+      if (last.ok() && (!resp.duplicate() || attempt > 0)) return last;
+      if (last.ok()) return absl::InternalError("first attempt answered duplicate: " + id);
+      if (!absl::IsUnavailable(last)) return last;
+    }
+    return last;
+  }
+
+  // `n` decisions through random running replicas; a fraction rewarded through another one.
+  void Traffic(const std::string& prefix, int n, bool rewarded) {
+    std::vector<ServerHarness*> up;
+    for (auto& r : replicas_) {
+      if (r->running()) up.push_back(r.get());
+    }
+    ASSERT_FALSE(up.empty());
+    std::uniform_int_distribution<size_t> pick(0, up.size() - 1);
+    std::uniform_real_distribution<double> unit(0.0, 1.0);
+    for (int i = 0; i < n; ++i) {
+      const std::string id = absl::StrCat(prefix, "-", i);
+      const size_t at = pick(rng_);
+      ASSERT_THAT(Choose(*up[at], ChooseRequest(id)), IsOk()) << id;
+      ++decisions_;
+      if (!rewarded || unit(rng_) >= 0.8) continue;
+      // Mostly through another replica than the decision's: it must have applied the
+      // decision by the reward's position in the stream, whatever its own progress.
+      const size_t by = unit(rng_) < 0.75 ? (at + 1) % up.size() : at;
+      const double r = unit(rng_);
+      ASSERT_THAT(Reward(*up[by], id, r), IsOk()) << id;
+      ++rewards_;
+    }
+  }
+
+  struct ReplicaState {
+    v1::GetRegretResponse regret;
+    std::vector<std::string> arms;                   // GetArm responses, serialised
+    std::map<std::string, std::string> decisions;    // event id -> DecisionRecord bytes
+  };
+  ReplicaState StateOf(ServerHarness& s) {
+    ReplicaState st;
+    absl::StatusOr<v1::GetRegretResponse> regret = GetRegret(s, kModel);
+    EXPECT_THAT(regret, IsOk());
+    if (regret.ok()) st.regret = *regret;
+    for (int a = 0; a < kArms; ++a) {
+      absl::StatusOr<v1::GetArmResponse> arm = GetArm(s, kModel, ArmId(a));
+      EXPECT_THAT(arm, IsOk());
+      st.arms.push_back(arm.ok() ? arm->SerializeAsString() : "");
+    }
+    v1::ExportDecisionsRequest req;
+    req.set_model(kModel);
+    auto ctx = MakeContext();
+    auto reader = s.stub().ExportDecisions(ctx.get(), req);
+    v1::DecisionRecord rec;
+    while (reader->Read(&rec)) st.decisions[rec.event_id()] = rec.SerializeAsString();
+    EXPECT_THAT(ToAbsl(reader->Finish()), IsOk());
+    return st;
+  }
+  // Every replica: the counters say each acknowledged decision and reward was applied exactly
+  // once, and the states are identical to the first replica's.
+  void ExpectConverged(int64_t defaulted) {
+    std::vector<ReplicaState> states;
+    for (auto& r : replicas_) states.push_back(StateOf(*r));
+    for (size_t i = 0; i < states.size(); ++i) {
+      const v1::GetRegretResponse& g = states[i].regret;
+      SCOPED_TRACE(absl::StrCat("replica ", i, ": ", integration::RegretCounters(g)));
+      EXPECT_EQ(g.decisions(), decisions_);
+      EXPECT_EQ(g.rewards_received(), rewards_);
+      EXPECT_EQ(g.defaulted(), defaulted);
+      EXPECT_EQ(g.pending(), decisions_ - rewards_ - defaulted);
+      EXPECT_EQ(static_cast<int64_t>(states[i].decisions.size()), rewards_ + defaulted);
+      if (i == 0) continue;
+      EXPECT_EQ(g.mean_reward(), states[0].regret.mean_reward());
+      EXPECT_EQ(g.cumulative_regret(), states[0].regret.cumulative_regret());
+      EXPECT_EQ(g.cumulative_regret_lo(), states[0].regret.cumulative_regret_lo());
+      EXPECT_EQ(g.recent_regret_rate(), states[0].regret.recent_regret_rate());
+      for (int a = 0; a < kArms; ++a) {
+        EXPECT_EQ(states[i].arms[a], states[0].arms[a]) << "posterior of " << ArmId(a);
+      }
+      EXPECT_TRUE(states[i].decisions == states[0].decisions) << "decision logs differ";
+    }
+  }
+
+  std::unique_ptr<NatsCluster> cluster_;
+  std::vector<std::unique_ptr<ServerHarness>> replicas_;
+  std::mt19937_64 rng_{20261216};
+  std::normal_distribution<double> normal_{0.0, 1.0};
+  int64_t decisions_ = 0;
+  int64_t rewards_ = 0;
+};
+
+TEST_F(ReplicatedTest, ReplicasApplyEveryEventOnceAndStayIdenticalAcrossCrashes) {
+  for (int i = 0; i < 3; ++i) ASSERT_NE(AddReplica(), nullptr);
+  ASSERT_THAT(CreateModel(*replicas_[0]), IsOk());
+  CatchUpAll();  // every replica knows the model before serving it
+  Traffic("a", 120, /*rewarded=*/true);
+
+  // A replica crashes; the others go on; it comes back from its own cursor.
+  ASSERT_THAT(replicas_[1]->Kill(), IsOk());
+  Traffic("b", 60, true);
+  ASSERT_THAT(replicas_[1]->Restart(), IsOk());
+  Traffic("c", 60, true);
+
+  // A NATS node crashes (maybe the stream leader: calls retry through the election).
+  ASSERT_THAT(cluster_->Kill(0), IsOk());
+  Traffic("d", 60, true);
+  ASSERT_THAT(cluster_->Restart(0), IsOk());
+  Traffic("e", 30, true);
+
+  // Decisions meant to expire, with a short window, never rewarded.
+  ASSERT_THAT(ShortenWindow(*replicas_[2]), IsOk());
+  CatchUpAll();
+  const int64_t before = decisions_;
+  Traffic("x", 30, /*rewarded=*/false);
+  const int64_t expiring = decisions_ - before;
+  // Wait for the log clock (ticks) to pass their deadlines on every replica.
+  for (auto& r : replicas_) {
+    absl::StatusOr<v1::GetRegretResponse> g = integration::WaitForRegret(
+        *r, kModel, "short-window decisions defaulted",
+        [&](const v1::GetRegretResponse& g) { return g.defaulted() == expiring; });
+    ASSERT_THAT(g, IsOk()) << r->LogTail();
+  }
+  CatchUpAll();
+  // GetRegret reuses an estimate while no new decision was learned (server/reports.cc), also
+  // across the finalisations of the polls above; fresh processes re-score from their restored
+  // samples, so their intervals compare too (and restore is checked against the running state).
+  for (auto& r : replicas_) {
+    ASSERT_THAT(r->Stop(), IsOk());
+    ASSERT_THAT(r->Restart(), IsOk());
+  }
+  CatchUpAll();
+  ExpectConverged(expiring);
+}
+
+TEST_F(ReplicatedTest, WithoutQuorumCallsAreUnavailableAndNothingIsApplied) {
+  for (int i = 0; i < 2; ++i) ASSERT_NE(AddReplica(), nullptr);
+  ASSERT_THAT(CreateModel(*replicas_[0]), IsOk());
+  CatchUpAll();
+  Traffic("ok", 20, /*rewarded=*/false);
+  CatchUpAll();
+  const v1::ChooseRequest lost = ChooseRequest("lost-0");
+  absl::StatusOr<v1::GetRegretResponse> before = GetRegret(*replicas_[0], kModel);
+  ASSERT_THAT(before, IsOk());
+
+  ASSERT_THAT(cluster_->Kill(1), IsOk());
+  ASSERT_THAT(cluster_->Kill(2), IsOk());
+  ASSERT_THAT(cluster_->WaitForNoStreamLeader(0, kStream), IsOk());
+  for (auto& r : replicas_) {
+    v1::ChooseResponse resp;
+    EXPECT_TRUE(absl::IsUnavailable(ToAbsl(r->stub().Choose(MakeContext().get(), lost, &resp))));
+    v1::RewardRequest reward;
+    reward.set_event_id("ok-0");
+    reward.set_reward(1.0);
+    v1::RewardResponse rresp;
+    EXPECT_TRUE(absl::IsUnavailable(ToAbsl(r->stub().Reward(MakeContext().get(), reward, &rresp))));
+  }
+
+  ASSERT_THAT(cluster_->Restart(1, /*wait_for_meta_leader=*/false), IsOk());
+  ASSERT_THAT(cluster_->Restart(2), IsOk());
+  ASSERT_THAT(cluster_->WaitForMetaLeader(), IsOk());
+  CatchUpAll();
+  // Nothing of the refused calls was applied anywhere.
+  for (auto& r : replicas_) {
+    absl::StatusOr<v1::GetRegretResponse> g = GetRegret(*r, kModel);
+    ASSERT_THAT(g, IsOk());
+    EXPECT_EQ(g->decisions(), before->decisions());
+    EXPECT_EQ(g->rewards_received(), 0);
+  }
+  // The same calls again, through the other replica: applied once.
+  ASSERT_THAT(Choose(*replicas_[1], lost), IsOk());
+  ++decisions_;
+  ASSERT_THAT(Reward(*replicas_[1], "ok-0", 1.0), IsOk());
+  ++rewards_;
+  CatchUpAll();
+  ExpectConverged(/*defaulted=*/0);
+}
+
+TEST_F(ReplicatedTest, AnEmptyReplicaJoiningLaterConverges) {
+  for (int i = 0; i < 2; ++i) ASSERT_NE(AddReplica(), nullptr);
+  ASSERT_THAT(CreateModel(*replicas_[1]), IsOk());
+  CatchUpAll();
+  Traffic("early", 80, /*rewarded=*/true);
+  ASSERT_NE(AddReplica(), nullptr);  // reads the stream from sequence 1
+  Traffic("late", 40, /*rewarded=*/true);
+  CatchUpAll();
+  ExpectConverged(/*defaulted=*/0);
+}
+
+}  // namespace

@@ -268,13 +268,21 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
   if (s.ok() && kind == Kind::kDecision) {
     // Decision time and deadline from the log clock, with the window of the model as it is at
     // this position (deleted since the publisher scored it: nothing to store).
-    if (std::shared_ptr<const ModelState> model = c_.models.ById(p.model_id()); model != nullptr) {
+    std::shared_ptr<const ModelState> model = c_.models.ById(p.model_id());
+    if (model == nullptr) {
+      std::fprintf(stderr, "replica: stream sequence %llu: decision %s of deleted model %llu\n",
+                   static_cast<unsigned long long>(m.sequence), p.event_id().c_str(),
+                   static_cast<unsigned long long>(p.model_id()));
+    } else {
       p.set_decision_time_us(t);
       p.set_deadline_us(t + model->reward_window_us);
       // Every id is checked: generated ones are unique, so only a client id reused after the
       // stream's duplicate window is refused here (the Choose that published it was answered).
       s = c_.log->StageDecision(p, /*client_id=*/true);
       if (absl::IsAlreadyExists(s)) {
+        std::fprintf(stderr, "replica: stream sequence %llu: decision %s: %s; ignored\n",
+                     static_cast<unsigned long long>(m.sequence), p.event_id().c_str(),
+                     std::string(s.message()).c_str());
         s = absl::OkStatus();
       } else if (s.ok()) {
         opened.emplace(p.deadline_us(), p.event_id());

@@ -243,6 +243,9 @@ class ReplicatedTest : public testing::Test {
       }
       EXPECT_TRUE(states[i].decisions == states[0].decisions) << "decision logs differ";
     }
+    if (HasFailure()) {
+      for (auto& r : replicas_) ADD_FAILURE() << "replica log:\n" << r->LogTail(3000);
+    }
   }
 
   std::unique_ptr<NatsCluster> cluster_;
@@ -267,6 +270,7 @@ TEST_F(ReplicatedTest, ReplicasApplyEveryEventOnceAndStayIdenticalAcrossCrashes)
 
   // A NATS node crashes (maybe the stream leader: calls retry through the election).
   ASSERT_THAT(cluster_->Kill(0), IsOk());
+  ASSERT_THAT(cluster_->WaitForStreamCurrent(kStream, 0), IsOk());  // a leader on the survivors
   Traffic("d", 60, true);
   ASSERT_THAT(cluster_->Restart(0), IsOk());
   Traffic("e", 30, true);
@@ -322,6 +326,7 @@ TEST_F(ReplicatedTest, WithoutQuorumCallsAreUnavailableAndNothingIsApplied) {
   ASSERT_THAT(cluster_->Restart(1, /*wait_for_meta_leader=*/false), IsOk());
   ASSERT_THAT(cluster_->Restart(2), IsOk());
   ASSERT_THAT(cluster_->WaitForMetaLeader(), IsOk());
+  ASSERT_THAT(cluster_->WaitForStreamCurrent(kStream, 0), IsOk());
   CatchUpAll();
   // Nothing of the refused calls was applied anywhere.
   for (auto& r : replicas_) {
@@ -337,6 +342,21 @@ TEST_F(ReplicatedTest, WithoutQuorumCallsAreUnavailableAndNothingIsApplied) {
   ++rewards_;
   CatchUpAll();
   ExpectConverged(/*defaulted=*/0);
+
+  // Health follows the connection to the log: NOT_SERVING while no NATS node is reachable.
+  integration::HealthWatch watch(replicas_[0]->channel());
+  auto next = [&watch]() -> integration::ServingStatus {
+    absl::StatusOr<integration::ServingStatus> s = watch.Next();
+    EXPECT_THAT(s, IsOk());
+    return s.ok() ? *s : integration::ServingStatus::kUnknown;
+  };
+  ASSERT_EQ(next(), integration::ServingStatus::kServing);
+  for (int n = 0; n < 3; ++n) ASSERT_THAT(cluster_->Kill(n), IsOk());
+  ASSERT_EQ(next(), integration::ServingStatus::kNotServing);
+  ASSERT_THAT(cluster_->Restart(0, /*wait_for_meta_leader=*/false), IsOk());
+  ASSERT_THAT(cluster_->Restart(1, /*wait_for_meta_leader=*/false), IsOk());
+  ASSERT_THAT(cluster_->Restart(2), IsOk());
+  ASSERT_EQ(next(), integration::ServingStatus::kServing);
 }
 
 TEST_F(ReplicatedTest, AnEmptyReplicaJoiningLaterConverges) {

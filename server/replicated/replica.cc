@@ -105,6 +105,12 @@ bool Replica::Pause(absl::Duration d) {
   return !stopping_;
 }
 
+void Replica::NoteAcked(uint64_t seq) {
+  uint64_t seen = max_acked_.load();
+  while (seen < seq && !max_acked_.compare_exchange_weak(seen, seq)) {
+  }
+}
+
 bool Replica::serving() const { return js_->connected() && !out_of_range_.load(); }
 
 ReplicaStats Replica::stats() const {
@@ -125,6 +131,10 @@ ReplicaStats Replica::stats() const {
 // ---------------------------------------------------------------- applier
 
 void Replica::ApplyLoop() {
+  // A pull fetch returns once it has its whole batch or its wait ran out, so an idle replica
+  // asks for one message (delivered the moment it is stored: what a waiting Reward needs) and
+  // a replica behind asks for full batches with a short wait.
+  bool behind = true;
   for (;;) {
     {
       absl::MutexLock lock(&mu_);
@@ -149,8 +159,9 @@ void Replica::ApplyLoop() {
       }
       reader_ = *std::move(r);
     }
+    const int want = behind ? kFetchBatch : 1;
     absl::StatusOr<std::vector<LogMessage>> msgs =
-        reader_->Next(kFetchBatch, absl::Milliseconds(200));
+        reader_->Next(want, behind ? absl::Milliseconds(2) : absl::Milliseconds(200));
     if (!msgs.ok()) {
       if (absl::IsOutOfRange(msgs.status()) && !out_of_range_.exchange(true)) {
         std::fprintf(stderr, "replica: %s: restore this replica from a snapshot\n",
@@ -160,6 +171,7 @@ void Replica::ApplyLoop() {
       if (!Pause(absl::Milliseconds(200))) return;
       continue;
     }
+    behind = static_cast<int>(msgs->size()) == want;
     for (const LogMessage& m : *msgs) {
       for (;;) {
         absl::Status s = ApplyMessage(m);
@@ -433,6 +445,7 @@ absl::StatusOr<std::pair<PublishAck, std::optional<Replica::Result>>> Replica::P
                                                 absl::Milliseconds(config_.publish_timeout_ms()));
   if (!ack.ok()) return ack.status();
   const uint64_t seq = ack->sequence;
+  NoteAcked(seq);
   absl::MutexLock lock(&mu_);
   auto applied = [this, seq]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     return stopping_ || applied_seq_ >= seq;
@@ -490,6 +503,7 @@ absl::Status Replica::PublishDecision(const storage::PendingDecision& pending, b
       js_->Publish(config_.stream(), kDecisionSubject, absl::StrCat("d:", pending.event_id()),
                    record.SerializeAsString(), absl::Milliseconds(config_.publish_timeout_ms()));
   if (!ack.ok()) return ack.status();
+  NoteAcked(ack->sequence);
   if (ack->duplicate) {
     return absl::AlreadyExistsError(absl::StrCat("event_id \"", pending.event_id(),
                                                  "\" was already used (stream sequence ",
@@ -588,7 +602,7 @@ bool Replica::WaitCaughtUp(absl::Duration max_wait) {
     mu_.AwaitWithDeadline(absl::Condition(&stopping), deadline);
     return false;
   }
-  const uint64_t target = state->last_sequence;
+  const uint64_t target = std::max(state->last_sequence, max_acked_.load());
   {
     absl::MutexLock lock(&mu_);
     auto applied = [this, target]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {

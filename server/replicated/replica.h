@@ -121,6 +121,7 @@ class Replica final : public SharedLog {
   absl::StatusOr<std::pair<PublishAck, std::optional<Result>>> PublishAndWait(
       std::string_view subject, std::string message_id, const std::string& data);
   void Record(uint64_t seq, std::optional<Result> r);
+  void NoteAcked(uint64_t seq);
   // Waits until the applier's sleep would end or Stop is called; false once stopping.
   bool Pause(absl::Duration d);
   absl::Status PreCheckReward(std::string_view event_id, double reward, bool activate,
@@ -144,6 +145,9 @@ class Replica final : public SharedLog {
   std::map<uint64_t, Result> results_ ABSL_GUARDED_BY(mu_);  // bounded: kMaxResults newest
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   std::atomic<bool> out_of_range_{false};
+  // The highest sequence a publish of this replica was acknowledged at: Drain waits for it too
+  // (a stream state answered by a node still catching up may be older).
+  std::atomic<uint64_t> max_acked_{0};
   std::atomic<int64_t> records_{0}, expiries_{0}, errors_{0}, ticks_{0}, open_count_{0};
   std::thread apply_thread_;
   std::thread tick_thread_;

@@ -70,6 +70,8 @@ target_link_libraries(integration_metrics_test PRIVATE nlohmann_json::nlohmann_j
 # client against a real 3-node nats-server cluster (tests/integration/nats_cluster.h) when the
 # NATS C client was found (the tests skip when nats-server itself is missing).
 bandit_add_tests(replicated replicated_log_clock)
+# The core's side of the replicated log (EventLog staging, the learner's replicated mode).
+target_link_libraries(replicated_staging_test PRIVATE server_core)
 if(BANDIT_HAVE_NATS)
   add_library(nats_cluster STATIC integration/nats_cluster.cc)
   target_link_libraries(nats_cluster PUBLIC integration_harness absl::status absl::statusor

@@ -12,12 +12,14 @@
 #include <rocksdb/options.h>
 #include <rocksdb/slice.h>
 #include <rocksdb/table.h>
+#include <rocksdb/utilities/checkpoint.h>
 #include <rocksdb/write_batch.h>
 
 #include <atomic>
 #include <cstdarg>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <optional>
 #include <thread>
 
@@ -814,6 +816,67 @@ absl::Status Store::ScanArms(uint64_t model_id,
     if (!fn(it->key().ToStringView().substr(8), *std::move(p))) break;
   }
   return Check(it->status(), StoreFault::kReadFailed);
+}
+
+absl::StatusOr<CheckpointInfo> Store::CreateCheckpoint(const std::string& directory) {
+  namespace fs = std::filesystem;
+  const fs::path dir(directory);
+  if (directory.empty() || !dir.is_absolute()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("checkpoint directory \"", directory, "\" must be an absolute path"));
+  }
+  std::error_code ec;
+  // RocksDB writes "<dir>.tmp" and renames it; either existing would make it fail late.
+  for (const fs::path& p : {dir, fs::path(directory + ".tmp")}) {
+    if (fs::symlink_status(p, ec).type() != fs::file_type::not_found) {
+      return absl::AlreadyExistsError(absl::StrCat("checkpoint directory ", p.string(),
+                                                   " already exists"));
+    }
+  }
+  if (!fs::is_directory(dir.parent_path(), ec)) {
+    return absl::NotFoundError(absl::StrCat("checkpoint directory ", directory,
+                                            ": parent directory does not exist"));
+  }
+  if (verification_ != nullptr && verification_->corrupt.load()) {
+    // A backup must not carry the damage on.
+    return *WaitForVerification(absl::ZeroDuration());
+  }
+  absl::StatusOr<uint64_t> before = GetLearnerCursor();
+  if (!before.ok()) return before.status();
+
+  rocksdb::Checkpoint* raw = nullptr;
+  rocksdb::Status s = rocksdb::Checkpoint::Create(db_.get(), &raw);
+  std::unique_ptr<rocksdb::Checkpoint> checkpoint(raw);
+  // log_size_for_flush = 0: flush always, so the copy replays (almost) no WAL when opened.
+  if (s.ok()) s = checkpoint->CreateCheckpoint(directory, /*log_size_for_flush=*/0);
+  if (!s.ok()) {
+    const absl::Status mapped = Check(s, StoreFault::kWriteFailed);
+    return absl::Status(mapped.code(),
+                        absl::StrCat("checkpoint to ", directory, ": ", s.ToString()));
+  }
+  absl::StatusOr<uint64_t> after = GetLearnerCursor();
+  if (!after.ok() || *after != *before) {
+    fs::remove_all(dir, ec);
+    if (!after.ok()) return after.status();
+    return absl::AbortedError(absl::StrCat("checkpoint to ", directory,
+                                           ": the learner cursor moved during the checkpoint (",
+                                           *before, " -> ", *after, "); removed it"));
+  }
+  CheckpointInfo info;
+  info.directory = directory;
+  info.learner_cursor = *before;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    if (!it->is_regular_file(ec)) continue;
+    const uintmax_t size = it->file_size(ec);
+    if (ec) break;
+    info.size_bytes += static_cast<int64_t>(size);
+    ++info.files;
+  }
+  if (ec) {
+    return absl::UnavailableError(absl::StrCat("checkpoint to ", directory,
+                                               ": written, but listing it failed: ", ec.message()));
+  }
+  return info;
 }
 
 StoreStats Store::Stats() const {

@@ -123,6 +123,14 @@ struct StoreStats {
   int64_t write_slowdowns = 0;           // rocksdb.cfstats io_stalls.total_slowdown
 };
 
+// What Store::CreateCheckpoint wrote.
+struct CheckpointInfo {
+  std::string directory;        // the checkpoint's directory (absolute)
+  uint64_t learner_cursor = 0;  // meta learner_cursor inside it (GetLearnerCursor's meaning)
+  int64_t size_bytes = 0;       // bytes of its files (hard-linked SST files count whole)
+  int64_t files = 0;            // files in it
+};
+
 // Which part of a model's regret state a slot belongs to.
 enum class RegretPart : uint8_t { kReservoir = 0, kRecent = 1 };
 
@@ -239,6 +247,22 @@ class Store {
   // Every stored arm of a model.
   absl::Status ScanArms(uint64_t model_id,
                         const std::function<bool(std::string_view, bandit::Posterior)>& fn);
+  // Writes an openable copy of the whole database to `directory` (a RocksDB Checkpoint: memtables
+  // are flushed first, SST files are hard-linked when `directory` is on the data directory's
+  // file system and copied otherwise, MANIFEST and live WAL are copied). The copy is a data
+  // directory like any other: Store::Open (a server's data_dir) opens it, and it shares no state
+  // with this store (a later compaction here only drops its own links). It holds every commit
+  // that returned before the call, none that started after it returned, and any commit in
+  // between whole or not at all.
+  // REQUIRES: nothing moves the learner cursor during the call (the server holds
+  // Learner::RunExclusive), so the reported cursor is the one inside the checkpoint; a cursor
+  // that moved anyway is ABORTED (the directory is removed).
+  // Errors: INVALID_ARGUMENT for an empty or relative path; ALREADY_EXISTS when `directory` (or
+  // RocksDB's "<directory>.tmp") exists; NOT_FOUND when its parent directory does not exist;
+  // UNAVAILABLE for an I/O error or full disk (nothing is left behind) and while writes are
+  // stopped (the flush cannot run); DATA_LOSS once corruption stopped writes. Thread-safe.
+  absl::StatusOr<CheckpointInfo> CreateCheckpoint(const std::string& directory);
+
   // RocksDB's in-memory statistics; reads no data, never fails (a property RocksDB does not
   // report stays 0). Thread-safe.
   StoreStats Stats() const;

@@ -7,6 +7,7 @@ add_library(server_core STATIC
   arm_cache.cc
   arm_reads.cc
   bandit_core.cc
+  checkpoint.cc
   config.cc
   decisions.cc
   event_log.cc

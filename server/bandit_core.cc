@@ -62,6 +62,7 @@ absl::StatusOr<std::unique_ptr<BanditCore>> BanditCore::Create(
   core->rewards_ = std::make_unique<Rewards>(&c);
   core->reports_ = std::make_unique<Reports>(&c);
   core->groups_ = std::make_unique<GroupAdmin>(&c, core->reports_.get());
+  core->checkpoints_ = std::make_unique<CheckpointWriter>(&c);
   if (absl::Status s = core->Restore(); !s.ok()) return s;
   c.store->StartVerification();  // after the start-up writes: what it finds turns health off
   c.learner->Start();

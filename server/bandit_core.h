@@ -16,6 +16,7 @@
 #include "absl/status/statusor.h"
 #include "bandit/server/v1/server_config.pb.h"
 #include "server/clock.h"
+#include "server/checkpoint.h"
 #include "server/core_context.h"
 #include "server/decisions.h"
 #include "server/group_admin.h"
@@ -41,6 +42,7 @@ class BanditCore {
   Rewards& rewards() { return *rewards_; }
   Reports& reports() { return *reports_; }
   GroupAdmin& groups() { return *groups_; }
+  CheckpointWriter& checkpoints() { return *checkpoints_; }
 
   // Applies everything logged so far (tests, shutdown); the learner's first error.
   absl::Status Drain() { return core_.learner->Drain(); }
@@ -76,6 +78,7 @@ class BanditCore {
   std::unique_ptr<Rewards> rewards_;
   std::unique_ptr<Reports> reports_;
   std::unique_ptr<GroupAdmin> groups_;
+  std::unique_ptr<CheckpointWriter> checkpoints_;
   std::atomic<bool> shut_down_{false};
 };
 

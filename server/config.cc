@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "bandit/absl_compat.h"
+#include "server/checkpoint.h"
 
 namespace server {
 namespace {
@@ -130,6 +131,7 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
   if (c.memtable_budget_mb() < 8) return bad("memtable_budget_mb", "must be >= 8");
   if (c.block_cache_mb() < 8 || c.block_cache_mb() > (1 << 20))
     return bad("block_cache_mb", "must be in [8, 1048576]");
+  if (absl::Status s = ValidateCheckpointRoot(c.checkpoint_root(), c.data_dir()); !s.ok()) return s;
   return absl::OkStatus();
 }
 

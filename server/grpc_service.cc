@@ -275,6 +275,15 @@ grpc::ServerUnaryReactor* GrpcService::DeleteGroup(grpc::CallbackServerContext* 
   return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/DeleteGroup"), [&] { return core_->groups().DeleteGroup(*req); });
 }
 
+grpc::ServerUnaryReactor* GrpcService::CreateCheckpoint(
+    grpc::CallbackServerContext* ctx, const bandit::v1::CreateCheckpointRequest* req,
+    bandit::v1::CreateCheckpointResponse* resp) {
+  return BlockingUnary(
+      core_, blocking_.get(),
+      Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/CreateCheckpoint"),
+      [core = core_, req, resp] { return Assign(core->checkpoints().Create(*req), resp); });
+}
+
 // Client-streaming rewards: each message goes through the same path as Reward; the summary
 // counts the outcomes.
 grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(

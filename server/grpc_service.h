@@ -102,6 +102,10 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
   grpc::ServerUnaryReactor* DeleteGroup(grpc::CallbackServerContext* ctx,
                                         const bandit::v1::DeleteGroupRequest* req,
                                         bandit::v1::DeleteGroupResponse* resp) override;
+  // On a worker: it waits for a memtable flush with the learner held (server/checkpoint.h).
+  grpc::ServerUnaryReactor* CreateCheckpoint(grpc::CallbackServerContext* ctx,
+                                             const bandit::v1::CreateCheckpointRequest* req,
+                                             bandit::v1::CreateCheckpointResponse* resp) override;
 
  private:
   // server::Authorize (server/auth.h) for the call's "authorization" metadata and `method`, the

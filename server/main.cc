@@ -60,6 +60,8 @@ ABSL_FLAG(int64_t, max_inflight_rewards, 0,
           "Reward/Activate calls in flight at most (default 64)");
 ABSL_FLAG(int64_t, max_reward_streams, 0, "open RewardStreams at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_other, 0, "other calls in flight at most (default 64)");
+ABSL_FLAG(std::string, checkpoint_root, "",
+          "absolute directory CreateCheckpoint may write into (default: checkpoints off)");
 
 namespace {
 
@@ -113,6 +115,7 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
       config.add_api_tokens(std::string(t));
   }
   if (auto v = absl::GetFlag(FLAGS_tokens_file); !v.empty()) config.set_tokens_file(v);
+  if (auto v = absl::GetFlag(FLAGS_checkpoint_root); !v.empty()) config.set_checkpoint_root(v);
   if (auto v = absl::GetFlag(FLAGS_tls_cert); !v.empty()) config.set_tls_cert(v);
   if (auto v = absl::GetFlag(FLAGS_tls_key); !v.empty()) config.set_tls_key(v);
   if (auto v = absl::GetFlag(FLAGS_tls_client_ca); !v.empty()) config.set_tls_client_ca(v);

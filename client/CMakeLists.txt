@@ -26,6 +26,7 @@ add_library(client_commands STATIC
   feature_args.cc
   files.cc
   cmd_arm.cc
+  cmd_checkpoint.cc
   cmd_choose.cc
   cmd_export.cc
   cmd_groups.cc

@@ -150,6 +150,18 @@ absl::StatusOr<v1::ImportModelResponse> BanditClient::ImportModel(const v1::Mode
   return response;
 }
 
+absl::StatusOr<v1::CreateCheckpointResponse> BanditClient::CreateCheckpoint(
+    const std::string& directory) const {
+  v1::CreateCheckpointRequest request;
+  request.set_directory(directory);
+  v1::CreateCheckpointResponse response;
+  absl::Status status = Call(/*retryable=*/false, [&](grpc::ClientContext& context) {
+    return stub_->CreateCheckpoint(&context, request, &response);
+  });
+  if (!status.ok()) return status;
+  return response;
+}
+
 absl::StatusOr<v1::Model> BanditClient::GetModel(const std::string& name) const {
   v1::GetModelRequest request;
   request.set_name(name);

@@ -99,6 +99,11 @@ class BanditClient {
   absl::StatusOr<bandit::v1::ImportModelResponse> ImportModel(
       const bandit::v1::ModelSnapshot& snapshot, bool create) const;
 
+  // A checkpoint of the server's data directory into `directory` (absolute, inside the server's
+  // checkpoint_root). Not retried: a repeat after a lost answer would find ALREADY_EXISTS.
+  absl::StatusOr<bandit::v1::CreateCheckpointResponse> CreateCheckpoint(
+      const std::string& directory) const;
+
   // Task groups. Create and delete are not retried; get and list are.
   absl::StatusOr<bandit::v1::TaskGroup> CreateGroup(const bandit::v1::TaskGroup& group) const;
   absl::Status DeleteGroup(const std::string& name) const;

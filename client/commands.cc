@@ -12,6 +12,8 @@ absl::Span<const RpcCommand> RpcCommands() {
       {"arm", "show one arm's posterior", RunArmCommand},
       {"groups", "create|get|list|delete task groups (tasks learning together)", RunGroupsCommand},
       {"export", "write a model's decision log as JSON lines", RunExportCommand},
+      {"checkpoint", "write a checkpoint of the server's data directory (backup, new replica)",
+       RunCheckpointCommand},
   };
   return kCommands;
 }

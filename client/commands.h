@@ -32,6 +32,8 @@ int RunArmCommand(absl::Span<const std::string> args);
 int RunGroupsCommand(absl::Span<const std::string> args);
 // export --model [--start --end --out]: decision log as JSON lines
 int RunExportCommand(absl::Span<const std::string> args);
+// checkpoint DIR [--json]: a checkpoint of the server's data directory (admin)
+int RunCheckpointCommand(absl::Span<const std::string> args);
 
 struct RpcCommand {
   const char* name;

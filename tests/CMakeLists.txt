@@ -63,6 +63,8 @@ foreach(src ${integration_srcs})
 endforeach()
 # The security test also drives BanditClient's TLS and token options.
 target_link_libraries(integration_security_test PRIVATE client_lib)
+# The checkpoint test reads a copy of the checkpoint with the store itself (cursor, backlog, arms).
+target_link_libraries(integration_checkpoint_test PRIVATE storage)
 # The metrics test parses the shipped Grafana dashboard (deploy/grafana/bandit-dashboard.json).
 target_link_libraries(integration_metrics_test PRIVATE nlohmann_json::nlohmann_json)
 

@@ -1,8 +1,8 @@
 // The server's behaviour, independent of gRPC, wired in one place. Each concept has its own
 // class and file: ModelAdmin (model_admin.h), Decisions (decisions.h, Choose), Rewards
 // (rewards.h), Reports (reports.h: regret, arms, the decision log), GroupAdmin (group_admin.h:
-// task groups). server/grpc_service.cc adapts
-// them to the wire.
+// task groups), CheckpointWriter (checkpoint.h: copies of the data directory).
+// server/grpc_service.cc adapts them to the wire.
 //
 // Threading: every method is thread-safe.
 #ifndef SERVER_BANDIT_CORE_H_
@@ -15,8 +15,8 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "bandit/server/v1/server_config.pb.h"
-#include "server/clock.h"
 #include "server/checkpoint.h"
+#include "server/clock.h"
 #include "server/core_context.h"
 #include "server/decisions.h"
 #include "server/group_admin.h"

@@ -23,7 +23,7 @@ elif [ -e "$root/latest/CURRENT" ]; then
   tmp="$data.seeding"
   rm -rf "$tmp"
   mkdir -p "$tmp"
-  cp -a "$src/." "$tmp/"
+  cp -R "$src/." "$tmp/"  # not -a: ownership is the server user's either way (fsGroup, NFS)
   rm -rf "$data"
   mv "$tmp" "$data"  # whole or not at all: an interrupted copy is redone at the next start
   echo "seed: $data from checkpoint $src: $(cat "$src.json" 2>/dev/null || echo '(no manifest)')"

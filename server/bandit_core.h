@@ -1,8 +1,8 @@
 // The server's behaviour, independent of gRPC, wired in one place. Each concept has its own
 // class and file: ModelAdmin (model_admin.h), Decisions (decisions.h, Choose), Rewards
 // (rewards.h), Reports (reports.h: regret, arms, the decision log), GroupAdmin (group_admin.h:
-// task groups). server/grpc_service.cc adapts
-// them to the wire.
+// task groups), CheckpointWriter (checkpoint.h: copies of the data directory).
+// server/grpc_service.cc adapts them to the wire.
 //
 // Threading: every method is thread-safe.
 #ifndef SERVER_BANDIT_CORE_H_
@@ -15,6 +15,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "bandit/server/v1/server_config.pb.h"
+#include "server/checkpoint.h"
 #include "server/clock.h"
 #include "server/core_context.h"
 #include "server/decisions.h"
@@ -41,6 +42,7 @@ class BanditCore {
   Rewards& rewards() { return *rewards_; }
   Reports& reports() { return *reports_; }
   GroupAdmin& groups() { return *groups_; }
+  CheckpointWriter& checkpoints() { return *checkpoints_; }
 
   // Applies everything logged so far (tests, shutdown); the learner's first error.
   absl::Status Drain() { return core_.learner->Drain(); }
@@ -82,6 +84,7 @@ class BanditCore {
   std::unique_ptr<Rewards> rewards_;
   std::unique_ptr<Reports> reports_;
   std::unique_ptr<GroupAdmin> groups_;
+  std::unique_ptr<CheckpointWriter> checkpoints_;
   std::atomic<bool> shut_down_{false};
 };
 

@@ -68,6 +68,8 @@ ABSL_FLAG(std::string, nats_urls, "",
           "comma-separated NATS URLs: run as one replica on the JetStream log (replicated_log)");
 ABSL_FLAG(std::string, replicated_stream, "", "replicated_log.stream (default BANDIT_EVENTS)");
 ABSL_FLAG(int, stream_replicas, 0, "replicated_log.stream_replicas (default 3)");
+ABSL_FLAG(std::string, checkpoint_root, "",
+          "absolute directory CreateCheckpoint may write into (default: checkpoints off)");
 
 namespace {
 
@@ -121,6 +123,7 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
       config.add_api_tokens(std::string(t));
   }
   if (auto v = absl::GetFlag(FLAGS_tokens_file); !v.empty()) config.set_tokens_file(v);
+  if (auto v = absl::GetFlag(FLAGS_checkpoint_root); !v.empty()) config.set_checkpoint_root(v);
   if (auto v = absl::GetFlag(FLAGS_tls_cert); !v.empty()) config.set_tls_cert(v);
   if (auto v = absl::GetFlag(FLAGS_tls_key); !v.empty()) config.set_tls_key(v);
   if (auto v = absl::GetFlag(FLAGS_tls_client_ca); !v.empty()) config.set_tls_client_ca(v);

@@ -48,7 +48,7 @@ StoreOptions Options(const std::string& path) {
   return o;
 }
 
-class CheckpointTest : public ::testing::Test {
+class StoreCheckpointTest : public ::testing::Test {
  protected:
   void SetUp() override {
     char tmpl[] = "/tmp/checkpoint_test-XXXXXX";
@@ -86,7 +86,7 @@ void ExpectSame(const bandit::Posterior& got, const bandit::Posterior& want) {
   EXPECT_EQ(got.update_count(), want.update_count());
 }
 
-TEST_F(CheckpointTest, CopyOpensWithTheSameStateAndStaysIndependent) {
+TEST_F(StoreCheckpointTest, CopyOpensWithTheSameStateAndStaysIndependent) {
   Batch b = store_->NewBatch();
   b.PutArm(3, "a", MakePosterior(1.0));
   b.PutArm(3, "b", MakePosterior(-2.0));
@@ -152,7 +152,7 @@ TEST_F(CheckpointTest, CopyOpensWithTheSameStateAndStaysIndependent) {
   ExpectSame(**src_a, MakePosterior(5.0));
 }
 
-TEST_F(CheckpointTest, SstFilesAreHardLinkedOnTheSameFileSystem) {
+TEST_F(StoreCheckpointTest, SstFilesAreHardLinkedOnTheSameFileSystem) {
   Batch b = store_->NewBatch();
   b.PutArm(1, "a", MakePosterior(1.0));
   ASSERT_THAT(store_->Commit(b), IsOk());
@@ -167,7 +167,7 @@ TEST_F(CheckpointTest, SstFilesAreHardLinkedOnTheSameFileSystem) {
   EXPECT_GT(ssts, 0);  // the memtables were flushed into the checkpoint
 }
 
-TEST_F(CheckpointTest, RefusesExistingRelativeAndOrphanPaths) {
+TEST_F(StoreCheckpointTest, RefusesExistingRelativeAndOrphanPaths) {
   EXPECT_THAT(store_->CreateCheckpoint(""), StatusIs(absl::StatusCode::kInvalidArgument,
                                                      HasSubstr("absolute")));
   EXPECT_THAT(store_->CreateCheckpoint("relative/dir"),
@@ -191,7 +191,7 @@ TEST_F(CheckpointTest, RefusesExistingRelativeAndOrphanPaths) {
   EXPECT_THAT(store_->CreateCheckpoint(root_ + "/ok"), IsOk());
 }
 
-TEST_F(CheckpointTest, ACheckpointOfACheckpointAndTwoOfTheSameStoreAreIdentical) {
+TEST_F(StoreCheckpointTest, ACheckpointOfACheckpointAndTwoOfTheSameStoreAreIdentical) {
   Batch b = store_->NewBatch();
   b.PutArm(2, "x", MakePosterior(0.5));
   b.SetLearnerCursor(7);

@@ -40,6 +40,7 @@ RUN apt-get update \
       libeigen3-dev libabsl-dev \
       libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler \
       librocksdb-dev nlohmann-json3-dev prometheus-cpp-dev \
+      libnats-dev pkg-config \
       libgtest-dev libgmock-dev libbenchmark-dev \
  && rm -rf /var/lib/apt/lists/*
 
@@ -80,6 +81,7 @@ RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
       libgrpc++1.51 libprotobuf32 librocksdb7.8 libabsl20220623 \
       libprometheus-cpp-core1.0 libprometheus-cpp-pull1.0 \
+      libnats3.4 \
  && rm -rf /var/lib/apt/lists/*
 
 # Fixed non-root uid/gid 10001 so volume ownership (and k8s runAsUser/fsGroup) can match it.

@@ -32,9 +32,8 @@ data:
     # replica and in the checkpoint CronJob. Another file system than data_dir, so the SST files are
     # copied (a backup off the replica's disk), not hard-linked.
     checkpoint_root: "/var/lib/bandit-checkpoints"
-    # The log every replica consumes. KEY NAMES TO ALIGN with what server/replicated builds (this
-    # shape is the deploy's assumption: a replicated_log section with the cluster's client URLs and
-    # the stream name); a server built without it refuses this file at start.
+    # The log every replica consumes (ServerConfig.replicated_log, server/replicated/README.md):
+    # the cluster's client URLs and the stream; a server built without libnats refuses it at start.
     replicated_log {
       nats_urls: "nats://bandit-nats-0.bandit-nats-headless:4222"
       nats_urls: "nats://bandit-nats-1.bandit-nats-headless:4222"

@@ -1,5 +1,11 @@
 #include "server/admission.h"
 
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <string>
+#include <utility>
+
 #include "absl/strings/str_cat.h"
 
 namespace server {
@@ -54,12 +60,20 @@ const char* RpcClassName(RpcClass c) {
   return "admin/report";
 }
 
+int64_t MonotonicMicros() {
+  return std::chrono::duration_cast<std::chrono::microseconds>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
 AdmissionLimits AdmissionLimitsOf(const bandit::server::v1::ServerConfig& c) {
   AdmissionLimits l;
   l.choose = c.max_inflight_choose();
   l.rewards = c.max_inflight_rewards();
   l.streams = c.max_reward_streams();
   l.other = c.max_inflight_other();
+  l.delay_target_us = c.admission_delay_target_us();
+  l.delay_floor = c.admission_delay_floor();
   return l;
 }
 
@@ -68,17 +82,23 @@ Admission::Ticket& Admission::Ticket::operator=(Ticket&& other) noexcept {
     Release();
     owner_ = other.owner_;
     class_ = other.class_;
+    seq_ = other.seq_;
     other.owner_ = nullptr;
   }
   return *this;
 }
 
 void Admission::Ticket::Release() {
-  if (owner_ != nullptr) owner_->Release(class_);
+  if (owner_ != nullptr) owner_->Release(class_, seq_);
   owner_ = nullptr;
 }
 
-Admission::Admission(const AdmissionLimits& limits) : limits_(limits) {}
+Admission::Admission(const AdmissionLimits& limits, Clock now_us)
+    : limits_(limits), now_us_(std::move(now_us)) {}
+
+bool Admission::delay_rule(RpcClass c) const {
+  return limits_.delay_target_us > 0 && (c == RpcClass::kChoose || c == RpcClass::kRewards);
+}
 
 int64_t Admission::LimitOf(RpcClass c) const {
   switch (c) {
@@ -110,15 +130,80 @@ absl::StatusOr<Admission::Ticket> Admission::Admit(RpcClass c) {
         absl::StrCat(RpcClassLimitField(c), " (", limit, ") ", RpcClassName(c),
                      " calls are in flight: the server is past capacity; retry with backoff"));
   }
+  uint64_t seq = 0;
+  if (delay_rule(c)) {
+    const int64_t now = now_us_();
+    if (in_flight_[i] >= limits_.delay_floor) {
+      const int64_t delay_limit = DelayLimitLocked(i);
+      const int64_t oldest_age_us = now - admitted_at_[i].begin()->second;
+      if (in_flight_[i] >= delay_limit || oldest_age_us > kStallFactor * limits_.delay_target_us) {
+        ++shed_[i];
+        ++shed_for_delay_[i];
+        const std::string why =
+            in_flight_[i] >= delay_limit
+                ? absl::StrCat(in_flight_[i], " ", RpcClassName(c),
+                               " calls are in flight, what it serves in that time (",
+                               delay_limit, ")")
+                : absl::StrCat("the oldest of ", in_flight_[i], " ", RpcClassName(c),
+                               " calls in flight was admitted ", oldest_age_us, " us ago");
+        return absl::ResourceExhaustedError(
+            absl::StrCat("admission_delay_target_us (", limits_.delay_target_us, "): ", why,
+                         ": calls are queueing, the server is past capacity; retry with backoff"));
+      }
+    }
+    if (in_flight_[i] == 0) {
+      // Idle until now: a new window, busy from here.
+      throughput_[i].start_us = now;
+      throughput_[i].completed = 0;
+      throughput_[i].busy = true;
+    }
+    seq = next_seq_++;
+    admitted_at_[i].emplace_hint(admitted_at_[i].end(), seq, now);
+  }
   ++in_flight_[i];
   ++total_in_flight_;
-  return Ticket(this, c);
+  return Ticket(this, c, seq);
 }
 
-void Admission::Release(RpcClass c) {
+int64_t Admission::DelayLimitLocked(int i) const {
+  const double per_us = throughput_[i].per_us;
+  if (per_us <= 0) return LimitOf(static_cast<RpcClass>(i));
+  const double calls = std::ceil(per_us * static_cast<double>(limits_.delay_target_us));
+  return std::max<int64_t>(limits_.delay_floor,
+                           calls >= 1e15 ? int64_t{1'000'000'000'000'000} : static_cast<int64_t>(calls));
+}
+
+int64_t Admission::delay_limit(RpcClass c) const {
   absl::MutexLock lock(&mu_);
-  --in_flight_[Index(c)];
+  if (!delay_rule(c)) return LimitOf(c);
+  return std::min(LimitOf(c), DelayLimitLocked(Index(c)));
+}
+
+void Admission::Release(RpcClass c, uint64_t seq) {
+  const int i = Index(c);
+  absl::MutexLock lock(&mu_);
+  --in_flight_[i];
   --total_in_flight_;
+  if (seq == 0) return;
+  admitted_at_[i].erase(seq);
+  const int64_t now = now_us_();
+  Throughput& t = throughput_[i];
+  ++t.completed;
+  const int64_t elapsed = now - t.start_us;
+  if (elapsed >= kThroughputWindowUs) {
+    const double sample = static_cast<double>(t.completed) / static_cast<double>(elapsed);
+    if (t.busy) {
+      // Half weight: follows a change of capacity within a few windows, one noisy window moves
+      // the limit by half its error.
+      t.per_us = t.per_us > 0 ? 0.5 * t.per_us + 0.5 * sample : sample;
+    } else if (sample > t.per_us) {
+      t.per_us = sample;  // an idle window only shows a lower bound of what the class serves
+    }
+    t.start_us = now;
+    t.completed = 0;
+    t.busy = in_flight_[i] > 0;
+  }
+  if (in_flight_[i] == 0) t.busy = false;
 }
 
 void Admission::StartDraining() {
@@ -144,6 +229,11 @@ int64_t Admission::in_flight(RpcClass c) const {
 int64_t Admission::shed(RpcClass c) const {
   absl::MutexLock lock(&mu_);
   return shed_[Index(c)];
+}
+
+int64_t Admission::shed_for_delay(RpcClass c) const {
+  absl::MutexLock lock(&mu_);
+  return shed_for_delay_[Index(c)];
 }
 
 int64_t Admission::refused_draining() const {

@@ -49,6 +49,8 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->block_cache_mb() == 0) c->set_block_cache_mb(64);
   if (!c->has_blocking_workers()) c->set_blocking_workers(16);
   if (!c->has_learner_batch_delay_us()) c->set_learner_batch_delay_us(2000);
+  if (!c->has_admission_delay_target_us()) c->set_admission_delay_target_us(20000);
+  if (!c->has_admission_delay_floor()) c->set_admission_delay_floor(8);
   if (c->metrics_address().empty() && c->metrics_port() > 0 && c->metrics_port() <= 65535) {
     c->set_metrics_address(absl::StrCat("127.0.0.1:", c->metrics_port()));
     c->clear_metrics_port();
@@ -120,6 +122,10 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
   if (c.max_reward_streams() < 1) return bad("max_reward_streams", "must be >= 1");
   if (c.max_inflight_other() < 1) return bad("max_inflight_other", "must be >= 1");
   if (c.max_concurrent_streams() < 1) return bad("max_concurrent_streams", "must be >= 1");
+  if (c.admission_delay_target_us() < 0 || c.admission_delay_target_us() > 10000000)
+    return bad("admission_delay_target_us", "must be in [0, 10000000] (0: off)");
+  if (c.admission_delay_floor() < 1 || c.admission_delay_floor() > 1000000)
+    return bad("admission_delay_floor", "must be in [1, 1000000]");
   if (c.rpc_memory_limit_mb() < 16) return bad("rpc_memory_limit_mb", "must be >= 16");
   if (c.shutdown_grace_ms() < 1 || c.shutdown_grace_ms() > 3600000)
     return bad("shutdown_grace_ms", "must be in [1, 3600000]");

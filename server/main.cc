@@ -60,6 +60,9 @@ ABSL_FLAG(int64_t, max_inflight_rewards, 0,
           "Reward/Activate calls in flight at most (default 64)");
 ABSL_FLAG(int64_t, max_reward_streams, 0, "open RewardStreams at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_other, 0, "other calls in flight at most (default 64)");
+ABSL_FLAG(int64_t, admission_delay_target_us, -1,
+          "refuse Choose/Reward past admission_delay_floor calls in flight while the oldest "
+          "was admitted longer ago than this (default 20000; 0: off)");
 
 namespace {
 
@@ -107,6 +110,8 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   if (auto v = absl::GetFlag(FLAGS_max_inflight_rewards); v > 0) config.set_max_inflight_rewards(v);
   if (auto v = absl::GetFlag(FLAGS_max_reward_streams); v > 0) config.set_max_reward_streams(v);
   if (auto v = absl::GetFlag(FLAGS_max_inflight_other); v > 0) config.set_max_inflight_other(v);
+  if (auto v = absl::GetFlag(FLAGS_admission_delay_target_us); v >= 0)
+    config.set_admission_delay_target_us(v);
   if (auto v = absl::GetFlag(FLAGS_api_tokens); !v.empty()) {
     config.clear_api_tokens();
     for (absl::string_view t : absl::StrSplit(v, ',', absl::SkipEmpty()))

@@ -294,14 +294,23 @@ std::vector<MetricFamily> CoreCollector::Collect() const {
                                    MetricType::Gauge);
     MetricFamily& shed = f.Family(
         "bandit_admission_shed_total",
-        "Calls refused with RESOURCE_EXHAUSTED because their class was at its limit.",
+        "Calls refused with RESOURCE_EXHAUSTED because their class was at its limit (or, "
+        "limit admission_delay_target_us, its oldest call in flight was older than the target).",
         MetricType::Counter);
     for (int i = 0; i < static_cast<int>(RpcClass::kNumClasses); ++i) {
       const auto rc = static_cast<RpcClass>(i);
       const Labels labels = {{"class", RpcClassLabel(rc)}, {"limit", RpcClassLimitField(rc)}};
       Families::Add(in_flight, labels, static_cast<double>(admission_->in_flight(rc)));
       Families::Add(limit, labels, static_cast<double>(admission_->limit(rc)));
-      Families::Add(shed, labels, static_cast<double>(admission_->shed(rc)));
+      // By rule: the count limit (limit = its field), the queueing delay (limit =
+      // admission_delay_target_us, Choose and Reward/Activate only).
+      const int64_t for_delay = admission_->shed_for_delay(rc);
+      Families::Add(shed, labels, static_cast<double>(admission_->shed(rc) - for_delay));
+      if (admission_->delay_rule(rc)) {
+        Families::Add(shed,
+                      {{"class", RpcClassLabel(rc)}, {"limit", "admission_delay_target_us"}},
+                      static_cast<double>(for_delay));
+      }
     }
     f.Counter("bandit_admission_refused_draining_total",
               "Calls refused with UNAVAILABLE during a graceful shutdown.",

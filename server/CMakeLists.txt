@@ -29,9 +29,10 @@ find_package(OpenSSL REQUIRED COMPONENTS Crypto)
 add_library(server_grpc STATIC grpc_service.cc metrics.cc rpc_metrics.cc auth.cc tls.cc)
 target_link_libraries(server_grpc PUBLIC server_core api_grpc absl::strings PRIVATE OpenSSL::Crypto)
 # The Prometheus endpoint (metrics.cc, rpc_metrics.cc): prometheus-cpp's registry and its pull
-# Exposer (civetweb).
+# Exposer (civetweb; libcivetweb-dev, a dependency of prometheus-cpp-dev, also directly for
+# its feature query: IPv6 or not).
 target_link_libraries(server_grpc PRIVATE prometheus-cpp::core prometheus-cpp::pull
-  absl::node_hash_map)
+  absl::node_hash_map civetweb)
 
 add_executable(bandit-server main.cc)
 target_link_libraries(bandit-server PRIVATE server_grpc gRPC::grpc++_reflection absl::flags

@@ -1,5 +1,6 @@
 #include "server/metrics.h"
 
+#include <civetweb.h>
 #include <prometheus/collectable.h>
 #include <prometheus/exposer.h>
 #include <prometheus/metric_family.h>
@@ -332,8 +333,22 @@ MetricsExporter::NewInterceptorFactory() {
   return rpc_metrics_->NewInterceptorFactory();
 }
 
+bool HttpServerHasIpv6() {
+  // civetweb's feature bit 8: "IPv6 support".
+  return mg_check_feature(8) != 0;
+}
+
 absl::StatusOr<int> MetricsExporter::Serve(const std::string& address) {
   if (exposer_ != nullptr) return absl::FailedPreconditionError("metrics already served");
+  if (!address.empty() && address.front() == '[' && !HttpServerHasIpv6()) {
+    // civetweb would only say "null context when constructing CivetServer".
+    return absl::UnavailableError(absl::StrCat(
+        "metrics_address ", address,
+        " is IPv6, and this build's HTTP server (civetweb, under prometheus-cpp's Exposer) has no "
+        "IPv6 support (Debian 12's libcivetweb 1.15 is built without USE_IPV6): use an IPv4 "
+        "address, e.g. 127.0.0.1:9090, or 0.0.0.0:9090 where the scraper cannot reach "
+        "loopback"));
+  }
   try {
     // civetweb's "listening_ports" syntax: "127.0.0.1:9090", "[::1]:9090".
     exposer_ = std::make_unique<prometheus::Exposer>(address, /*num_threads=*/2);

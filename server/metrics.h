@@ -45,6 +45,11 @@ namespace server {
 
 class CoreCollector;
 
+// Whether prometheus-cpp's HTTP server (civetweb) was built with IPv6 support, so that a
+// metrics_address like "[::1]:9090" can be served. Debian 12's libcivetweb1 1.15 is not
+// (USE_IPV6 off): there prometheus-cpp 1.0 binds IPv4 only.
+bool HttpServerHasIpv6();
+
 class MetricsExporter {
  public:
   // Registers the metrics; serves nothing until Serve. `core` and `admission` (null: no
@@ -60,7 +65,9 @@ class MetricsExporter {
 
   // Serves GET /metrics on `address` ("host:port", "[v6]:port"; port 0: a free port) from two
   // HTTP threads and returns the bound port. Errors: UNAVAILABLE naming the address when it
-  // cannot be bound (in use, no such interface); FAILED_PRECONDITION when already serving.
+  // cannot be bound (in use, no such interface), or when it is an IPv6 address and the HTTP
+  // server has no IPv6 support (Debian 12's libcivetweb 1.15 is built without it: see
+  // HttpServerHasIpv6); FAILED_PRECONDITION when already serving.
   absl::StatusOr<int> Serve(const std::string& address);
   // Stops the HTTP threads (waits for a scrape in progress) and the regret refresher. Idempotent.
   void Stop();

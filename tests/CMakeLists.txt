@@ -65,6 +65,8 @@ endforeach()
 target_link_libraries(integration_security_test PRIVATE client_lib)
 # The metrics test parses the shipped Grafana dashboard (deploy/grafana/bandit-dashboard.json).
 target_link_libraries(integration_metrics_test PRIVATE nlohmann_json::nlohmann_json)
+# ...and asks libcivetweb (prometheus-cpp's HTTP server) whether it has IPv6.
+target_link_libraries(integration_metrics_test PRIVATE civetweb)
 
 # The replicated log (server/replicated): the pure log-clock state machine always; the JetStream
 # client against a real 3-node nats-server cluster (tests/integration/nats_cluster.h) when the

@@ -4,6 +4,7 @@
 // per-RPC OK counter move by N; a bad request: the INVALID_ARGUMENT-labelled counter moves by
 // one; rewards by verdict; the regret estimate lies within its interval).
 #include <arpa/inet.h>
+#include <civetweb.h>
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
@@ -47,16 +48,31 @@ absl::StatusOr<std::string> HttpGet(const std::string& host_port, const std::str
   if (colon == std::string::npos || !absl::SimpleAtoi(host_port.substr(colon + 1), &port)) {
     return absl::InvalidArgumentError("bad address " + host_port);
   }
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  // "[v6]:port" or "v4:port".
+  const bool v6 = host_port.front() == '[';
+  const std::string host =
+      v6 ? host_port.substr(1, colon - 2) : host_port.substr(0, colon);
+  const int fd = ::socket(v6 ? AF_INET6 : AF_INET, SOCK_STREAM, 0);
   if (fd < 0) return absl::InternalError("socket");
-  sockaddr_in addr{};
-  addr.sin_family = AF_INET;
-  addr.sin_port = htons(static_cast<uint16_t>(port));
-  ::inet_pton(AF_INET, host_port.substr(0, colon).c_str(), &addr.sin_addr);
+  sockaddr_storage storage{};
+  socklen_t len = 0;
+  if (v6) {
+    auto* addr = reinterpret_cast<sockaddr_in6*>(&storage);
+    addr->sin6_family = AF_INET6;
+    addr->sin6_port = htons(static_cast<uint16_t>(port));
+    ::inet_pton(AF_INET6, host.c_str(), &addr->sin6_addr);
+    len = sizeof(*addr);
+  } else {
+    auto* addr = reinterpret_cast<sockaddr_in*>(&storage);
+    addr->sin_family = AF_INET;
+    addr->sin_port = htons(static_cast<uint16_t>(port));
+    ::inet_pton(AF_INET, host.c_str(), &addr->sin_addr);
+    len = sizeof(*addr);
+  }
   // A hung server fails the test instead of blocking it.
   timeval tv{30, 0};
   ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof(tv));
-  if (::connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0) {
+  if (::connect(fd, reinterpret_cast<sockaddr*>(&storage), len) != 0) {
     ::close(fd);
     return absl::UnavailableError("connect " + host_port);
   }
@@ -480,6 +496,41 @@ TEST(MetricsConfigTest, MalformedMetricsAddressIsRefusedNamingTheField) {
   }
   ASSERT_FALSE(server.ok());
   EXPECT_THAT(std::string(server.status().message()), ::testing::HasSubstr("metrics_address"));
+}
+
+// IPv6 metrics_address ("[::1]:0"): served over IPv6 where prometheus-cpp's HTTP server
+// (civetweb) has IPv6 support; where it has none (Debian 12's libcivetweb 1.15, built without
+// USE_IPV6), the server refuses to start naming metrics_address, IPv6 and an IPv4 alternative,
+// instead of civetweb's "null context". Which case applies is asked of the same libcivetweb the
+// server loads, so each run asserts one of them in full.
+TEST(MetricsConfigTest, AnIpv6MetricsAddressIsServedOverIpv6OrRefusedSayingWhy) {
+  char tmpl[] = "/tmp/bandit_metrics_v6_XXXXXX";
+  ASSERT_NE(::mkdtemp(tmpl), nullptr);
+  const std::string dir = tmpl;
+  ServerOptions options;
+  options.extra_flags = {"--metrics_address=[::1]:0", "--metrics_port_file=" + dir + "/port"};
+  auto server = ServerHarness::Start(options);
+  if (!server.ok() && server.status().code() == absl::StatusCode::kFailedPrecondition) {
+    GTEST_SKIP() << server.status().ToString();
+  }
+  if (mg_check_feature(8) != 0) {
+    ASSERT_THAT(server.status(), IsOk());
+    std::string address;
+    std::ifstream in(dir + "/port");
+    ASSERT_TRUE(std::getline(in, address));
+    EXPECT_EQ(address.rfind("[::1]:", 0), 0u) << address;
+    absl::StatusOr<std::string> body = HttpGet(address, "/metrics");
+    ASSERT_THAT(body.status(), IsOk());
+    EXPECT_THAT(*body, ::testing::HasSubstr("bandit_decisions_total"));
+  } else {
+    EXPECT_THAT(server.status(),
+                StatusIs(absl::StatusCode::kUnavailable,
+                         ::testing::AllOf(::testing::HasSubstr("metrics_address [::1]:0 is IPv6"),
+                                          ::testing::HasSubstr("no IPv6 support"),
+                                          ::testing::HasSubstr("127.0.0.1:9090"))));
+  }
+  std::error_code ignored;
+  std::filesystem::remove_all(dir, ignored);
 }
 
 }  // namespace

@@ -125,6 +125,7 @@ absl::StatusOr<Admission::Ticket> Admission::Admit(RpcClass c) {
         "the server is shutting down (health is NOT_SERVING); retry on another replica");
   }
   if (in_flight_[i] >= limit) {
+    throughput_[i].refused = true;
     ++shed_[i];
     return absl::ResourceExhaustedError(
         absl::StrCat(RpcClassLimitField(c), " (", limit, ") ", RpcClassName(c),
@@ -137,6 +138,7 @@ absl::StatusOr<Admission::Ticket> Admission::Admit(RpcClass c) {
       const int64_t delay_limit = DelayLimitLocked(i);
       const int64_t oldest_age_us = now - admitted_at_[i].begin()->second;
       if (in_flight_[i] >= delay_limit || oldest_age_us > kStallFactor * limits_.delay_target_us) {
+        throughput_[i].refused = true;
         ++shed_[i];
         ++shed_for_delay_[i];
         const std::string why =
@@ -156,6 +158,7 @@ absl::StatusOr<Admission::Ticket> Admission::Admit(RpcClass c) {
       throughput_[i].start_us = now;
       throughput_[i].completed = 0;
       throughput_[i].busy = true;
+      throughput_[i].refused = false;
     }
     seq = next_seq_++;
     admitted_at_[i].emplace_hint(admitted_at_[i].end(), seq, now);
@@ -191,17 +194,20 @@ void Admission::Release(RpcClass c, uint64_t seq) {
   ++t.completed;
   const int64_t elapsed = now - t.start_us;
   if (elapsed >= kThroughputWindowUs) {
-    const double sample = static_cast<double>(t.completed) / static_cast<double>(elapsed);
-    if (t.busy) {
-      // Half weight: follows a change of capacity within a few windows, one noisy window moves
+    // Only a window in which the class was never idle and refused calls shows what it can
+    // serve; at lower load the completions are just the arrivals, and a limit derived from them
+    // would shed on the first hiccup. The estimate is kept between such windows (the capacity
+    // did not change because the load went away).
+    if (t.busy && t.refused) {
+      const double sample = static_cast<double>(t.completed) / static_cast<double>(elapsed);
+      // Half weight: follows a change of capacity within a few windows; one noisy window moves
       // the limit by half its error.
       t.per_us = t.per_us > 0 ? 0.5 * t.per_us + 0.5 * sample : sample;
-    } else if (sample > t.per_us) {
-      t.per_us = sample;  // an idle window only shows a lower bound of what the class serves
     }
     t.start_us = now;
     t.completed = 0;
     t.busy = in_flight_[i] > 0;
+    t.refused = false;
   }
   if (in_flight_[i] == 0) t.busy = false;
 }

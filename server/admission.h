@@ -14,16 +14,18 @@
 // of admission (HTTP/2 streams, gRPC's call queue), and every admitted call waits behind them
 // (x48-85 the unloaded p99 at 3x capacity). So past F calls of the class in flight a call is
 // also refused when either
-//   - the class already has X * T calls in flight, X its throughput (calls completed per
-//     second, measured over 100 ms windows in which it was never idle): by Little's law a call
-//     admitted then would wait about T; this is the limit that settles the in-flight count near
-//     the concurrency at which calls take T, whatever the overload factor; or
+//   - the class already has X * T calls in flight, X its capacity (calls completed per second
+//     over the last 100 ms windows in which it was never idle and refused calls, i.e. served
+//     all it could): by Little's law a call admitted then would wait about T; this settles the
+//     in-flight count near the concurrency at which calls take T, whatever the overload
+//     factor; or
 //   - the oldest call of the class in flight was admitted more than kStallFactor x T ago: the
 //     server stalls (a commit or compaction stall, a starved CPU) before the throughput
 //     estimate follows; a few times T, so one slow call in normal operation is no stall.
 // Below F calls in flight nothing is refused for delay, so sequential clients (and any
 // population of at most F concurrent callers) are never shed by it; until a first window was
-// measured only the age rule applies. The count limits (max_inflight_*) apply as before.
+// measured (no overload yet) only the stall rule applies. The count limits (max_inflight_*)
+// apply as before.
 //
 // No gRPC here: the adapter (server/grpc_service.cc) converts the statuses once.
 //
@@ -146,12 +148,14 @@ class Admission {
   int64_t refused_draining() const;
 
  private:
-  // A throughput window of a delay class: completions since `start_us`, and whether the class
-  // had a call in flight all along (only such windows measure what it can serve).
+  // A throughput window of a delay class: completions since `start_us`, whether the class had
+  // a call in flight all along and whether it refused a call (only windows with both measure
+  // what it can serve).
   struct Throughput {
     int64_t start_us = 0;
     int64_t completed = 0;
     bool busy = false;
+    bool refused = false;
     double per_us = 0;  // estimate, calls per microsecond; 0: none yet
   };
   static constexpr int64_t kThroughputWindowUs = 100000;

@@ -195,6 +195,27 @@ TEST(AdmissionDelayTest, OffAtZeroAndNeverForStreamsOrOtherCallsWhoseCallsLastLo
   EXPECT_EQ(both.shed_for_delay(RpcClass::kChoose), 0);
 }
 
+TEST(AdmissionDelayTest, BelowCapacityTheArrivalRateNeverBecomesALimit) {
+  // Two calls always in flight, each completing after 1 ms, for a second: the class is busy in
+  // every window but refuses nothing, so its completions (2000/s) are the arrivals, not what it
+  // could serve; a limit of 2000/s x 10 ms = 20 calls would shed the first burst of 21.
+  ManualClock clock(0);
+  Admission admission(DelayLimits(/*target_us=*/10000, /*floor=*/1), clock.AsClock());
+  std::deque<Admission::Ticket> held;
+  for (int i = 0; i < 2; ++i) held.push_back(*admission.Admit(RpcClass::kChoose));
+  for (int i = 0; i < 2000; ++i) {
+    clock.Advance(500);
+    held.pop_front();
+    absl::StatusOr<Admission::Ticket> t = admission.Admit(RpcClass::kChoose);
+    ASSERT_THAT(t, IsOk());
+    held.push_back(*std::move(t));
+  }
+  EXPECT_EQ(admission.delay_limit(RpcClass::kChoose), 64);  // no estimate: the count limit
+  for (int i = 0; i < 40; ++i) {
+    EXPECT_THAT(admission.Admit(RpcClass::kChoose), IsOk()) << i;  // a burst of 40 at once
+  }
+}
+
 // A reference model of the overload the rule is for: one FIFO server taking kServiceUs per call,
 // calls arriving at 3x its capacity for a second, each holding its ticket until served. With the
 // count limit alone, admitted calls wait behind up to max_inflight_choose others (64 x the

@@ -135,7 +135,12 @@ rocksdb::Slice S(std::string_view v) { return rocksdb::Slice(v.data(), v.size())
 class RecoveryLogTap : public rocksdb::Logger {
  public:
   explicit RecoveryLogTap(std::shared_ptr<rocksdb::Logger> base)
-      : rocksdb::Logger(base->GetInfoLogLevel()), base_(std::move(base)) {}
+      : rocksdb::Logger(base->GetInfoLogLevel()), base_(std::move(base)) {
+    // RocksDB's background threads receive this logger through RocksDB's own locks, which
+    // ThreadSanitizer cannot see in the uninstrumented library; this release, acquired by
+    // base(), makes the construction visible to it (a no-op ordering otherwise).
+    constructed_.store(true, std::memory_order_release);
+  }
 
   using rocksdb::Logger::Logv;
   void Logv(const char* format, va_list ap) override {
@@ -158,14 +163,14 @@ class RecoveryLogTap : public rocksdb::Logger {
         if (first_dropped_.empty()) first_dropped_ = text;
       }
     }
-    base_->Logv(level, format, ap);
+    base().Logv(level, format, ap);
   }
-  void LogHeader(const char* format, va_list ap) override { base_->LogHeader(format, ap); }
-  void Flush() override { base_->Flush(); }
-  size_t GetLogFileSize() const override { return base_->GetLogFileSize(); }
+  void LogHeader(const char* format, va_list ap) override { base().LogHeader(format, ap); }
+  void Flush() override { base().Flush(); }
+  size_t GetLogFileSize() const override { return base().GetLogFileSize(); }
   void SetInfoLogLevel(const rocksdb::InfoLogLevel level) override {
     rocksdb::Logger::SetInfoLogLevel(level);
-    base_->SetInfoLogLevel(level);
+    base().SetInfoLogLevel(level);
   }
 
   std::string first_dropped() const {
@@ -174,10 +179,16 @@ class RecoveryLogTap : public rocksdb::Logger {
   }
 
  protected:
-  rocksdb::Status CloseImpl() override { return base_->Close(); }
+  rocksdb::Status CloseImpl() override { return base().Close(); }
 
  private:
+  rocksdb::Logger& base() const {
+    (void)constructed_.load(std::memory_order_acquire);
+    return *base_;
+  }
+
   const std::shared_ptr<rocksdb::Logger> base_;
+  std::atomic<bool> constructed_{false};
   mutable absl::Mutex mu_;
   std::string first_dropped_ ABSL_GUARDED_BY(mu_);
 };

@@ -141,6 +141,9 @@ class RecoveryLogTap : public rocksdb::Logger {
     // base(), makes the construction visible to it (a no-op ordering otherwise).
     constructed_.store(true, std::memory_order_release);
   }
+  // Likewise at the end: the last Logv on a RocksDB thread happens before the DB's close returns
+  // (RocksDB joins its threads), which TSan sees through the release in Logv.
+  ~RecoveryLogTap() override { (void)uses_.load(std::memory_order_acquire); }
 
   using rocksdb::Logger::Logv;
   void Logv(const char* format, va_list ap) override {
@@ -164,6 +167,7 @@ class RecoveryLogTap : public rocksdb::Logger {
       }
     }
     base().Logv(level, format, ap);
+    uses_.fetch_add(1, std::memory_order_release);
   }
   void LogHeader(const char* format, va_list ap) override { base().LogHeader(format, ap); }
   void Flush() override { base().Flush(); }
@@ -189,6 +193,7 @@ class RecoveryLogTap : public rocksdb::Logger {
 
   const std::shared_ptr<rocksdb::Logger> base_;
   std::atomic<bool> constructed_{false};
+  std::atomic<uint64_t> uses_{0};
   mutable absl::Mutex mu_;
   std::string first_dropped_ ABSL_GUARDED_BY(mu_);
 };

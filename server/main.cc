@@ -70,6 +70,9 @@ ABSL_FLAG(std::string, replicated_stream, "", "replicated_log.stream (default BA
 ABSL_FLAG(int, stream_replicas, 0, "replicated_log.stream_replicas (default 3)");
 ABSL_FLAG(std::string, checkpoint_root, "",
           "absolute directory CreateCheckpoint may write into (default: checkpoints off)");
+ABSL_FLAG(int64_t, admission_delay_target_us, -1,
+          "refuse Choose/Reward past admission_delay_floor calls in flight while the oldest "
+          "was admitted longer ago than this (default 20000; 0: off)");
 
 namespace {
 
@@ -117,6 +120,8 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
   if (auto v = absl::GetFlag(FLAGS_max_inflight_rewards); v > 0) config.set_max_inflight_rewards(v);
   if (auto v = absl::GetFlag(FLAGS_max_reward_streams); v > 0) config.set_max_reward_streams(v);
   if (auto v = absl::GetFlag(FLAGS_max_inflight_other); v > 0) config.set_max_inflight_other(v);
+  if (auto v = absl::GetFlag(FLAGS_admission_delay_target_us); v >= 0)
+    config.set_admission_delay_target_us(v);
   if (auto v = absl::GetFlag(FLAGS_api_tokens); !v.empty()) {
     config.clear_api_tokens();
     for (absl::string_view t : absl::StrSplit(v, ',', absl::SkipEmpty()))

@@ -1,5 +1,6 @@
 #include "server/metrics.h"
 
+#include <civetweb.h>
 #include <prometheus/collectable.h>
 #include <prometheus/exposer.h>
 #include <prometheus/metric_family.h>
@@ -294,14 +295,23 @@ std::vector<MetricFamily> CoreCollector::Collect() const {
                                    MetricType::Gauge);
     MetricFamily& shed = f.Family(
         "bandit_admission_shed_total",
-        "Calls refused with RESOURCE_EXHAUSTED because their class was at its limit.",
+        "Calls refused with RESOURCE_EXHAUSTED because their class was at its limit (or, "
+        "limit admission_delay_target_us, its oldest call in flight was older than the target).",
         MetricType::Counter);
     for (int i = 0; i < static_cast<int>(RpcClass::kNumClasses); ++i) {
       const auto rc = static_cast<RpcClass>(i);
       const Labels labels = {{"class", RpcClassLabel(rc)}, {"limit", RpcClassLimitField(rc)}};
       Families::Add(in_flight, labels, static_cast<double>(admission_->in_flight(rc)));
       Families::Add(limit, labels, static_cast<double>(admission_->limit(rc)));
-      Families::Add(shed, labels, static_cast<double>(admission_->shed(rc)));
+      // By rule: the count limit (limit = its field), the queueing delay (limit =
+      // admission_delay_target_us, Choose and Reward/Activate only).
+      const int64_t for_delay = admission_->shed_for_delay(rc);
+      Families::Add(shed, labels, static_cast<double>(admission_->shed(rc) - for_delay));
+      if (admission_->delay_rule(rc)) {
+        Families::Add(shed,
+                      {{"class", RpcClassLabel(rc)}, {"limit", "admission_delay_target_us"}},
+                      static_cast<double>(for_delay));
+      }
     }
     f.Counter("bandit_admission_refused_draining_total",
               "Calls refused with UNAVAILABLE during a graceful shutdown.",
@@ -323,8 +333,22 @@ MetricsExporter::NewInterceptorFactory() {
   return rpc_metrics_->NewInterceptorFactory();
 }
 
+bool HttpServerHasIpv6() {
+  // civetweb's feature bit 8: "IPv6 support".
+  return mg_check_feature(8) != 0;
+}
+
 absl::StatusOr<int> MetricsExporter::Serve(const std::string& address) {
   if (exposer_ != nullptr) return absl::FailedPreconditionError("metrics already served");
+  if (!address.empty() && address.front() == '[' && !HttpServerHasIpv6()) {
+    // civetweb would only say "null context when constructing CivetServer".
+    return absl::UnavailableError(absl::StrCat(
+        "metrics_address ", address,
+        " is IPv6, and this build's HTTP server (civetweb, under prometheus-cpp's Exposer) has no "
+        "IPv6 support (Debian 12's libcivetweb 1.15 is built without USE_IPV6): use an IPv4 "
+        "address, e.g. 127.0.0.1:9090, or 0.0.0.0:9090 where the scraper cannot reach "
+        "loopback"));
+  }
   try {
     // civetweb's "listening_ports" syntax: "127.0.0.1:9090", "[::1]:9090".
     exposer_ = std::make_unique<prometheus::Exposer>(address, /*num_threads=*/2);

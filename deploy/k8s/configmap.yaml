@@ -134,3 +134,14 @@ data:
     # The learner waits up to this long to gather a batch once an event is visible; in
     # [0, 1000000] microseconds. Bounds what it adds to learner lag.
     learner_batch_delay_us: 2000
+    # Admission by queueing delay (server/admission.h): with at least admission_delay_floor Choose
+    # (resp. Reward/Activate) calls in flight, a new one is refused RESOURCE_EXHAUSTED when the calls
+    # in flight would wait longer than this target at the measured capacity, so admitted calls keep
+    # a bounded latency in a burst. Microseconds, in [0, 10000000]; 0 leaves only max_inflight_*.
+    admission_delay_target_us: 20000
+    # Calls of a class in flight below which the delay rule never refuses (sequential clients are
+    # never shed by it); in [1, 1000000].
+    admission_delay_floor: 8
+    # Absolute directory the admin CreateCheckpoint RPC may write checkpoints into (strictly
+    # inside it; on the data directory's file system SSTs are hard links). Unset: checkpoints off.
+    # checkpoint_root: "/var/lib/bandit-checkpoints"

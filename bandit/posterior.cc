@@ -2,7 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
+#include <new>
+#include <utility>
 
 #include <Eigen/Cholesky>
 
@@ -36,13 +39,83 @@ int64_t AddCount(int64_t a, int64_t b) {
 
 }  // namespace
 
+void Posterior::FreeBlock::operator()(double* p) const { std::free(p); }
+
+std::unique_ptr<double[], Posterior::FreeBlock> Posterior::AllocateBlock(int d) {
+  // aligned_alloc wants a size that is a multiple of the alignment.
+  const size_t bytes = (BlockDoubles(d) * sizeof(double) + 63) / 64 * 64;
+  void* p = std::aligned_alloc(64, bytes);
+  if (p == nullptr) throw std::bad_alloc();  // as operator new would
+  return std::unique_ptr<double[], FreeBlock>(static_cast<double*>(p));
+}
+
+Posterior::Posterior(int dim, const PosteriorOptions& options, NoInit)
+    : options_(options), dim_(dim), block_(AllocateBlock(dim)) {}
+
 Posterior::Posterior(int dim, const PosteriorOptions& options)
-    : options_(options),
-      s_(Eigen::MatrixXd::Zero(dim, dim)),
-      b_(Eigen::VectorXd::Zero(dim)),
-      cov_(Eigen::MatrixXd::Identity(dim, dim) / options.ridge_lambda),
-      theta_(Eigen::VectorXd::Zero(dim)),
-      scratch_(dim) {}
+    : Posterior(dim, options, NoInit{}) {
+  std::fill_n(block_.get(), BlockDoubles(dim), 0.0);
+  cov_mut().diagonal().setConstant(1.0 / options.ridge_lambda);
+}
+
+Posterior::Posterior(const Posterior& other)
+    : options_(other.options_),
+      dim_(other.dim_),
+      block_(other.block_ ? AllocateBlock(other.dim_) : nullptr),
+      weight_sum_(other.weight_sum_),
+      reward_sum_(other.reward_sum_),
+      reward_sq_sum_(other.reward_sq_sum_),
+      update_count_(other.update_count_),
+      as_of_(other.as_of_),
+      ref_time_(other.ref_time_),
+      steps_since_refactor_(other.steps_since_refactor_) {
+  if (block_) std::memcpy(block_.get(), other.block_.get(), BlockDoubles(dim_) * sizeof(double));
+}
+
+Posterior& Posterior::operator=(const Posterior& other) {
+  if (this == &other) return *this;
+  if (!block_ || dim_ != other.dim_) block_ = other.block_ ? AllocateBlock(other.dim_) : nullptr;
+  if (block_) {
+    std::memcpy(block_.get(), other.block_.get(), BlockDoubles(other.dim_) * sizeof(double));
+  }
+  options_ = other.options_;
+  dim_ = other.dim_;
+  weight_sum_ = other.weight_sum_;
+  reward_sum_ = other.reward_sum_;
+  reward_sq_sum_ = other.reward_sq_sum_;
+  update_count_ = other.update_count_;
+  as_of_ = other.as_of_;
+  ref_time_ = other.ref_time_;
+  steps_since_refactor_ = other.steps_since_refactor_;
+  return *this;
+}
+
+Posterior::Posterior(Posterior&& other) noexcept
+    : options_(other.options_),
+      dim_(std::exchange(other.dim_, 0)),
+      block_(std::move(other.block_)),
+      weight_sum_(other.weight_sum_),
+      reward_sum_(other.reward_sum_),
+      reward_sq_sum_(other.reward_sq_sum_),
+      update_count_(other.update_count_),
+      as_of_(other.as_of_),
+      ref_time_(other.ref_time_),
+      steps_since_refactor_(other.steps_since_refactor_) {}
+
+Posterior& Posterior::operator=(Posterior&& other) noexcept {
+  if (this == &other) return *this;
+  options_ = other.options_;
+  dim_ = std::exchange(other.dim_, 0);
+  block_ = std::move(other.block_);
+  weight_sum_ = other.weight_sum_;
+  reward_sum_ = other.reward_sum_;
+  reward_sq_sum_ = other.reward_sq_sum_;
+  update_count_ = other.update_count_;
+  as_of_ = other.as_of_;
+  ref_time_ = other.ref_time_;
+  steps_since_refactor_ = other.steps_since_refactor_;
+  return *this;
+}
 
 absl::Status Posterior::Validate(int dim, const PosteriorOptions& options) {
   if (dim < 1 || dim > static_cast<int>(kMaxDim)) {
@@ -60,8 +133,8 @@ absl::Status Posterior::Validate(int dim, const PosteriorOptions& options) {
 }
 
 void Posterior::Rescale(double factor) {
-  s_ *= factor;
-  b_ *= factor;
+  s_packed() *= factor;
+  b_mut() *= factor;
   weight_sum_ *= factor;
   reward_sum_ *= factor;
   reward_sq_sum_ *= factor;
@@ -112,23 +185,32 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
   // rows and columns of S, and A^-1 x is a combination of nonzero columns; dropped terms are
   // exact zeros, so the result is the dense one up to summation order.
   thread_local SparseFeatures nz;
+  // A^-1 x during the update, grown once to the largest dimension seen (no allocation).
+  thread_local Eigen::VectorXd scratch_buffer;
   const int d = dim();
+  if (scratch_buffer.size() < d) scratch_buffer.resize(d);
+  auto scratch = scratch_buffer.head(d);
   const bool sparse = GatherNonzeros(x, d / 4, &nz);
   const double sqrt_w = std::sqrt(w);
-  // S += u u^T with u = sqrt(w) x: u_i u_j == u_j u_i exactly (also under FMA), so S stays
-  // exactly symmetric and Encode, which stores only the upper triangle, loses nothing.
-  // ((w x_i) x_j and (w x_j) x_i differ in the last bit.)
+  double* s = s_ptr();
+  double* b = b_ptr();
+  // S += u u^T with u = sqrt(w) x, on the packed upper triangle (S is symmetric by
+  // construction, and the stored upper triangle is what Encode writes).
   if (sparse) {
+    // GatherNonzeros lists indices in increasing order, so index[c] <= index[a] for c <= a.
     for (int a = 0; a < nz.nnz(); ++a) {
       const double ua = sqrt_w * nz.value[a];
-      double* col = s_.col(nz.index[a]).data();
-      for (int c = 0; c < nz.nnz(); ++c) col[nz.index[c]] += (sqrt_w * nz.value[c]) * ua;
-      b_[nz.index[a]] += (w * r) * nz.value[a];
+      double* col = s + Packed(0, nz.index[a]);
+      for (int c = 0; c <= a; ++c) col[nz.index[c]] += (sqrt_w * nz.value[c]) * ua;
+      b[nz.index[a]] += (w * r) * nz.value[a];
     }
   } else {
-    scratch_.noalias() = sqrt_w * x;
-    s_.noalias() += scratch_ * scratch_.transpose();
-    b_.noalias() += (w * r) * x;
+    scratch.noalias() = sqrt_w * x;
+    for (int j = 0; j < d; ++j) {
+      Eigen::Map<Eigen::VectorXd>(s + Packed(0, j), j + 1).noalias() +=
+          scratch(j) * scratch.head(j + 1);
+    }
+    b_mut().noalias() += (w * r) * x;
   }
   weight_sum_ += w;
   reward_sum_ += w * r;
@@ -140,19 +222,22 @@ void Posterior::Update(const Eigen::Ref<const Eigen::VectorXd>& x, double r, dou
     return;
   }
   // Sherman-Morrison: (A + w x x^T)^-1 = A^-1 - w (A^-1 x)(A^-1 x)^T / (1 + w x^T A^-1 x).
+  auto cov = cov_mut();
   double x_cov_x;
   if (sparse) {
-    scratch_.setZero();
-    for (int a = 0; a < nz.nnz(); ++a) scratch_.noalias() += nz.value[a] * cov_.col(nz.index[a]);
-    x_cov_x = SparseDot(scratch_, nz);
+    scratch.setZero();
+    for (int a = 0; a < nz.nnz(); ++a) scratch.noalias() += nz.value[a] * cov.col(nz.index[a]);
+    x_cov_x = SparseDot(scratch, nz);
   } else {
-    scratch_.noalias() = cov_ * x;
-    x_cov_x = x.dot(scratch_);
+    scratch.noalias() = cov * x;
+    x_cov_x = x.dot(scratch);
   }
   const double denom = 1.0 + w * x_cov_x;
-  cov_.noalias() -= (w / denom) * scratch_ * scratch_.transpose();
-  theta_.noalias() = cov_ * b_;
+  cov.noalias() -= (w / denom) * scratch * scratch.transpose();
+  UpdateTheta();
 }
+
+void Posterior::UpdateTheta() { theta_mut().noalias() = covariance() * stats_xr(); }
 
 void Posterior::Correct(const Eigen::Ref<const Eigen::VectorXd>& x, double r_old, double r_new,
                         double w, double time) {
@@ -160,14 +245,14 @@ void Posterior::Correct(const Eigen::Ref<const Eigen::VectorXd>& x, double r_old
   bool rescaled = false;
   const double wg = w * (update_count_ == 0 ? 1.0 : AgeToTime(time, &rescaled));
   const double delta = r_new - r_old;
-  b_.noalias() += (wg * delta) * x;
+  b_mut().noalias() += (wg * delta) * x;
   reward_sum_ += wg * delta;
   reward_sq_sum_ += wg * (r_new * r_new - r_old * r_old);
   if (rescaled) {
     Refactor();
     return;
   }
-  theta_.noalias() = cov_ * b_;
+  UpdateTheta();
 }
 
 Posterior Posterior::DiscountedTo(double time) const {
@@ -197,8 +282,8 @@ void Posterior::Merge(const Posterior& other) {
     }
     // Exactly 1 when both are discounted to the same quantum, the common case.
     const double g = std::exp2(-(ref_time_ - other.ref_time_) / options_.forgetting_half_life);
-    s_ += g * other.s_;
-    b_ += g * other.b_;
+    s_packed() += g * other.s_packed();
+    b_mut() += g * other.stats_xr();
     weight_sum_ += g * other.weight_sum_;
     reward_sum_ += g * other.reward_sum_;
     reward_sq_sum_ += g * other.reward_sq_sum_;
@@ -207,8 +292,8 @@ void Posterior::Merge(const Posterior& other) {
       as_of_ = update_count_ == 0 ? other.as_of_ : std::max(as_of_, other.as_of_);
       ref_time_ = as_of_;  // half_life == 0 in this branch
     }
-    s_ += other.s_;
-    b_ += other.b_;
+    s_packed() += other.s_packed();
+    b_mut() += other.stats_xr();
     weight_sum_ += other.weight_sum_;
     reward_sum_ += other.reward_sum_;
     reward_sq_sum_ += other.reward_sq_sum_;
@@ -220,39 +305,68 @@ void Posterior::Merge(const Posterior& other) {
 bool Posterior::Refactor() {
   const int d = dim();
   // The factor lives in a per-thread workspace, grown to the largest dimension seen and factored
-  // in place, so that steady-state Update (which refactors every kRefactorInterval calls) does
-  // not allocate.
+  // in place, so that steady-state Update (which refactors every kRefactorInterval calls) and
+  // Decode do not allocate beyond the posterior's own block.
   thread_local Eigen::MatrixXd work;
   if (work.rows() < d) work.resize(d, d);
   Eigen::Ref<Eigen::MatrixXd> a = work.topLeftCorner(d, d);
-  a = s_;
-  a.diagonal().array() += options_.ridge_lambda;
-  Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>> llt(a);
+  // The factorisation reads the lower triangle: A(j, i) = lambda [i == j] + S(i, j), i <= j.
+  const double* s = s_ptr();
+  for (int j = 0; j < d; ++j) {
+    for (int i = 0; i <= j; ++i) a(j, i) = s[Packed(i, j)];
+    a(j, j) += options_.ridge_lambda;
+  }
+  Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>, Eigen::Lower> llt(a);
   if (llt.info() != Eigen::Success) return false;
-  cov_.setIdentity(d, d);
-  llt.solveInPlace(cov_);
+  auto cov = cov_mut();
+  cov.setIdentity();
+  llt.solveInPlace(cov);
   // Symmetrise: the solve leaves rounding asymmetry that Sherman-Morrison would amplify.
   for (int j = 0; j < d; ++j) {
     for (int i = 0; i < j; ++i) {
-      const double v = 0.5 * (cov_(i, j) + cov_(j, i));
-      cov_(i, j) = v;
-      cov_(j, i) = v;
+      const double v = 0.5 * (cov(i, j) + cov(j, i));
+      cov(i, j) = v;
+      cov(j, i) = v;
     }
   }
-  theta_ = b_;
-  llt.solveInPlace(theta_);
+  auto theta = theta_mut();
+  theta = stats_xr();
+  llt.solveInPlace(theta);
   steps_since_refactor_ = 0;
   return true;
 }
 
+Eigen::MatrixXd Posterior::stats_xx() const {
+  const int d = dim();
+  Eigen::MatrixXd m(d, d);
+  const double* s = s_ptr();
+  for (int j = 0; j < d; ++j) {
+    for (int i = 0; i <= j; ++i) {
+      m(i, j) = s[Packed(i, j)];
+      m(j, i) = m(i, j);
+    }
+  }
+  return m;
+}
+
+double Posterior::stats_xx(int i, int j) const {
+  return i <= j ? s_ptr()[Packed(i, j)] : s_ptr()[Packed(j, i)];
+}
+
+bool Posterior::AllFinite() const {
+  return std::isfinite(weight_sum_) && std::isfinite(reward_sum_) &&
+         std::isfinite(reward_sq_sum_) &&
+         Eigen::Map<const Eigen::VectorXd>(block_.get(), BlockDoubles(dim_)).allFinite();
+}
+
 Eigen::MatrixXd Posterior::Precision() const {
-  Eigen::MatrixXd a = s_;
+  Eigen::MatrixXd a = stats_xx();
   a.diagonal().array() += options_.ridge_lambda;
   return a;
 }
 
 double Posterior::Variance(const Eigen::Ref<const Eigen::VectorXd>& x) const {
-  const double v = x.dot(cov_ * x);
+  const double v = x.dot(covariance() * x);
   return v > 0.0 ? v : 0.0;
 }
 
@@ -262,8 +376,16 @@ double Posterior::StdDev(const Eigen::Ref<const Eigen::VectorXd>& x) const {
 
 double Posterior::ResidualVariance(double fallback) const {
   if (weight_sum_ < 2.0) return fallback;
-  // sum w (r - theta^T x)^2 = sum w r^2 - 2 theta^T b + theta^T S theta.
-  const double rss = reward_sq_sum_ - 2.0 * theta_.dot(b_) + theta_.dot(s_ * theta_);
+  // sum w (r - theta^T x)^2 = sum w r^2 - 2 theta^T b + theta^T S theta, the quadratic form from
+  // the packed upper triangle: sum_j t_j (S_jj t_j + 2 sum_{i<j} S_ij t_i).
+  const auto theta = this->theta();
+  const double* s = s_ptr();
+  double quad = 0.0;
+  for (int j = 0; j < dim(); ++j) {
+    const double off = Eigen::Map<const Eigen::VectorXd>(s + Packed(0, j), j).dot(theta.head(j));
+    quad += theta(j) * (s[Packed(j, j)] * theta(j) + 2.0 * off);
+  }
+  const double rss = reward_sq_sum_ - 2.0 * theta.dot(stats_xr()) + quad;
   const double v = rss / weight_sum_;
   return v > 1e-12 ? v : 1e-12;
 }
@@ -282,9 +404,11 @@ std::string Posterior::Encode() const {
   w.F64(weight_sum_);
   w.F64(reward_sum_);
   w.F64(reward_sq_sum_);
+  const double* s = s_ptr();
   for (int i = 0; i < d; ++i)
-    for (int j = i; j < d; ++j) w.F64(s_(i, j));
-  for (int i = 0; i < d; ++i) w.F64(b_(i));
+    for (int j = i; j < d; ++j) w.F64(s[Packed(i, j)]);
+  const double* b = b_ptr();
+  for (int i = 0; i < d; ++i) w.F64(b[i]);
   return w.Take();
 }
 
@@ -332,27 +456,29 @@ absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
   if (weight_sum < 0.0 || reward_sq_sum < 0.0) {
     return absl::InvalidArgumentError("posterior: negative weight_sum or reward_sq_sum");
   }
-  Posterior p(static_cast<int>(dim), options);
+  // One allocation: S and b are read straight into the block, Refactor derives the rest.
+  Posterior p(static_cast<int>(dim), options, NoInit{});
   p.as_of_ = as_of;
   p.ref_time_ = ref_time;
   p.update_count_ = count;
   p.weight_sum_ = weight_sum;
   p.reward_sum_ = reward_sum;
   p.reward_sq_sum_ = reward_sq_sum;
+  double* s = p.s_ptr();
   for (uint32_t i = 0; i < dim; ++i) {
     for (uint32_t j = i; j < dim; ++j) {
       double v;
       r.F64(&v);
       if (!std::isfinite(v)) return absl::InvalidArgumentError("posterior: non-finite S");
-      p.s_(i, j) = v;
-      p.s_(j, i) = v;
+      s[Packed(static_cast<int>(i), static_cast<int>(j))] = v;
     }
   }
+  double* b = p.b_ptr();
   for (uint32_t i = 0; i < dim; ++i) {
     double v;
     r.F64(&v);
     if (!std::isfinite(v)) return absl::InvalidArgumentError("posterior: non-finite b");
-    p.b_(i) = v;
+    b[i] = v;
   }
   // S must be positive semi-definite for A = lambda I + S to be invertible; the factorisation
   // that derives A^-1 and theta tells (one O(d^3) factorisation per decode, in a per-thread
@@ -361,7 +487,7 @@ absl::StatusOr<Posterior> Posterior::Decode(std::string_view bytes) {
     return absl::InvalidArgumentError("posterior: precision is not positive definite");
   }
   // Finite statistics can still overflow in the solve (e.g. a tiny lambda and a huge b).
-  if (!p.theta_.allFinite() || !p.cov_.allFinite()) {
+  if (!p.theta().allFinite() || !p.covariance().allFinite()) {
     return absl::InvalidArgumentError("posterior: statistics overflow when solved");
   }
   return p;

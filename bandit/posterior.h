@@ -29,12 +29,18 @@
 // `kRefactorInterval` updates (and whenever forgetting rescales S) it is recomputed from S by a
 // Cholesky factorisation, so rounding error cannot accumulate over millions of updates.
 //
+// Storage: one heap block per posterior (A^-1 full, theta, b, and S packed: its upper triangle),
+// so a decode or a copy is one allocation and a cached arm costs 8 (d^2 + d(d+1)/2 + 2d) bytes
+// plus the object, instead of five blocks holding S and A^-1 in full and a scratch vector.
+// A^-1 stays in full storage because the scoring kernels stream it as a dense GEMV.
+//
 // Threading: a plain value type. Const methods may be called concurrently; anything else needs
 // exclusive access. Publish a copy (e.g. shared_ptr<const Posterior>) to readers.
 #ifndef BANDIT_POSTERIOR_H_
 #define BANDIT_POSTERIOR_H_
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <string_view>
 
@@ -63,6 +69,13 @@ class Posterior {
 
   // Prior posterior of dimension `dim` (>= 1). REQUIRES: options valid (see Validate).
   Posterior(int dim, const PosteriorOptions& options);
+  // Copies allocate one block; a moved-from posterior has dim() == 0 and may only be assigned
+  // to or destroyed.
+  Posterior(const Posterior& other);
+  Posterior& operator=(const Posterior& other);
+  Posterior(Posterior&& other) noexcept;
+  Posterior& operator=(Posterior&& other) noexcept;
+  ~Posterior() = default;
 
   // Returns InvalidArgument naming the field when dim or options are out of range.
   static absl::Status Validate(int dim, const PosteriorOptions& options);
@@ -106,20 +119,26 @@ class Posterior {
   // REQUIRES: other.dim() == dim(), other.options() == options().
   void Merge(const Posterior& other);
 
-  int dim() const { return static_cast<int>(b_.size()); }
+  int dim() const { return dim_; }
   const PosteriorOptions& options() const { return options_; }
 
+  // Views into the posterior's block: valid while it lives and is not assigned to.
   // Posterior mean theta_hat = A^-1 b.
-  const Eigen::VectorXd& theta() const { return theta_; }
-  // A^-1 (symmetric, full storage).
-  const Eigen::MatrixXd& covariance() const { return cov_; }
+  Eigen::Map<const Eigen::VectorXd> theta() const { return {theta_ptr(), dim_}; }
+  // A^-1 (symmetric, full storage, column-major, leading dimension dim()).
+  Eigen::Map<const Eigen::MatrixXd> covariance() const { return {cov_ptr(), dim_, dim_}; }
   // Precision A = lambda I + S, computed on demand (O(d^2) copy).
   Eigen::MatrixXd Precision() const;
-  const Eigen::MatrixXd& stats_xx() const { return s_; }  // S
-  const Eigen::VectorXd& stats_xr() const { return b_; }  // b
+  // S as a full symmetric matrix, unpacked on demand (O(d^2) copy: not for hot paths).
+  Eigen::MatrixXd stats_xx() const;
+  // S(i, j) = S(j, i) from the packed upper triangle, O(1).
+  double stats_xx(int i, int j) const;
+  Eigen::Map<const Eigen::VectorXd> stats_xr() const { return {b_ptr(), dim_}; }  // b
+  // Whether every statistic and derived value (S, b, A^-1, theta, counters) is finite. O(d^2).
+  bool AllFinite() const;
 
   // theta_hat^T x.
-  double Mean(const Eigen::Ref<const Eigen::VectorXd>& x) const { return theta_.dot(x); }
+  double Mean(const Eigen::Ref<const Eigen::VectorXd>& x) const { return theta().dot(x); }
   // x^T A^-1 x (>= 0).
   double Variance(const Eigen::Ref<const Eigen::VectorXd>& x) const;
   // sqrt(x^T A^-1 x).
@@ -163,12 +182,44 @@ class Posterior {
   // floor(t / q) * q (t itself if that overflows).
   double QuantiseTime(double t) const;
 
+  struct NoInit {};
+  // Allocates the block without initialising it (Decode fills it).
+  Posterior(int dim, const PosteriorOptions& options, NoInit);
+
+  // Doubles in the block of a posterior of dimension d.
+  static size_t BlockDoubles(int d) {
+    return static_cast<size_t>(d) * d + 2 * static_cast<size_t>(d) +
+           static_cast<size_t>(d) * (d + 1) / 2;
+  }
+  // Offset of S(i, j), i <= j, in the packed upper triangle (column j holds rows 0..j).
+  static size_t Packed(int i, int j) { return static_cast<size_t>(j) * (j + 1) / 2 + i; }
+  // Block layout: A^-1 (d x d, column-major) | theta (d) | b (d) | S packed (d(d+1)/2). A^-1
+  // and theta are adjacent because scoring reads both.
+  double* cov_ptr() { return block_.get(); }
+  const double* cov_ptr() const { return block_.get(); }
+  double* theta_ptr() { return block_.get() + static_cast<size_t>(dim_) * dim_; }
+  const double* theta_ptr() const { return block_.get() + static_cast<size_t>(dim_) * dim_; }
+  double* b_ptr() { return theta_ptr() + dim_; }
+  const double* b_ptr() const { return theta_ptr() + dim_; }
+  double* s_ptr() { return b_ptr() + dim_; }
+  const double* s_ptr() const { return b_ptr() + dim_; }
+  Eigen::Map<Eigen::MatrixXd> cov_mut() { return {cov_ptr(), dim_, dim_}; }
+  Eigen::Map<Eigen::VectorXd> theta_mut() { return {theta_ptr(), dim_}; }
+  Eigen::Map<Eigen::VectorXd> b_mut() { return {b_ptr(), dim_}; }
+  // The packed S as one vector (element-wise operations: rescale, merge).
+  Eigen::Map<Eigen::VectorXd> s_packed() { return {s_ptr(), dim_ * (dim_ + 1) / 2}; }
+  Eigen::Map<const Eigen::VectorXd> s_packed() const { return {s_ptr(), dim_ * (dim_ + 1) / 2}; }
+  // theta <- A^-1 b (symmetric GEMV).
+  void UpdateTheta();
+
+  struct FreeBlock {
+    void operator()(double* p) const;
+  };
+  static std::unique_ptr<double[], FreeBlock> AllocateBlock(int d);
+
   PosteriorOptions options_;
-  Eigen::MatrixXd s_;    // S, symmetric, full storage
-  Eigen::VectorXd b_;    // b
-  Eigen::MatrixXd cov_;  // A^-1
-  Eigen::VectorXd theta_;
-  Eigen::VectorXd scratch_;  // A^-1 x during updates; sized once so Update does not allocate
+  int dim_ = 0;
+  std::unique_ptr<double[], FreeBlock> block_;  // 64-byte aligned: A^-1 starts a cache line
   double weight_sum_ = 0.0;
   double reward_sum_ = 0.0;
   double reward_sq_sum_ = 0.0;

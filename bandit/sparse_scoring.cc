@@ -19,7 +19,7 @@ bool GatherNonzeros(const Eigen::Ref<const Eigen::VectorXd>& x, int max_nnz,
   return true;
 }
 
-double SparseDot(const Eigen::VectorXd& theta, const SparseFeatures& x) {
+double SparseDot(const Eigen::Ref<const Eigen::VectorXd>& theta, const SparseFeatures& x) {
   const double* t = theta.data();
   const int* idx = x.index.data();
   const double* val = x.value.data();
@@ -28,11 +28,11 @@ double SparseDot(const Eigen::VectorXd& theta, const SparseFeatures& x) {
   return s;
 }
 
-double SparseQuadraticForm(const Eigen::MatrixXd& cov, const SparseFeatures& x) {
+double SparseQuadraticForm(const Eigen::Ref<const Eigen::MatrixXd>& cov, const SparseFeatures& x) {
   // x^T C x = sum_a x_a (C_aa x_a + 2 sum_{b < a} C_ba x_b), reading column idx[a] of the
   // column-major C at rows idx[b] <= idx[a]: the upper triangle.
   const double* c = cov.data();
-  const Eigen::Index ld = cov.rows();
+  const Eigen::Index ld = cov.outerStride();
   const int* idx = x.index.data();
   const double* val = x.value.data();
   double total = 0.0;

@@ -43,11 +43,11 @@ bool GatherNonzeros(const Eigen::Ref<const Eigen::VectorXd>& x, int max_nnz,
                     SparseFeatures* out);
 
 // theta^T x. REQUIRES: theta.size() == x.dim.
-double SparseDot(const Eigen::VectorXd& theta, const SparseFeatures& x);
+double SparseDot(const Eigen::Ref<const Eigen::VectorXd>& theta, const SparseFeatures& x);
 
 // x^T C x from the upper triangle of the symmetric dim x dim matrix C (clamped to >= 0).
 // REQUIRES: C is x.dim x x.dim.
-double SparseQuadraticForm(const Eigen::MatrixXd& cov, const SparseFeatures& x);
+double SparseQuadraticForm(const Eigen::Ref<const Eigen::MatrixXd>& cov, const SparseFeatures& x);
 
 // Predictive mean theta^T x and sd sqrt(x^T A^-1 x) of `posterior` at the sparse x.
 inline void SparseMeanSd(const Posterior& posterior, const SparseFeatures& x, double* mean,

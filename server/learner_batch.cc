@@ -315,11 +315,7 @@ absl::Status LearnerBatch::FoldRuntimeCounters(bool all) {
 
 absl::Status LearnerBatch::CheckArms() const {
   for (const auto& [key, p] : arms_) {
-    const bool finite = p.stats_xx().allFinite() && p.stats_xr().allFinite() &&
-                        p.covariance().allFinite() && p.theta().allFinite() &&
-                        std::isfinite(p.weight_sum()) && std::isfinite(p.reward_sum()) &&
-                        std::isfinite(p.reward_sq_sum());
-    if (finite) continue;
+    if (p.AllFinite()) continue;
     std::shared_ptr<const ModelState> model = models_->ById(key.first);
     return absl::InvalidArgumentError(
         absl::StrCat("arm \"", key.second, "\" of model \"",

@@ -276,8 +276,8 @@ absl::Status CheckStatistics(const bandit::Posterior& p, const std::string& fiel
       return bad(absl::StrCat("b[", i, "]"), p.stats_xr()(i));
     }
     for (int j = i; j < p.dim(); ++j) {
-      if (!(std::abs(p.stats_xx()(i, j)) <= kMaxAbsStatistic)) {
-        return bad(absl::StrCat("S[", i, "][", j, "]"), p.stats_xx()(i, j));
+      if (!(std::abs(p.stats_xx(i, j)) <= kMaxAbsStatistic)) {
+        return bad(absl::StrCat("S[", i, "][", j, "]"), p.stats_xx(i, j));
       }
     }
   }

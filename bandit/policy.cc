@@ -173,13 +173,21 @@ double ArgmaxProbability(std::span<const ArmScore> scored, int k) {
 
 }  // namespace internal
 
-void Policy::Choose(const Candidates& candidates, Rng& rng, Decision* out) const {
+void Policy::Choose(const Candidates& candidates, Rng& rng, Decision* out, int ranked) const {
   ChooseUnranked(candidates, rng, out);
-  // Best first; the index breaks exact ties so the order is deterministic. std::sort on a
-  // vector of PODs does not allocate.
-  std::sort(out->ranking.begin(), out->ranking.end(), [](const ArmScore& a, const ArmScore& b) {
+  // Best first; the index breaks exact ties so the order is a strict total one and the first n
+  // entries of a partial sort equal those of the full sort. Neither allocates on PODs.
+  const auto better = [](const ArmScore& a, const ArmScore& b) {
     return a.score > b.score || (a.score == b.score && a.index < b.index);
-  });
+  };
+  auto& r = out->ranking;
+  if (ranked <= 0 || ranked >= static_cast<int>(r.size())) {
+    std::sort(r.begin(), r.end(), better);
+  } else if (ranked == 1) {
+    std::iter_swap(r.begin(), std::min_element(r.begin(), r.end(), better));
+  } else {
+    std::partial_sort(r.begin(), r.begin() + ranked, r.end(), better);
+  }
 }
 
 void Policy::ChooseUnranked(const Candidates& candidates, Rng& rng, Decision* out) const {

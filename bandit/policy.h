@@ -100,7 +100,9 @@ struct ArmScore {
 struct Decision {
   int chosen = -1;
   double propensity = 0.0;
-  std::vector<ArmScore> ranking;  // all K candidates, best score first
+  // All K candidates, best score first (with Choose's `ranked` = n < K: only the first n are in
+  // order, each better than every later one; the rest follow in unspecified order).
+  std::vector<ArmScore> ranking;
 };
 
 class Policy {
@@ -111,7 +113,10 @@ class Policy {
 
   // Picks one candidate. REQUIRES: candidates.size() >= 1, valid dimensions.
   // The draw uses only `rng`; the same rng state and candidates give the same decision.
-  void Choose(const Candidates& candidates, Rng& rng, Decision* out) const;
+  // `ranked` > 0 orders only the best `ranked` entries of out->ranking (a partial sort, for a
+  // caller that returns the top n: O(K log n) instead of O(K log K)); the first n entries are
+  // the same as with a full sort. <= 0 (the default) sorts all K.
+  void Choose(const Candidates& candidates, Rng& rng, Decision* out, int ranked = 0) const;
   // Choose without the sort: the same chosen, propensity and rng draws, but out->ranking is left
   // in candidate order (ranking[k].index == k). For callers that need only the pick (offline
   // replay), saving the O(K log K) sort.

@@ -226,7 +226,9 @@ void BM_ScoreCandidates(benchmark::State& state) {
   SetCounters(state, ScoringFlops(k, d), ScoringBytes(k, d), allocations);
 }
 
-void BM_Choose(benchmark::State& state, PolicyKind kind) {
+// ranked: Choose's partial-sort bound (0 = the full ranking sorted; 1 = what a server Choose
+// with top_n 1 asks for).
+void BM_Choose(benchmark::State& state, PolicyKind kind, int ranked) {
   const int k = static_cast<int>(state.range(0));
   const int d = static_cast<int>(state.range(1));
   const Arms& arms = GetArms(k, d);
@@ -236,10 +238,10 @@ void BM_Choose(benchmark::State& state, PolicyKind kind) {
   const std::unique_ptr<Policy> policy = MakePolicy(config);
   Rng rng(42);
   Decision decision;
-  for (int i = 0; i < kWarmupCalls; ++i) policy->Choose(candidates, rng, &decision);
+  for (int i = 0; i < kWarmupCalls; ++i) policy->Choose(candidates, rng, &decision, ranked);
   const uint64_t before = g_allocations.load(std::memory_order_relaxed);
   for (auto _ : state) {
-    policy->Choose(candidates, rng, &decision);
+    policy->Choose(candidates, rng, &decision, ranked);
     benchmark::DoNotOptimize(decision.chosen);
     benchmark::ClobberMemory();
   }
@@ -318,13 +320,20 @@ void RegisterAll() {
        {std::pair{"linucb", PolicyKind::kLinUcb}, std::pair{"linear_ts", PolicyKind::kLinearTs}}) {
     for (int k : kKs) {
       for (int d : kDims) {
-        benchmark::RegisterBenchmark(("BM_Choose/" + std::string(name)).c_str(), BM_Choose, kind)
+        benchmark::RegisterBenchmark(("BM_Choose/" + std::string(name)).c_str(), BM_Choose, kind,
+                                     0)
             ->Args({k, d});
       }
     }
     // The shape of issue 9's first serving measurement (Choose K = 20, d = 16).
-    benchmark::RegisterBenchmark(("BM_Choose/" + std::string(name)).c_str(), BM_Choose, kind)
+    benchmark::RegisterBenchmark(("BM_Choose/" + std::string(name)).c_str(), BM_Choose, kind, 0)
         ->Args({20, 16});
+    // As the server calls it for top_n 1 (server_load's Choose): only the best entry ranked.
+    for (const auto& [k, d] : {std::pair{100, 32}, std::pair{20, 16}}) {
+      benchmark::RegisterBenchmark(("BM_ChooseTop1/" + std::string(name)).c_str(), BM_Choose,
+                                   kind, 1)
+          ->Args({k, d});
+    }
   }
   for (int d : kDims) benchmark::RegisterBenchmark("BM_Update", BM_Update)->Arg(d);
   for (int d : kDims) {

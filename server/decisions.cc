@@ -289,7 +289,7 @@ absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
   bandit::Candidates candidates{x, scratch.posteriors, model.runtime->decisions.load()};
   bandit::Rng rng(spec.seed(), event_id);
   bandit::Decision& d = scratch.decision;
-  model.policy->Choose(candidates, rng, &d);
+  model.policy->Choose(candidates, rng, &d, req.top_n());  // only the top_n returned are sorted
 
   // ---- the durable append, then the answer
   storage::PendingDecision& pending = scratch.pending;

@@ -325,22 +325,46 @@ absl::StatusOr<RewardVerdict> EventLog::ActivateLocked(const std::string& id, co
 
 absl::StatusOr<bool> EventLog::AppendExpire(std::string_view event_id, uint64_t model_id,
                                             int64_t now_us) {
+  absl::StatusOr<int> n = AppendExpiries({DueExpiry{std::string(event_id), model_id}}, now_us);
+  if (!n.ok()) return n.status();
+  return *n == 1;
+}
+
+absl::StatusOr<int> EventLog::AppendExpiries(const std::vector<DueExpiry>& due, int64_t now_us) {
   absl::MutexLock lock(&mu_);
-  const std::string id(event_id);
-  if (rewarded_.contains(id) || expired_.contains(id)) return false;
-  // Re-checked under the lock: the scan read the row without it, and a reward may have been
-  // logged and applied since (then there is nothing left to expire).
-  absl::StatusOr<std::optional<storage::PendingDecision>> pending = store_->GetPending(id);
-  if (!pending.ok()) return pending.status();
-  if (!pending->has_value()) return false;
-  LogEvent event;
-  event.set_type(::bandit::storage::v1::EXPIRE);
-  event.set_event_id(id);
-  event.set_model_id(model_id);
-  event.set_time_us(now_us);
-  if (absl::Status s = AppendLocked(event); !s.ok()) return s;
-  expired_.insert(id);
-  return true;
+  storage::Batch batch = store_->NewBatch();
+  std::vector<const std::string*> logged;
+  absl::Status status;
+  for (const DueExpiry& d : due) {
+    // Marked as it is added (so a repeated id is added once) and unmarked if the commit fails.
+    if (rewarded_.contains(d.event_id) || !expired_.insert(d.event_id).second) continue;
+    // Re-checked under the lock: the scan read the row without it, and a reward may have been
+    // logged and applied since (then there is nothing left to expire).
+    absl::StatusOr<std::optional<storage::PendingDecision>> pending =
+        store_->GetPending(d.event_id);
+    if (!pending.ok() || !pending->has_value()) {
+      expired_.erase(d.event_id);
+      if (!pending.ok()) {
+        status = pending.status();
+        break;
+      }
+      continue;
+    }
+    LogEvent event;
+    event.set_type(::bandit::storage::v1::EXPIRE);
+    event.set_event_id(d.event_id);
+    event.set_model_id(d.model_id);
+    event.set_time_us(now_us);
+    batch.PutEvent(next_seq_ + logged.size(), event);
+    logged.push_back(&d.event_id);
+  }
+  if (status.ok() && !logged.empty()) status = store_->Commit(batch);
+  if (!status.ok()) {
+    for (const std::string* id : logged) expired_.erase(*id);
+    return status;
+  }
+  next_seq_ += logged.size();
+  return static_cast<int>(logged.size());
 }
 
 void EventLog::MarkApplied(uint64_t end_seq, const std::vector<std::string>& finalized_ids) {

@@ -104,6 +104,18 @@ class EventLog {
   // Logs the expiry of a pending decision whose deadline passed, unless it has a reward or an
   // expiry logged already. Returns whether it logged one. Errors as AppendDecision.
   absl::StatusOr<bool> AppendExpire(std::string_view event_id, uint64_t model_id, int64_t now_us);
+  // AppendExpire for many decisions at once: every one that still has a pending row and no
+  // reward or expiry logged gets an EXPIRE event, all in one WriteBatch (one commit, one fsync
+  // with sync_writes) at consecutive sequence numbers, under one hold of the lock. Returns how
+  // many it logged (repeated ids count once). Errors as AppendDecision; then nothing is logged.
+  // Holds the lock across one point read per id and the commit: callers pass a bounded chunk
+  // (the learner passes at most kMaxExpiryBatch).
+  struct DueExpiry {
+    std::string event_id;
+    uint64_t model_id = 0;
+  };
+  static constexpr size_t kMaxExpiryBatch = 128;
+  absl::StatusOr<int> AppendExpiries(const std::vector<DueExpiry>& due, int64_t now_us);
 
   // Called by the learner after committing events up to (excluding) `end_seq`, with the event
   // ids it finalised, so they leave the in-flight sets.

@@ -268,15 +268,21 @@ absl::Status Learner::ExpireDue() {
     return true;
   });
   if (!n.ok()) return n.status();
-  for (const std::string& id : due) {
-    absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(id);
+  // Logged in chunks, each one commit under one hold of the event log's lock (one commit per
+  // expiry kept the sweep at a few thousand per second, each taking the lock Choose needs).
+  std::vector<EventLog::DueExpiry> chunk;
+  for (size_t i = 0; i < due.size(); ++i) {
+    absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(due[i]);
     if (!p.ok()) return p.status();
-    if (!p->has_value()) continue;
-    absl::StatusOr<bool> logged = log_->AppendExpire(id, (*p)->model_id(), clock_());
+    if (p->has_value()) chunk.push_back({std::move(due[i]), (*p)->model_id()});
+    if (chunk.size() < EventLog::kMaxExpiryBatch && i + 1 < due.size()) continue;
+    if (chunk.empty()) continue;
+    absl::StatusOr<int> logged = log_->AppendExpiries(chunk, clock_());
     if (!logged.ok()) {
       if (absl::IsResourceExhausted(logged.status())) break;
       return logged.status();
     }
+    chunk.clear();
   }
   return absl::OkStatus();
 }

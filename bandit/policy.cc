@@ -10,8 +10,68 @@
 #include "bandit/policies_internal.h"
 #include "bandit/sparse_scoring.h"
 
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#define BANDIT_POLICY_AVX2 1
+#endif
+
 namespace bandit {
 namespace {
+
+// x^T C x for the symmetric d x d C (column-major, leading dimension d) from its upper triangle
+// and diagonal blocks only: in 4 x 4 blocks, x^T C x = sum_p (2 sum_{q<p} x_q^T C_qp x_p +
+// x_p^T C_pp x_p), so each column j is read over rows 0..4 floor(j/4)+3, about half the matrix
+// (for d = 32, 576 of 1,024 entries). Scoring streams one covariance per candidate from memory,
+// so the bytes read are its cost; the result equals the full form up to rounding.
+double QuadraticForm(const double* c, int d, const double* x) {
+  const int d4 = d / 4 * 4;
+  double total = 0.0;
+#ifdef BANDIT_POLICY_AVX2
+  __m256d acc = _mm256_setzero_pd();
+  for (int p = 0; p < d4; p += 4) {
+    const double* col = c + static_cast<ptrdiff_t>(p) * d;
+    __m256d s0 = _mm256_setzero_pd(), s1 = _mm256_setzero_pd(), s2 = _mm256_setzero_pd(),
+            s3 = _mm256_setzero_pd();
+    for (int q = 0; q < p; q += 4) {  // the blocks above the diagonal, counted twice
+      const __m256d xq = _mm256_loadu_pd(x + q);
+      s0 = _mm256_fmadd_pd(_mm256_loadu_pd(col + q), xq, s0);
+      s1 = _mm256_fmadd_pd(_mm256_loadu_pd(col + d + q), xq, s1);
+      s2 = _mm256_fmadd_pd(_mm256_loadu_pd(col + 2 * d + q), xq, s2);
+      s3 = _mm256_fmadd_pd(_mm256_loadu_pd(col + 3 * d + q), xq, s3);
+    }
+    const __m256d two = _mm256_set1_pd(2.0);
+    const __m256d xp = _mm256_loadu_pd(x + p);  // the diagonal block, both triangles, once
+    s0 = _mm256_fmadd_pd(_mm256_loadu_pd(col + p), xp, _mm256_mul_pd(two, s0));
+    s1 = _mm256_fmadd_pd(_mm256_loadu_pd(col + d + p), xp, _mm256_mul_pd(two, s1));
+    s2 = _mm256_fmadd_pd(_mm256_loadu_pd(col + 2 * d + p), xp, _mm256_mul_pd(two, s2));
+    s3 = _mm256_fmadd_pd(_mm256_loadu_pd(col + 3 * d + p), xp, _mm256_mul_pd(two, s3));
+    acc = _mm256_fmadd_pd(s0, _mm256_set1_pd(x[p]), acc);
+    acc = _mm256_fmadd_pd(s1, _mm256_set1_pd(x[p + 1]), acc);
+    acc = _mm256_fmadd_pd(s2, _mm256_set1_pd(x[p + 2]), acc);
+    acc = _mm256_fmadd_pd(s3, _mm256_set1_pd(x[p + 3]), acc);
+  }
+  const __m128d half = _mm_add_pd(_mm256_castpd256_pd128(acc), _mm256_extractf128_pd(acc, 1));
+  total = _mm_cvtsd_f64(_mm_add_sd(half, _mm_unpackhi_pd(half, half)));
+#else
+  for (int p = 0; p < d4; p += 4) {
+    for (int j = p; j < p + 4; ++j) {
+      const double* col = c + static_cast<ptrdiff_t>(j) * d;
+      double off = 0.0, diag = 0.0;
+      for (int i = 0; i < p; ++i) off += col[i] * x[i];
+      for (int i = p; i < p + 4; ++i) diag += col[i] * x[i];
+      total += x[j] * (2.0 * off + diag);
+    }
+  }
+#endif
+  // Columns past the last whole block: rows above the diagonal twice, the diagonal once.
+  for (int j = d4; j < d; ++j) {
+    const double* col = c + static_cast<ptrdiff_t>(j) * d;
+    double off = 0.0;
+    for (int i = 0; i < j; ++i) off += col[i] * x[i];
+    total += x[j] * (2.0 * off + col[j] * x[j]);
+  }
+  return total;
+}
 
 constexpr PolicyKind kAllKinds[] = {
     PolicyKind::kLinUcb,          PolicyKind::kLinearTs, PolicyKind::kEpsilonGreedy,
@@ -20,19 +80,15 @@ constexpr PolicyKind kAllKinds[] = {
 };
 
 // The scoring kernel. Each column of features is scored sparsely (bandit/sparse_scoring.h) when
-// it has at most dim / 4 nonzeros, else densely: one GEMV A_k^-1 x_k into a thread-local scratch
-// vector (grown once to the largest dimension seen, so steady state does not allocate), then two
-// dot products. The nonzero scan stops at dim / 4 + 1 nonzeros, so dense inputs pay at most d
-// comparisons per column on top of the 2 d^2 flops. A shared column (features.cols() == 1) is
-// scanned once. Calls sink(k, mean, sd).
+// it has at most dim / 4 nonzeros, else densely: QuadraticForm (about half of A_k^-1 read, d^2 +
+// O(d) flops) and a dot product. The nonzero scan stops at dim / 4 + 1 nonzeros, so dense inputs
+// pay at most d comparisons per column. A shared column (features.cols() == 1) is scanned once.
+// Calls sink(k, mean, sd). Allocates nothing once warmed up.
 template <typename Sink>
 void ForEachLinearScore(const Candidates& candidates, Sink&& sink) {
-  thread_local Eigen::VectorXd scratch;
   thread_local SparseFeatures sparse;
   const Eigen::Index dim = candidates.features.rows();
   const int max_nnz = static_cast<int>(dim / 4);
-  if (scratch.size() < dim) scratch.resize(dim);
-  auto cov_x = scratch.head(dim);
   const int n = candidates.size();
   const bool shared = candidates.features.cols() == 1;
   bool use_sparse = shared && GatherNonzeros(candidates.x(0), max_nnz, &sparse);
@@ -54,8 +110,8 @@ void ForEachLinearScore(const Candidates& candidates, Sink&& sink) {
       for (int line = 0; line < 4; ++line) __builtin_prefetch(next + 8 * line);
     }
     const auto x = candidates.x(k);
-    cov_x.noalias() = p.covariance() * x;
-    const double variance = x.dot(cov_x);
+    // A column of a dense matrix or of a Ref with inner stride 1: contiguous.
+    const double variance = QuadraticForm(p.covariance().data(), static_cast<int>(dim), x.data());
     sink(k, p.theta().dot(x), variance > 0.0 ? std::sqrt(variance) : 0.0);
   }
 }

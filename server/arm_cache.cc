@@ -1,6 +1,7 @@
 #include "server/arm_cache.h"
 
 #include <algorithm>
+#include <utility>
 
 #include "bandit/random.h"
 
@@ -15,6 +16,15 @@ std::string ArmCache::Key(uint64_t model_id, std::string_view arm) {
   return k;
 }
 
+std::string_view ArmCache::TempKey(uint64_t model_id, std::string_view arm) {
+  // Reused per thread: a lookup builds no string (an arm id over 7 bytes would not fit the
+  // small-string buffer, so each lookup would allocate).
+  thread_local std::string buffer;
+  buffer.assign(reinterpret_cast<const char*>(&model_id), sizeof(model_id));
+  buffer.append(arm.data(), arm.size());
+  return buffer;
+}
+
 ArmCache::Shard& ArmCache::ShardFor(std::string_view key) {
   return shards_[bandit::StableHash(key) % kShards];
 }
@@ -24,28 +34,33 @@ std::shared_ptr<const bandit::Posterior> ArmCache::Get(uint64_t model_id, std::s
   return Lookup(model_id, arm, &unused_ticket);
 }
 
-void ArmCache::InsertLocked(Shard& s, std::string key, std::shared_ptr<const bandit::Posterior> p) {
-  s.lru.emplace_front(std::move(key), std::move(p));
+std::shared_ptr<const bandit::Posterior> ArmCache::InsertLocked(
+    Shard& s, std::string_view key, std::shared_ptr<const bandit::Posterior> p) {
+  std::shared_ptr<const bandit::Posterior> evicted;
+  s.lru.emplace_front(std::string(key), std::move(p));
   s.index.emplace(s.lru.front().first, s.lru.begin());
   while (static_cast<int64_t>(s.lru.size()) > per_shard_capacity_) {
     s.index.erase(s.lru.back().first);
+    evicted = std::move(s.lru.back().second);
     s.lru.pop_back();
   }
+  return evicted;
 }
 
 void ArmCache::Put(uint64_t model_id, std::string_view arm,
                    std::shared_ptr<const bandit::Posterior> p) {
-  std::string key = Key(model_id, arm);
+  const std::string_view key = TempKey(model_id, arm);
   Shard& s = ShardFor(key);
+  std::shared_ptr<const bandit::Posterior> replaced;  // freed after the lock is released
   absl::MutexLock lock(&s.mu);
   ++s.writes;
   auto it = s.index.find(key);
   if (it != s.index.end()) {
-    it->second->second = std::move(p);
+    replaced = std::exchange(it->second->second, std::move(p));
     s.lru.splice(s.lru.begin(), s.lru, it->second);
     return;
   }
-  InsertLocked(s, std::move(key), std::move(p));
+  replaced = InsertLocked(s, key, std::move(p));
 }
 
 absl::StatusOr<std::shared_ptr<const bandit::Posterior>> ArmCache::GetOrLoad(
@@ -62,7 +77,7 @@ absl::StatusOr<std::shared_ptr<const bandit::Posterior>> ArmCache::GetOrLoad(
 
 std::shared_ptr<const bandit::Posterior> ArmCache::Lookup(uint64_t model_id, std::string_view arm,
                                                           uint64_t* ticket) {
-  const std::string key = Key(model_id, arm);
+  const std::string_view key = TempKey(model_id, arm);
   Shard& s = ShardFor(key);
   absl::MutexLock lock(&s.mu);
   auto it = s.index.find(key);
@@ -79,25 +94,28 @@ std::shared_ptr<const bandit::Posterior> ArmCache::Lookup(uint64_t model_id, std
 std::shared_ptr<const bandit::Posterior> ArmCache::Fill(
     uint64_t model_id, std::string_view arm, uint64_t ticket,
     std::shared_ptr<const bandit::Posterior> loaded) {
-  std::string key = Key(model_id, arm);
+  const std::string_view key = TempKey(model_id, arm);
   Shard& s = ShardFor(key);
+  // The evicted entry (usually its last reference) is freed after the lock is released.
+  std::shared_ptr<const bandit::Posterior> evicted;
   absl::MutexLock lock(&s.mu);
   auto it = s.index.find(key);
   if (it != s.index.end()) return it->second->second;  // a writer (or another fill) was first
   if (s.writes != ticket) return loaded;                // maybe stale: serve, do not cache
-  InsertLocked(s, std::move(key), loaded);
+  evicted = InsertLocked(s, key, loaded);
   return loaded;
 }
 
 void ArmCache::ReplaceIfCurrent(uint64_t model_id, std::string_view arm,
                                 const std::shared_ptr<const bandit::Posterior>& expected,
                                 std::shared_ptr<const bandit::Posterior> replacement) {
-  const std::string key = Key(model_id, arm);
+  const std::string_view key = TempKey(model_id, arm);
   Shard& s = ShardFor(key);
+  std::shared_ptr<const bandit::Posterior> replaced;  // freed after the lock is released
   absl::MutexLock lock(&s.mu);
   auto it = s.index.find(key);
   if (it == s.index.end() || it->second->second != expected) return;
-  it->second->second = std::move(replacement);
+  replaced = std::exchange(it->second->second, std::move(replacement));
 }
 
 void ArmCache::EraseModel(uint64_t model_id) {

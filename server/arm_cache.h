@@ -86,8 +86,12 @@ class ArmCache {
     int64_t misses ABSL_GUARDED_BY(mu) = 0;
   };
   static std::string Key(uint64_t model_id, std::string_view arm);
+  // Key() in a per-thread buffer, valid until the calling thread's next TempKey.
+  static std::string_view TempKey(uint64_t model_id, std::string_view arm);
   Shard& ShardFor(std::string_view key);
-  void InsertLocked(Shard& s, std::string key, std::shared_ptr<const bandit::Posterior> p)
+  // Returns the evicted entry's posterior (if any) for the caller to release after unlocking.
+  std::shared_ptr<const bandit::Posterior> InsertLocked(Shard& s, std::string_view key,
+                                                        std::shared_ptr<const bandit::Posterior> p)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(s.mu);
 
   int64_t per_shard_capacity_;

@@ -39,14 +39,12 @@ int64_t AddCount(int64_t a, int64_t b) {
 
 }  // namespace
 
-void Posterior::FreeBlock::operator()(double* p) const { std::free(p); }
-
-std::unique_ptr<double[], Posterior::FreeBlock> Posterior::AllocateBlock(int d) {
-  // aligned_alloc wants a size that is a multiple of the alignment.
-  const size_t bytes = (BlockDoubles(d) * sizeof(double) + 63) / 64 * 64;
-  void* p = std::aligned_alloc(64, bytes);
-  if (p == nullptr) throw std::bad_alloc();  // as operator new would
-  return std::unique_ptr<double[], FreeBlock>(static_cast<double*>(p));
+std::unique_ptr<double[]> Posterior::AllocateBlock(int d) {
+  // Plain new (16-byte aligned, as Eigen's own heap blocks): an over-aligned allocation of a
+  // size that is freed and requested again and again (the arm cache's churn) cannot reuse the
+  // freed chunk in glibc (memalign asks for size + alignment), which grew the RSS of a 30,000-arm
+  // cache by ~130 MB in bench/scale_bench.
+  return std::unique_ptr<double[]>(new double[BlockDoubles(d)]);
 }
 
 Posterior::Posterior(int dim, const PosteriorOptions& options, NoInit)

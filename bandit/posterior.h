@@ -212,14 +212,11 @@ class Posterior {
   // theta <- A^-1 b (symmetric GEMV).
   void UpdateTheta();
 
-  struct FreeBlock {
-    void operator()(double* p) const;
-  };
-  static std::unique_ptr<double[], FreeBlock> AllocateBlock(int d);
+  static std::unique_ptr<double[]> AllocateBlock(int d);
 
   PosteriorOptions options_;
   int dim_ = 0;
-  std::unique_ptr<double[], FreeBlock> block_;  // 64-byte aligned: A^-1 starts a cache line
+  std::unique_ptr<double[]> block_;
   double weight_sum_ = 0.0;
   double reward_sum_ = 0.0;
   double reward_sq_sum_ = 0.0;

@@ -24,6 +24,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -316,11 +317,15 @@ void ArmsPhase(const std::string& root) {
   Report(a, b, "big vs small");
   const int64_t rss = RssKb();
   const server::ArmCache::Lookups lookups = core->arm_cache_lookups();
-  // One cached arm: the Posterior (S, A^-1 full d x d; b, theta, scratch), its five Eigen heap
-  // blocks and the shared_ptr control block, the LRU node with its key, the index node; malloc
-  // rounds each block up by 16 bytes of header.
-  const double eigen_heap = 8.0 * (2 * kDim * kDim + 3 * kDim) + 5 * 16;
-  const double per_cached = sizeof(bandit::Posterior) + 16 /* control block */ + 16 + eigen_heap +
+  // One cached arm: the Posterior object with its shared_ptr control block, its one heap block
+  // (A^-1 full d x d, theta, b, S packed: d^2 + 2d + d(d+1)/2 doubles),
+  // the LRU node with its key, the index node; malloc adds 16 bytes of header to each block.
+  // (Before: S and A^-1 both full, plus a scratch vector, in five Eigen blocks:
+  // 8 (2 d^2 + 3 d) + 5 x 16 bytes.)
+  const double posterior_block =
+      8.0 * (kDim * kDim + 2 * kDim + kDim * (kDim + 1) / 2) + 16;
+  const double per_cached = sizeof(bandit::Posterior) + 16 /* control block */ + 16 +
+                            posterior_block +
                             (16 + 32 + 16 + 16) /* list node: links, key, shared_ptr */ +
                             (8 + 16 + 8 + 16) /* hash node */ + 8 /* bucket */;
   const storage::StoreStats st = core->store_stats();

@@ -5,9 +5,8 @@
 #   2. open loop at 2,000 Choose/s, K=20, d=32 (and Health, Reward unary at the same rate)
 #   3. find_max_rate: the highest open-loop rate with Choose p99 <= 1 ms (and Health's, for scale),
 #      then the same with p99 <= 10 ms, which still says something when the machine is busy
-#   4. sync_writes off and on: the closed-loop Choose + Reward set again, once per mode (each at
-#      its default blocking_workers: 0 without sync_writes, 16 with it), then both again with the
-#      other setting (--blocking_workers=16 without, =0 with), the A/B behind that default
+#   4. sync_writes off and on: the closed-loop Choose + Reward set again, once per mode, then
+#      both again with --blocking_workers=0 (the calls on gRPC's own callback threads)
 #   5. RewardStream: 100,000 decisions, then a Reward for each over 4 streams; the learner's lag
 # Sections of bench/RESULTS.md written by other tools (any "## " section other than this
 # script's "## Summary" and "## Full output") are kept, after this script's.
@@ -70,16 +69,16 @@ run "find_max_rate with a relaxed target, p99 <= 10 ms, for scale on a noisy mac
   --max_steps=22 --step_seconds=2 --min_step_calls=1000 --step_retries=2 --p99_target_us=10000 --search_seconds=50 \
   --reward_fraction=0.1 --reward_delay=100
 
-run "sync_writes off (default blocking_workers: 0): closed loop, K=20, d=32, 4 client threads, Reward unary" \
+run "sync_writes off: closed loop, K=20, d=32, 4 client threads, Reward unary" \
   --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
   --reward_fraction=0.1 --reward_delay=100
-run "sync_writes on (every commit fsyncs the WAL; default blocking_workers: 16): closed loop, K=20, d=32, 4 client threads, Reward unary" \
+run "sync_writes on (every commit fsyncs the WAL): closed loop, K=20, d=32, 4 client threads, Reward unary" \
   --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
   --reward_fraction=0.1 --reward_delay=100 --server_args=--sync_writes
 
-run "sync_writes off, storage-bound calls on 16 worker threads (--blocking_workers=16), for comparison" \
+run "sync_writes off, storage-bound calls on gRPC's callback threads (--blocking_workers=0), for comparison" \
   --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
-  --reward_fraction=0.1 --reward_delay=100 --server_args=--blocking_workers=16
+  --reward_fraction=0.1 --reward_delay=100 --server_args=--blocking_workers=0
 run "sync_writes on, storage-bound calls on gRPC's callback threads (--blocking_workers=0), for comparison" \
   --mode=closed --threads=4 --arms=20 --context_dim=32 --requests=20000 --phase_seconds=6 \
   --reward_fraction=0.1 --reward_delay=100 "--server_args=--sync_writes --blocking_workers=0"

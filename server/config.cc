@@ -47,8 +47,8 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->shutdown_grace_ms() == 0) c->set_shutdown_grace_ms(10000);
   if (c->memtable_budget_mb() == 0) c->set_memtable_budget_mb(128);
   if (c->block_cache_mb() == 0) c->set_block_cache_mb(64);
-  // Workers pay off only when commits wait for an fsync (bench/RESULTS.md, blocking_workers).
-  if (!c->has_blocking_workers()) c->set_blocking_workers(c->sync_writes() ? 16 : 0);
+  // 16 in both sync_writes modes (bench/server_load_notes.md: why not 0 without it).
+  if (!c->has_blocking_workers()) c->set_blocking_workers(16);
   if (!c->has_learner_batch_delay_us()) c->set_learner_batch_delay_us(2000);
   if (c->metrics_address().empty() && c->metrics_port() > 0 && c->metrics_port() <= 65535) {
     c->set_metrics_address(absl::StrCat("127.0.0.1:", c->metrics_port()));

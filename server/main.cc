@@ -53,7 +53,7 @@ ABSL_FLAG(bool, allow_insecure, false, "allow a non-loopback listen address with
 ABSL_FLAG(bool, sync_writes, false, "fsync the WAL on every acknowledged write");
 ABSL_FLAG(int, blocking_workers, -1,
           "threads for Choose/Reward/Activate/RewardStream (they wait for a commit); 0 runs "
-          "them on gRPC's callback threads (default 16 with --sync_writes, else 0)");
+          "them on gRPC's callback threads (default 16)");
 ABSL_FLAG(int, shutdown_grace_ms, 0, "SIGTERM: time calls in flight get to finish (default 10000)");
 ABSL_FLAG(int64_t, max_inflight_choose, 0, "Choose calls in flight at most (default 64)");
 ABSL_FLAG(int64_t, max_inflight_rewards, 0,

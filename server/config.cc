@@ -48,6 +48,7 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
   if (c->shutdown_grace_ms() == 0) c->set_shutdown_grace_ms(10000);
   if (c->memtable_budget_mb() == 0) c->set_memtable_budget_mb(128);
   if (c->block_cache_mb() == 0) c->set_block_cache_mb(64);
+  // 16 in both sync_writes modes (bench/server_load_notes.md: why not 0 without it).
   if (!c->has_blocking_workers()) c->set_blocking_workers(16);
   if (!c->has_learner_batch_delay_us()) c->set_learner_batch_delay_us(2000);
   if (!c->has_admission_delay_target_us()) c->set_admission_delay_target_us(20000);

@@ -364,8 +364,19 @@ absl::StatusOr<int> EventLog::AppendExpiries(const std::vector<DueExpiry>& due, 
     event.set_event_id(d.event_id);
     event.set_model_id(d.model_id);
     event.set_time_us(now_us);
+    if (stage_ != nullptr) {
+      // The replicated applier's expiries go into its staged WriteBatch with the stream cursor
+      // (EndStaging undoes the mark if that commit fails), never into a commit of their own.
+      StageLocked(event);
+      logged.push_back(&d.event_id);
+      continue;
+    }
     batch.PutEvent(next_seq_ + logged.size(), event);
     logged.push_back(&d.event_id);
+  }
+  if (stage_ != nullptr) {
+    if (!status.ok()) return status;  // staged marks are undone by EndStaging(false)
+    return static_cast<int>(logged.size());
   }
   if (status.ok() && !logged.empty()) status = store_->Commit(batch);
   if (!status.ok()) {

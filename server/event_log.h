@@ -109,7 +109,8 @@ class EventLog {
   // with sync_writes) at consecutive sequence numbers, under one hold of the lock. Returns how
   // many it logged (repeated ids count once). Errors as AppendDecision; then nothing is logged.
   // Holds the lock across one point read per id and the commit: callers pass a bounded chunk
-  // (the learner passes at most kMaxExpiryBatch).
+  // (the learner passes at most kMaxExpiryBatch). While staging (below), the events go into the
+  // staged batch instead, and an error leaves the ones staged to EndStaging(false).
   struct DueExpiry {
     std::string event_id;
     uint64_t model_id = 0;

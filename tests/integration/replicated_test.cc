@@ -16,7 +16,10 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <stdlib.h>
+
 #include <algorithm>
+#include <filesystem>
 #include <map>
 #include <memory>
 #include <random>
@@ -79,11 +82,13 @@ class ReplicatedTest : public testing::Test {
     cluster_ = *std::move(cluster);
   }
 
-  // Starts one more replica (empty data directory) on the cluster.
-  ServerHarness* AddReplica() {
+  // Starts one more replica (empty data directory, unless `extra` names another with
+  // --data_dir: the last one wins) on the cluster.
+  ServerHarness* AddReplica(const std::vector<std::string>& extra = {}) {
     ServerOptions options;
     options.extra_flags = {"--nats_urls=" + absl::StrJoin(cluster_->client_urls(), ","),
                            absl::StrCat("--replicated_stream=", kStream)};
+    options.extra_flags.insert(options.extra_flags.end(), extra.begin(), extra.end());
     absl::StatusOr<std::unique_ptr<ServerHarness>> s = ServerHarness::Start(options);
     EXPECT_THAT(s, IsOk());
     if (!s.ok()) return nullptr;
@@ -366,6 +371,41 @@ TEST_F(ReplicatedTest, AnEmptyReplicaJoiningLaterConverges) {
   Traffic("early", 80, /*rewarded=*/true);
   ASSERT_NE(AddReplica(), nullptr);  // reads the stream from sequence 1
   Traffic("late", 40, /*rewarded=*/true);
+  CatchUpAll();
+  ExpectConverged(/*defaulted=*/0);
+}
+
+// A replica started on a copy of another replica's checkpoint (deploy/README.md, "Replicated":
+// how a new or long-dead replica catches up) resumes the stream after the checkpoint's
+// replica_stream_cursor and converges: every event once, identical posteriors.
+TEST_F(ReplicatedTest, AReplicaSeededFromAnotherReplicasCheckpointConverges) {
+  char tmpl[] = "/tmp/replicated-checkpoints-XXXXXX";
+  ASSERT_NE(mkdtemp(tmpl), nullptr);
+  const std::filesystem::path root(tmpl);
+  struct Cleanup {
+    std::filesystem::path p;
+    ~Cleanup() {
+      std::error_code ec;
+      std::filesystem::remove_all(p, ec);
+    }
+  } cleanup{root};
+  ASSERT_NE(AddReplica({"--checkpoint_root=" + (root / "ck").string()}), nullptr);
+  ASSERT_NE(AddReplica(), nullptr);
+  ASSERT_THAT(CreateModel(*replicas_[0]), IsOk());
+  CatchUpAll();
+  Traffic("before", 60, /*rewarded=*/true);
+
+  v1::CreateCheckpointRequest req;
+  req.set_directory((root / "ck" / "1").string());
+  v1::CreateCheckpointResponse ck;
+  ASSERT_THAT(ToAbsl(replicas_[0]->stub().CreateCheckpoint(MakeContext().get(), req, &ck)), IsOk());
+  Traffic("after", 40, /*rewarded=*/true);  // in the stream only, not in the checkpoint
+
+  // The copy is the new replica's data directory (a server must not open the checkpoint itself).
+  const std::filesystem::path copy = root / "seeded";
+  std::filesystem::copy(root / "ck" / "1", copy, std::filesystem::copy_options::recursive);
+  ASSERT_NE(AddReplica({"--data_dir=" + copy.string()}), nullptr);
+  Traffic("joined", 30, /*rewarded=*/true);
   CatchUpAll();
   ExpectConverged(/*defaulted=*/0);
 }

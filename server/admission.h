@@ -2,8 +2,11 @@
 // capacity the server sheds load with RESOURCE_EXHAUSTED instead of queueing without bound, and
 // the drain state of a graceful shutdown (new calls UNAVAILABLE, wait for the admitted ones).
 //
-// A call holds a Ticket from admission until gRPC reports it done (its answer written, or the
-// stream ended), so a slow reader of answers counts too. The limits are ServerConfig fields
+// A call holds a Ticket from admission until its answer is ready (server/grpc_service.cc gives
+// it back just before Finish: gRPC reports a call done only after its client has the answer, so
+// a client waiting for each answer would be refused); answers being written are bounded by
+// gRPC's memory quota, and a graceful stop waits for them (GrpcService::WaitCallsDone). The
+// limits are ServerConfig fields
 // (max_inflight_choose, max_inflight_rewards, max_reward_streams, max_inflight_other); each
 // refusal names its limit. What the other queues are bounded by is written in README.md
 // ("Overload and shutdown").

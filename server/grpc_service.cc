@@ -69,28 +69,38 @@ void CountAnswer(ServerCounters& c, const absl::Status& s) {
   if (absl::IsResourceExhausted(s)) c.resource_exhausted.fetch_add(1);
 }
 
-// A unary call's reactor, holding the call's admission ticket until gRPC reports the call done
-// (its answer written), so a slow reader of answers counts against the limit too.
+// A unary call's reactor. It gives the call's admission slot back when the answer is ready,
+// just before Finish: gRPC reports a call done (OnDone) only after its client has the answer,
+// at times much later on a loaded machine, so a client waiting for each answer before sending
+// the next call was refused while none of its calls was being worked on. The live count is
+// kept until OnDone (GrpcService::WaitCallsDone: a graceful stop lets the answer be written).
 class AdmittedUnaryReactor final : public grpc::ServerUnaryReactor {
  public:
-  explicit AdmittedUnaryReactor(Admission::Ticket ticket) : ticket_(std::move(ticket)) {}
+  explicit AdmittedUnaryReactor(GrpcService::Admitted admitted)
+      : ticket_(std::move(admitted.ticket)), live_(std::move(admitted.live)) {}
+  void Answer(const grpc::Status& status) {
+    ticket_ = Admission::Ticket();
+    Finish(status);
+  }
   void OnDone() override { delete this; }
 
  private:
   Admission::Ticket ticket_;
+  GrpcService::LiveCall live_;
 };
 
 template <typename Fn>
 grpc::ServerUnaryReactor* Unary(BanditCore* core, grpc::CallbackServerContext*,
                                 GrpcService::Admitted admitted, Fn fn) {
-  grpc::ServerUnaryReactor* reactor = new AdmittedUnaryReactor(std::move(admitted.ticket));
-  if (!admitted.status.ok()) {
-    reactor->Finish(admitted.status);
+  const grpc::Status admission = admitted.status;
+  AdmittedUnaryReactor* reactor = new AdmittedUnaryReactor(std::move(admitted));
+  if (!admission.ok()) {
+    reactor->Answer(admission);
     return reactor;
   }
   const absl::Status s = fn();
   CountAnswer(core->counters(), s);
-  reactor->Finish(ToGrpcStatus(s));
+  reactor->Answer(ToGrpcStatus(s));
   return reactor;
 }
 
@@ -99,15 +109,16 @@ grpc::ServerUnaryReactor* Unary(BanditCore* core, grpc::CallbackServerContext*,
 template <typename Fn>
 grpc::ServerUnaryReactor* BlockingUnary(BanditCore* core, BlockingWork* work,
                                         GrpcService::Admitted admitted, Fn fn) {
-  grpc::ServerUnaryReactor* reactor = new AdmittedUnaryReactor(std::move(admitted.ticket));
-  if (!admitted.status.ok()) {
-    reactor->Finish(admitted.status);
+  const grpc::Status admission = admitted.status;
+  AdmittedUnaryReactor* reactor = new AdmittedUnaryReactor(std::move(admitted));
+  if (!admission.ok()) {
+    reactor->Answer(admission);
     return reactor;
   }
   work->Run([core, reactor, fn = std::move(fn)]() {
     const absl::Status s = fn();
     CountAnswer(core->counters(), s);
-    reactor->Finish(ToGrpcStatus(s));
+    reactor->Answer(ToGrpcStatus(s));
   });
   return reactor;
 }
@@ -140,15 +151,45 @@ GrpcService::Admitted GrpcService::Admit(grpc::CallbackServerContext* ctx, RpcCl
                                          std::string_view method) const {
   Admitted a;
   a.status = Authorize(ctx, method);
-  if (!a.status.ok() || admission_ == nullptr) return a;
-  absl::StatusOr<Admission::Ticket> ticket = admission_->Admit(c);
-  if (!ticket.ok()) {
-    CountAnswer(core_->counters(), ticket.status());
-    a.status = ToGrpcStatus(ticket.status());
-    return a;
+  if (!a.status.ok()) return a;
+  if (admission_ != nullptr) {
+    absl::StatusOr<Admission::Ticket> ticket = admission_->Admit(c);
+    if (!ticket.ok()) {
+      CountAnswer(core_->counters(), ticket.status());
+      a.status = ToGrpcStatus(ticket.status());
+      return a;
+    }
+    a.ticket = *std::move(ticket);
   }
-  a.ticket = *std::move(ticket);
+  a.live = LiveCall(this);
   return a;
+}
+
+GrpcService::LiveCall::LiveCall(const GrpcService* service) : service_(service) {
+  absl::MutexLock lock(&service_->live_mu_);
+  ++service_->live_calls_;
+}
+
+GrpcService::LiveCall& GrpcService::LiveCall::operator=(LiveCall&& other) noexcept {
+  if (this != &other) {
+    Release();
+    service_ = other.service_;
+    other.service_ = nullptr;
+  }
+  return *this;
+}
+
+void GrpcService::LiveCall::Release() {
+  if (service_ == nullptr) return;
+  absl::MutexLock lock(&service_->live_mu_);
+  --service_->live_calls_;
+  service_ = nullptr;
+}
+
+bool GrpcService::WaitCallsDone(absl::Time deadline) const {
+  absl::MutexLock lock(&live_mu_);
+  auto none = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(live_mu_) { return live_calls_ == 0; };
+  return live_mu_.AwaitWithDeadline(absl::Condition(&none), deadline);
 }
 
 grpc::Status GrpcService::Authorize(grpc::CallbackServerContext* ctx,
@@ -283,16 +324,20 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
    public:
     Reactor(BanditCore* core, BlockingWork* work, bandit::v1::RewardStreamSummary* summary,
             Admitted admitted)
-        : core_(core), work_(work), summary_(summary), ticket_(std::move(admitted.ticket)) {
+        : core_(core),
+          work_(work),
+          summary_(summary),
+          ticket_(std::move(admitted.ticket)),
+          live_(std::move(admitted.live)) {
       if (!admitted.status.ok()) {
-        Finish(admitted.status);
+        Answer(admitted.status);
         return;
       }
       StartRead(&request_);
     }
     void OnReadDone(bool ok) override {
       if (!ok) {
-        Finish(grpc::Status::OK);
+        Answer(grpc::Status::OK);
         return;
       }
       // On a worker (the reward waits for its commit); it ends with StartRead or Finish, so
@@ -302,13 +347,19 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     void OnDone() override { delete this; }
 
    private:
+    // The stream's slot is given back when its summary is ready (as a unary call's: see
+    // AdmittedUnaryReactor), the live count when gRPC reports it done.
+    void Answer(const grpc::Status& status) {
+      ticket_ = Admission::Ticket();
+      Finish(status);
+    }
     void Apply() {
       absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(request_);
       if (!v.ok()) {
         // Shed load or a store failure: end the stream; the client retries what was not
         // counted in the summary.
         CountAnswer(core_->counters(), v.status());
-        Finish(ToGrpcStatus(v.status()));
+        Answer(ToGrpcStatus(v.status()));
         return;
       }
       switch (v->kind) {
@@ -338,7 +389,8 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     BlockingWork* work_;
     bandit::v1::RewardStreamSummary* summary_;
     bandit::v1::RewardRequest request_;
-    Admission::Ticket ticket_;  // held until OnDone
+    Admission::Ticket ticket_;  // held until Answer
+    LiveCall live_;             // held until OnDone
   };
   return new Reactor(core_, blocking_.get(), summary,
                      Admit(ctx, RpcClass::kStream, "/bandit.v1.BanditService/RewardStream"));
@@ -351,16 +403,19 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
   class Reactor : public grpc::ServerWriteReactor<bandit::v1::DecisionRecord> {
    public:
     Reactor(BanditCore* core, const bandit::v1::ExportDecisionsRequest& req, Admitted admitted)
-        : core_(core), req_(req), ticket_(std::move(admitted.ticket)) {
+        : core_(core),
+          req_(req),
+          ticket_(std::move(admitted.ticket)),
+          live_(std::move(admitted.live)) {
       if (!admitted.status.ok()) {
-        Finish(admitted.status);
+        Answer(admitted.status);
         return;
       }
       Next();
     }
     void OnWriteDone(bool ok) override {
       if (!ok) {
-        Finish(grpc::Status(grpc::StatusCode::CANCELLED, "client went away"));
+        Answer(grpc::Status(grpc::StatusCode::CANCELLED, "client went away"));
         return;
       }
       Next();
@@ -368,16 +423,22 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
     void OnDone() override { delete this; }
 
    private:
+    // The slot is given back with the final status (see AdmittedUnaryReactor); the records
+    // before it were written while the call held it.
+    void Answer(const grpc::Status& status) {
+      ticket_ = Admission::Ticket();
+      Finish(status);
+    }
     void Next() {
       if (buffer_.empty() && !exhausted_) {
         absl::Status s = Fill();
         if (!s.ok()) {
-          Finish(ToGrpcStatus(s));
+          Answer(ToGrpcStatus(s));
           return;
         }
       }
       if (buffer_.empty()) {
-        Finish(grpc::Status::OK);
+        Answer(grpc::Status::OK);
         return;
       }
       current_ = std::move(buffer_.front());
@@ -418,7 +479,8 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
     bool have_last_ = false;
     google::protobuf::Timestamp last_time_;
     std::string last_id_;
-    Admission::Ticket ticket_;  // held until OnDone
+    Admission::Ticket ticket_;  // held until Answer
+    LiveCall live_;             // held until OnDone
   };
   return new Reactor(core_, *req, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/ExportDecisions"));
 }

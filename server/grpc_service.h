@@ -10,10 +10,14 @@
 #ifndef SERVER_GRPC_SERVICE_H_
 #define SERVER_GRPC_SERVICE_H_
 
+#include <cstdint>
 #include <memory>
 #include <string>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/time/time.h"
 #include "bandit/v1/bandit.grpc.pb.h"
 #include "server/auth.h"
 #include "server/admission.h"
@@ -42,11 +46,35 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
   // has shut down.
   ~GrpcService() override;
 
-  // A call past authentication and admission (status OK and a held ticket), or the status to
-  // answer with.
+  // Blocks until gRPC has reported every admitted call of this service done (its answer
+  // written, or the call cancelled) or `deadline` passes; true if none is left. A graceful stop
+  // waits for this after Admission::WaitIdle: a call gives its admission slot back as soon as its
+  // answer is ready, before gRPC sends it (gRPC reports a call done only after its client has the
+  // answer, so holding the slot until then refused clients that wait for each answer), and the
+  // answer may still be unwritten then. Thread-safe.
+  bool WaitCallsDone(absl::Time deadline) const;
+
+  // Counts an admitted call from its handler until its reactor is destroyed (in OnDone), for
+  // WaitCallsDone. Moves like Admission::Ticket; an empty one counts nothing.
+  class LiveCall {
+   public:
+    LiveCall() = default;
+    explicit LiveCall(const GrpcService* service);
+    LiveCall(LiveCall&& other) noexcept : service_(other.service_) { other.service_ = nullptr; }
+    LiveCall& operator=(LiveCall&& other) noexcept;
+    ~LiveCall() { Release(); }
+
+   private:
+    void Release();
+    const GrpcService* service_ = nullptr;
+  };
+
+  // A call past authentication and admission (status OK, a held ticket and a live count), or
+  // the status to answer with.
   struct Admitted {
     grpc::Status status;
     Admission::Ticket ticket;
+    LiveCall live;
   };
 
   grpc::ServerUnaryReactor* CreateModel(grpc::CallbackServerContext* ctx,
@@ -113,6 +141,8 @@ class GrpcService final : public bandit::v1::BanditService::CallbackService {
 
   BanditCore* const core_;
   const TokenTable tokens_;
+  mutable absl::Mutex live_mu_;
+  mutable int64_t live_calls_ ABSL_GUARDED_BY(live_mu_) = 0;
   Admission* const admission_;
   const std::unique_ptr<BlockingWork> blocking_;
 };

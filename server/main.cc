@@ -286,7 +286,10 @@ int main(int argc, char** argv) {
   // NOT_SERVING is never served a new call by this process.
   admission.StartDraining();
   grpc_server->GetHealthCheckService()->SetServingStatus(false);
-  const bool idle = admission.WaitIdle(absl::Now() + absl::FromChrono(grace));
+  // Admitted calls give their slot back when their answer is ready; WaitCallsDone waits until
+  // the answers are written too.
+  const absl::Time drained_by = absl::Now() + absl::FromChrono(grace);
+  const bool idle = admission.WaitIdle(drained_by) && service.WaitCallsDone(drained_by);
   std::printf("bandit-server: %s; stopping gRPC\n",
               idle ? "calls drained" : "grace time over, cancelling the calls still in flight");
   std::fflush(stdout);

@@ -41,6 +41,29 @@ if(BANDIT_SANITIZE)
   endif()
 endif()
 
+# BANDIT_TEST_TIMEOUT_FACTOR: ctest's per-test TIMEOUTs and gtest's discovery timeout are
+# multiplied by it (bandit_test_timeout below). A timeout only ends a hung test, it asserts no
+# speed: sanitized code runs 2-10x slower, and a loaded machine slower still (click_stream's
+# short-window cases took more than 600 s under ASan at load 22), so a sanitizer build
+# defaults to 5. Empty: 1, or 5 with BANDIT_SANITIZE.
+set(BANDIT_TEST_TIMEOUT_FACTOR "" CACHE STRING
+    "Multiplier of the tests' ctest timeouts (empty: 1, or 5 with BANDIT_SANITIZE)")
+if(BANDIT_TEST_TIMEOUT_FACTOR)
+  if(NOT BANDIT_TEST_TIMEOUT_FACTOR MATCHES "^[1-9][0-9]*$")
+    message(FATAL_ERROR "BANDIT_TEST_TIMEOUT_FACTOR must be a positive integer")
+  endif()
+  set(_bandit_timeout_factor ${BANDIT_TEST_TIMEOUT_FACTOR})
+elseif(BANDIT_SANITIZERS)
+  set(_bandit_timeout_factor 5)
+else()
+  set(_bandit_timeout_factor 1)
+endif()
+# bandit_test_timeout(<out-var> <seconds>): <seconds> times the factor.
+function(bandit_test_timeout out seconds)
+  math(EXPR scaled "${seconds} * ${_bandit_timeout_factor}")
+  set(${out} ${scaled} PARENT_SCOPE)
+endfunction()
+
 # BANDIT_TSAN_ABSEIL_PREFIX: with -DBANDIT_SANITIZE=thread, build and run against the
 # TSan-instrumented Abseil that sanitizers/build_tsan_abseil.sh installed there (Debian's
 # libabsl is not instrumented, so TSan cannot see absl::Mutex and reports correctly locked code).

@@ -1,4 +1,7 @@
 include(GoogleTest)
+# ctest timeouts scale with BANDIT_TEST_TIMEOUT_FACTOR (cmake/sanitizers.cmake).
+bandit_test_timeout(bandit_discovery_timeout 60)
+bandit_test_timeout(bandit_integration_timeout 600)
 
 # Test-only helpers (StatusIs matcher, data-directory lookup, FaultInjectionEnv for RocksDB).
 add_library(testutil STATIC testutil/fault_env.cc)
@@ -16,7 +19,7 @@ function(bandit_add_tests module)
     set(target ${module}_${name})
     add_executable(${target} ${src})
     target_link_libraries(${target} PRIVATE ${ARGN} testutil GTest::gtest_main GTest::gmock)
-    gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60)
+    gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout})
   endforeach()
 endfunction()
 
@@ -59,7 +62,8 @@ foreach(src ${integration_srcs})
   target_link_libraries(${target} PRIVATE bandit)
   add_dependencies(${target} bandit-server)
   # Each test starts servers and waits for reward windows: minutes, not the default 1500 s cap.
-  gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600 LABELS integration)
+  gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout}
+    PROPERTIES TIMEOUT ${bandit_integration_timeout} LABELS integration)
 endforeach()
 # The security test also drives BanditClient's TLS and token options.
 target_link_libraries(integration_security_test PRIVATE client_lib)

@@ -25,11 +25,12 @@ add_custom_target(python_client ALL DEPENDS ${PY_STUBS})
 
 if(BANDIT_BUILD_TESTS)
   set(PY_INTERPRETER /usr/bin/python3)
+  bandit_test_timeout(py_timeout 600)  # cmake/sanitizers.cmake
   add_test(NAME python_client_test
     COMMAND ${PY_INTERPRETER} ${CMAKE_CURRENT_SOURCE_DIR}/test_bandit_client.py -v)
   set_tests_properties(python_client_test PROPERTIES
     SKIP_RETURN_CODE 77
-    TIMEOUT 600
+    TIMEOUT ${py_timeout}
     LABELS integration
     ENVIRONMENT
       "PYTHONPATH=${PY_GEN}:${CMAKE_CURRENT_SOURCE_DIR};BANDIT_SERVER=$<TARGET_FILE:bandit-server>;PYTHONDONTWRITEBYTECODE=1")

@@ -56,18 +56,21 @@ Posterior::Posterior(int dim, const PosteriorOptions& options)
   cov_mut().diagonal().setConstant(1.0 / options.ridge_lambda);
 }
 
-Posterior::Posterior(const Posterior& other)
-    : options_(other.options_),
-      dim_(other.dim_),
-      block_(other.block_ ? AllocateBlock(other.dim_) : nullptr),
-      weight_sum_(other.weight_sum_),
-      reward_sum_(other.reward_sum_),
-      reward_sq_sum_(other.reward_sq_sum_),
-      update_count_(other.update_count_),
-      as_of_(other.as_of_),
-      ref_time_(other.ref_time_),
-      steps_since_refactor_(other.steps_since_refactor_) {
-  if (block_) std::memcpy(block_.get(), other.block_.get(), BlockDoubles(dim_) * sizeof(double));
+// The copy and move constructors are the assignments on an empty posterior, so the list of
+// members is written once (CopyScalarsFrom).
+Posterior::Posterior(const Posterior& other) { *this = other; }
+
+Posterior::Posterior(Posterior&& other) noexcept { *this = std::move(other); }
+
+void Posterior::CopyScalarsFrom(const Posterior& other) {
+  options_ = other.options_;
+  weight_sum_ = other.weight_sum_;
+  reward_sum_ = other.reward_sum_;
+  reward_sq_sum_ = other.reward_sq_sum_;
+  update_count_ = other.update_count_;
+  as_of_ = other.as_of_;
+  ref_time_ = other.ref_time_;
+  steps_since_refactor_ = other.steps_since_refactor_;
 }
 
 Posterior& Posterior::operator=(const Posterior& other) {
@@ -76,42 +79,16 @@ Posterior& Posterior::operator=(const Posterior& other) {
   if (block_) {
     std::memcpy(block_.get(), other.block_.get(), BlockDoubles(other.dim_) * sizeof(double));
   }
-  options_ = other.options_;
   dim_ = other.dim_;
-  weight_sum_ = other.weight_sum_;
-  reward_sum_ = other.reward_sum_;
-  reward_sq_sum_ = other.reward_sq_sum_;
-  update_count_ = other.update_count_;
-  as_of_ = other.as_of_;
-  ref_time_ = other.ref_time_;
-  steps_since_refactor_ = other.steps_since_refactor_;
+  CopyScalarsFrom(other);
   return *this;
 }
 
-Posterior::Posterior(Posterior&& other) noexcept
-    : options_(other.options_),
-      dim_(std::exchange(other.dim_, 0)),
-      block_(std::move(other.block_)),
-      weight_sum_(other.weight_sum_),
-      reward_sum_(other.reward_sum_),
-      reward_sq_sum_(other.reward_sq_sum_),
-      update_count_(other.update_count_),
-      as_of_(other.as_of_),
-      ref_time_(other.ref_time_),
-      steps_since_refactor_(other.steps_since_refactor_) {}
-
 Posterior& Posterior::operator=(Posterior&& other) noexcept {
   if (this == &other) return *this;
-  options_ = other.options_;
   dim_ = std::exchange(other.dim_, 0);
   block_ = std::move(other.block_);
-  weight_sum_ = other.weight_sum_;
-  reward_sum_ = other.reward_sum_;
-  reward_sq_sum_ = other.reward_sq_sum_;
-  update_count_ = other.update_count_;
-  as_of_ = other.as_of_;
-  ref_time_ = other.ref_time_;
-  steps_since_refactor_ = other.steps_since_refactor_;
+  CopyScalarsFrom(other);
   return *this;
 }
 

@@ -213,6 +213,8 @@ class Posterior {
   void UpdateTheta();
 
   static std::unique_ptr<double[]> AllocateBlock(int d);
+  // Every member but dim_ and block_ (the copy and move assignments share it).
+  void CopyScalarsFrom(const Posterior& other);
 
   PosteriorOptions options_;
   int dim_ = 0;

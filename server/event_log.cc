@@ -33,6 +33,15 @@ absl::Status EventLog::Recover() {
   return n.status();
 }
 
+absl::StatusOr<bool> EventLog::StoredLocked(const std::string& id) const {
+  absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(id);
+  if (!p.ok()) return p.status();
+  if (p->has_value()) return true;
+  absl::StatusOr<std::optional<storage::OutcomeRecord>> o = store_->GetOutcome(id);
+  if (!o.ok()) return o.status();
+  return o->has_value();
+}
+
 absl::Status EventLog::CheckLagLocked() const {
   if (stage_ != nullptr) return absl::OkStatus();  // the replicated applier never sheds
   if (static_cast<int64_t>(next_seq_ - applied_seq_) >= max_lag_) {
@@ -40,18 +49,6 @@ absl::Status EventLog::CheckLagLocked() const {
                                                      "): the learner is ", next_seq_ - applied_seq_,
                                                      " events behind; retry with backoff"));
   }
-  return absl::OkStatus();
-}
-
-absl::Status EventLog::AppendLocked(const LogEvent& event) {
-  if (stage_ != nullptr) {
-    StageLocked(event);
-    return absl::OkStatus();
-  }
-  storage::Batch batch = store_->NewBatch();
-  batch.PutEvent(next_seq_, event);
-  if (absl::Status s = store_->Commit(batch); !s.ok()) return s;
-  ++next_seq_;
   return absl::OkStatus();
 }
 
@@ -89,13 +86,9 @@ absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, b
     absl::MutexLock lock(&mu_);
     if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
     if (client_id) {
-      absl::StatusOr<std::optional<storage::PendingDecision>> p =
-          store_->GetPending(pending.event_id());
-      if (!p.ok()) return p.status();
-      absl::StatusOr<std::optional<storage::OutcomeRecord>> o =
-          store_->GetOutcome(pending.event_id());
-      if (!o.ok()) return o.status();
-      if (p->has_value() || o->has_value() || in_flight_ids_.contains(pending.event_id())) {
+      absl::StatusOr<bool> stored = StoredLocked(pending.event_id());
+      if (!stored.ok()) return stored.status();
+      if (*stored || in_flight_ids_.contains(pending.event_id())) {
         return absl::AlreadyExistsError(
             absl::StrCat("event_id \"", pending.event_id(), "\" was already used"));
       }
@@ -130,11 +123,9 @@ absl::Status EventLog::AppendGroupDecision(const std::vector<storage::PendingDec
       for (const storage::PendingDecision& p : rows) keys.push_back(p.event_id());
       bool used = in_flight_ids_.contains(client_id);
       for (size_t i = 0; i < keys.size() && !used; ++i) {
-        absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(keys[i]);
-        if (!p.ok()) return p.status();
-        absl::StatusOr<std::optional<storage::OutcomeRecord>> o = store_->GetOutcome(keys[i]);
-        if (!o.ok()) return o.status();
-        used = p->has_value() || o->has_value();
+        absl::StatusOr<bool> stored = StoredLocked(keys[i]);
+        if (!stored.ok()) return stored.status();
+        used = *stored;
       }
       if (used) {
         return absl::AlreadyExistsError(
@@ -427,13 +418,9 @@ absl::Status EventLog::StageDecision(const storage::PendingDecision& pending, bo
   absl::MutexLock lock(&mu_);
   if (stage_ == nullptr) return absl::FailedPreconditionError("StageDecision outside staging");
   if (client_id) {
-    absl::StatusOr<std::optional<storage::PendingDecision>> p =
-        store_->GetPending(pending.event_id());
-    if (!p.ok()) return p.status();
-    absl::StatusOr<std::optional<storage::OutcomeRecord>> o =
-        store_->GetOutcome(pending.event_id());
-    if (!o.ok()) return o.status();
-    if (p->has_value() || o->has_value()) {
+    absl::StatusOr<bool> stored = StoredLocked(pending.event_id());
+    if (!stored.ok()) return stored.status();
+    if (*stored) {
       return absl::AlreadyExistsError(
           absl::StrCat("event_id \"", pending.event_id(), "\" was already used"));
     }

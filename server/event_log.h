@@ -148,6 +148,9 @@ class EventLog {
 
  private:
   absl::Status CheckLagLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Whether `id` has a pending row or an outcome in the store (a client event id reused);
+  // errors: the store's.
+  absl::StatusOr<bool> StoredLocked(const std::string& id) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   uint64_t VisibleLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // What the store knows of an event: its pending row, else its outcome; `rejected` is set
   // when the event is unknown, belongs to another model than `expected_model`, or is pending
@@ -171,8 +174,6 @@ class EventLog {
                                              int64_t now_us) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   absl::StatusOr<RewardVerdict> ActivateLocked(const std::string& id, const Lookup& l,
                                                int64_t now_us) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  // Appends one event at the next sequence number.
-  absl::Status AppendLocked(const storage::LogEvent& event) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Appends the reward or activation `event` at a reserved sequence number, releasing mu_
   // during the write (its event id is in writing_ meanwhile). The caller's marks (rewarded_,
   // activated_) are set before and undone on error.

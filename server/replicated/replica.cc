@@ -377,26 +377,25 @@ absl::Status Replica::ApplyAdmin(const LogMessage& m, int64_t t) {
     hooked = true;
   };
   Result r;
+  // Create and Update: decode the request, apply it with the cursor in its batch, keep the model.
+  auto model_change = [&](auto req, const char* name, auto apply) {
+    if (!req.ParseFromString(m.data)) {
+      r.status = absl::InvalidArgumentError(absl::StrCat("undecodable ", name, " record"));
+      return;
+    }
+    absl::StatusOr<bandit::v1::Model> model = apply(req);
+    if (model.ok()) {
+      r.model = *std::move(model);
+    } else {
+      r.status = model.status();
+    }
+  };
   if (m.subject == kCreateModelSubject) {
-    bandit::v1::CreateModelRequest req;
-    if (!req.ParseFromString(m.data)) {
-      r.status = absl::InvalidArgumentError("undecodable CreateModel record");
-    } else if (absl::StatusOr<bandit::v1::Model> model = core_->admin().ApplyCreateModel(req, also);
-               model.ok()) {
-      r.model = *std::move(model);
-    } else {
-      r.status = model.status();
-    }
+    model_change(bandit::v1::CreateModelRequest(), "CreateModel",
+                 [&](const auto& req) { return core_->admin().ApplyCreateModel(req, also); });
   } else if (m.subject == kUpdateModelSubject) {
-    bandit::v1::UpdateModelRequest req;
-    if (!req.ParseFromString(m.data)) {
-      r.status = absl::InvalidArgumentError("undecodable UpdateModel record");
-    } else if (absl::StatusOr<bandit::v1::Model> model = core_->admin().ApplyUpdateModel(req, also);
-               model.ok()) {
-      r.model = *std::move(model);
-    } else {
-      r.status = model.status();
-    }
+    model_change(bandit::v1::UpdateModelRequest(), "UpdateModel",
+                 [&](const auto& req) { return core_->admin().ApplyUpdateModel(req, also); });
   } else if (m.subject == kDeleteModelSubject) {
     bandit::v1::DeleteModelRequest req;
     r.status = req.ParseFromString(m.data)

@@ -379,17 +379,12 @@ TEST_F(JetStreamClientTest, TwoNodesDownPublishIsUnavailableAndNothingIsStored) 
   ASSERT_THAT(cluster_->Kill(follower), IsOk());
   ASSERT_THAT(cluster_->WaitForNoStreamLeader(survivor, kStream), IsOk());
 
-  const absl::Duration timeout = absl::Seconds(2);
-  const absl::Time start = absl::Now();
+  // Bounded by its own timeout (a hang is ended by ctest's TIMEOUT; no wall-clock assertion).
   absl::StatusOr<PublishAck> lost =
       client_->Publish(kStream, "events.reward", "during-outage", "payload of during-outage",
-                       timeout);
-  const absl::Duration took = absl::Now() - start;
+                       absl::Seconds(2));
   EXPECT_THAT(lost, StatusIs(absl::StatusCode::kUnavailable,
                              testing::AllOf(HasSubstr(kStream), HasSubstr("nats://127.0.0.1:"))));
-  // Bounded by its own timeout, never a hang. The slack is wide on purpose: this guards against
-  // a publish that waits for the outage to end, not a speed (CI runs it under ASan on 2 cores).
-  EXPECT_LT(took, timeout + absl::Seconds(20));
 
   ASSERT_THAT(cluster_->Restart(leader), IsOk());
   ASSERT_THAT(cluster_->Restart(follower), IsOk());
@@ -424,10 +419,8 @@ TEST_F(JetStreamClientTest, WholeClusterDownIsUnavailableAndTheClientReconnects)
   for (int i = 0; i < cluster_->size(); ++i) ASSERT_THAT(cluster_->Kill(i), IsOk());
 
   // The connected client: UNAVAILABLE within the publish's own timeout, naming the servers.
-  const absl::Time start = absl::Now();
   EXPECT_THAT(client_->Publish(kStream, "events.decision", "down", "x", absl::Seconds(1)),
               StatusIs(absl::StatusCode::kUnavailable, HasSubstr(cluster_->client_url(0))));
-  EXPECT_LT(absl::Now() - start, absl::Seconds(1) + absl::Seconds(20));  // a hang guard, as above
   EXPECT_FALSE(client_->connected());
   // A new client cannot connect at all.
   JetStreamOptions options;

@@ -108,6 +108,10 @@ How to read it: closed loop = each client thread sends its next call when the pr
 returned (saturation throughput). Open loop = calls are sent on a fixed schedule whatever is
 outstanding, and latency is measured from the *scheduled* send time (coordinated omission
 corrected), so queueing shows in the tail; "send lag" is how late the generator itself was.
+"server CPU/call" is the server process's CPU time (all threads, user + sys, from /proc) from a
+phase's start until its learner caught up after it (Drain), per call of the phase: what a call
+costs the server, its learning included. Other load on the machine moves it far less than
+throughput, so it is the steadier ratio on a shared machine.
 choose_K rows are Choose with K candidates and a d=32 dense context, top_n 1; reward_in_K are the
 Rewards mixed into that phase (10% of decisions, 100 decisions after their Choose); reward_unary
 is Reward alone for decisions that got none. getmodel is our own service's read path (a registry

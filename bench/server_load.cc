@@ -25,7 +25,9 @@
 //                 at which the decision has been answered). Choose and Reward are reported apart.
 //   reward_unary  Reward alone, for decisions of the Choose phases that got no Reward there.
 // and prints ok / errors / throughput / p50 / p90 / p99 / p99.9 / max for each call type, and
-// each call type's ratio to the empty RPC of the same run.
+// each call type's ratio to the empty RPC of the same run. When this tool started the server, it
+// also reads the server's CPU time (/proc) before each phase and after the learner caught up
+// with it (Drain), and prints the server's CPU per call against the empty RPC's.
 //
 // --find_max_rate replaces the fixed-rate phases by a search: open loop from --start_rate,
 // multiplied by --step_factor each step of --step_seconds, for at most --max_steps steps; a step
@@ -338,6 +340,11 @@ struct CallStats {
   std::string first_shed;
   std::vector<double> from_send_us;  // sorted; successful calls, from the actual send (if kept)
   double seconds = 0.0;            // wall time of the phase the calls were part of
+  // The server process's CPU time (all threads, user + sys) over the phase and until its learner
+  // caught up after it, per call of the phase (every call type of it together); 0: not measured
+  // (--server_address). A figure the other load on a shared machine barely moves, unlike
+  // throughput: it is what a call costs the server, learning included.
+  double server_cpu_us_per_call = 0.0;
   std::vector<double> latency_us;  // sorted; successful calls only
 
   static CallStats From(std::string name, LatencyRecorder& r, double seconds) {
@@ -928,6 +935,23 @@ void PrintPhase(const PhaseResult& r) {
   std::fflush(stdout);
 }
 
+// The process's CPU time so far (all its threads, user + sys) in seconds; 0 when it is gone.
+double ProcessCpuSeconds(pid_t pid) {
+  std::ifstream in(absl::StrCat("/proc/", pid, "/stat"));
+  std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  // Fields after the command name (which may hold spaces), from field 3: utime is field 14.
+  const size_t close = stat.rfind(')');
+  if (close == std::string::npos) return 0;
+  std::istringstream rest(stat.substr(close + 2));
+  std::string field;
+  double utime = 0, stime = 0;
+  for (int i = 3; i <= 15 && rest >> field; ++i) {
+    if (i == 14) utime = std::atof(field.c_str());
+    if (i == 15) stime = std::atof(field.c_str());
+  }
+  return (utime + stime) / static_cast<double>(sysconf(_SC_CLK_TCK));
+}
+
 void PrintRatios(const CallStats& empty, const std::vector<CallStats>& others, bool open) {
   std::printf("\nratios to the empty RPC (health) of the same run, same mode and %s:\n",
               open ? "rate" : "concurrency");
@@ -939,6 +963,11 @@ void PrintRatios(const CallStats& empty, const std::vector<CallStats>& others, b
     // Mixed-in Rewards are a fraction of their phase's calls by construction: no throughput ratio.
     if (!open && r.name.rfind("reward_in_", 0) != 0) {
       std::printf("  throughput x%.2f", r.Throughput() / empty.Throughput());
+    }
+    if (r.server_cpu_us_per_call > 0 && empty.server_cpu_us_per_call > 0) {
+      std::printf("  server CPU/call x%.2f (%.0f vs %.0f us)",
+                  r.server_cpu_us_per_call / empty.server_cpu_us_per_call,
+                  r.server_cpu_us_per_call, empty.server_cpu_us_per_call);
     }
     std::printf("\n");
   }
@@ -1459,10 +1488,27 @@ int main(int argc, char** argv) {
   }
 
   int64_t errors = 0;
+  // Runs one phase and, when this tool started the server, charges the server's CPU time from
+  // the phase's start until its learner caught up after it (Drain) to the phase's calls.
+  const auto measured = [&](auto run_phase) {
+    const pid_t pid = server.pid();
+    const double cpu0 = pid > 0 ? ProcessCpuSeconds(pid) : 0;
+    PhaseResult r = run_phase();
+    if (pid > 0) {
+      for (int i = 0; i < 120 && !DrainOnce(*conns[0].stub, 999).caught_up; ++i) {
+      }
+      int64_t calls = 0;
+      for (const CallStats& c : r.calls) calls += c.ok() + c.shed() + c.errors;
+      if (calls > 0) {
+        r.calls[0].server_cpu_us_per_call = (ProcessCpuSeconds(pid) - cpu0) * 1e6 / calls;
+      }
+    }
+    return r;
+  };
   PrintHeader();
   PhaseResult health;
   if (absl::GetFlag(FLAGS_health_phase)) {
-    health = gen.Health();
+    health = measured([&] { return gen.Health(); });
     PrintPhase(health);
   } else {
     CallStats none;
@@ -1471,17 +1517,17 @@ int main(int argc, char** argv) {
   }
   std::vector<CallStats> others;
   if (!o.open) {
-    PhaseResult gm = gen.GetModel();
+    PhaseResult gm = measured([&] { return gen.GetModel(); });
     PrintPhase(gm);
     others.push_back(gm.calls[0]);
   }
   for (int k : ks) {
-    PhaseResult r = gen.ChooseMix(k);
+    PhaseResult r = measured([&] { return gen.ChooseMix(k); });
     PrintPhase(r);
     for (CallStats& c : r.calls) others.push_back(std::move(c));
   }
   if (absl::GetFlag(FLAGS_reward_unary)) {
-    PhaseResult r = gen.RewardUnary();
+    PhaseResult r = measured([&] { return gen.RewardUnary(); });
     PrintPhase(r);
     others.push_back(r.calls[0]);
   }

@@ -88,3 +88,36 @@ if(BANDIT_HAVE_NATS)
   # bandit-server replicas on the cluster (server/replicated/replica.h), through gRPC only.
   target_link_libraries(integration_replicated_test PRIVATE nats_cluster)
 endif()
+
+# One precompiled header for the test executables that talk gRPC (server_*, client_*,
+# integration_*): gtest, gmock, grpcpp and the API's generated code are most of what each of
+# those files parses (README, "Development": admission_test 30.5 -> 24.8 CPU-s under ASan+UBSan,
+# the header itself 25 CPU-s once). Off by default under a ccache launcher: ccache does not cache
+# a compile that uses a PCH without `sloppiness = pch_defines,time_macros`, so there the cache
+# wins. The other tests (bandit/, replay/, replicated/) do not link gRPC and parse little of it.
+if(CMAKE_CXX_COMPILER_LAUNCHER MATCHES "ccache")
+  set(_bandit_pch_default OFF)
+else()
+  set(_bandit_pch_default ON)
+endif()
+option(BANDIT_TEST_PCH "Precompile the gRPC tests' common headers once (off under ccache)"
+  ${_bandit_pch_default})
+if(BANDIT_TEST_PCH)
+  add_library(test_pch OBJECT testutil/test_pch.cc)
+  # The same libraries (hence the same flags: -pthread, GTEST_HAS_PTHREAD) as the tests that
+  # reuse it; a PCH built with other flags would be ignored (CMake adds -Winvalid-pch: a warning).
+  target_link_libraries(test_pch PRIVATE api_grpc GTest::gtest GTest::gmock absl::status
+    absl::statusor absl::strings Threads::Threads)
+  target_precompile_headers(test_pch PRIVATE
+    <gtest/gtest.h> <gmock/gmock.h> <grpcpp/grpcpp.h> <absl/status/statusor.h>
+    <absl/strings/str_cat.h> <bandit/v1/bandit.pb.h> <bandit/v1/bandit.grpc.pb.h>)
+  get_property(_bandit_tests DIRECTORY PROPERTY BUILDSYSTEM_TARGETS)
+  foreach(t ${_bandit_tests})
+    if(t MATCHES "^(server|client|integration)_.*_test$")
+      target_precompile_headers(${t} REUSE_FROM test_pch)
+    endif()
+  endforeach()
+  # The sanitizer runtime defaults (cmake/sanitizers.cmake) include nothing: no PCH to load.
+  set_source_files_properties(${PROJECT_SOURCE_DIR}/sanitizers/default_options.cc
+    PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
+endif()

@@ -90,6 +90,28 @@ if(BANDIT_TSAN_ABSEIL_PREFIX)
   add_link_options(-Wl,--disable-new-dtags "-Wl,-rpath,${_bandit_absl_prefix}/lib")
 endif()
 
+# BANDIT_TSAN_ROCKSDB_PREFIX: likewise the TSan-instrumented RocksDB 7.8.3 that
+# sanitizers/build_tsan_rocksdb.sh installed there (Debian's librocksdb is not instrumented, so
+# TSan sees neither its accesses nor its locks and atomics, only the interceptors it calls).
+# find_package(RocksDB) finds that copy's RocksDB::rocksdb-shared first (its headers are Debian's
+# patched 7.8.3, the same as librocksdb-dev's), and every executable gets a DT_RPATH to
+# <prefix>/lib, which resolves librocksdb.so.7.8 there in every process, as for Abseil.
+set(BANDIT_TSAN_ROCKSDB_PREFIX "" CACHE PATH
+    "TSan-instrumented RocksDB from sanitizers/build_tsan_rocksdb.sh (with BANDIT_SANITIZE=thread)")
+if(BANDIT_TSAN_ROCKSDB_PREFIX)
+  if(NOT "thread" IN_LIST BANDIT_SANITIZERS)
+    message(FATAL_ERROR "BANDIT_TSAN_ROCKSDB_PREFIX is for -DBANDIT_SANITIZE=thread builds")
+  endif()
+  get_filename_component(_bandit_rocksdb_prefix "${BANDIT_TSAN_ROCKSDB_PREFIX}" ABSOLUTE)
+  if(NOT EXISTS "${_bandit_rocksdb_prefix}/lib/cmake/rocksdb/RocksDBConfig.cmake")
+    message(FATAL_ERROR "BANDIT_TSAN_ROCKSDB_PREFIX: no RocksDB in ${_bandit_rocksdb_prefix} "
+                        "(run sanitizers/build_tsan_rocksdb.sh ${_bandit_rocksdb_prefix})")
+  endif()
+  message(STATUS "TSan-instrumented RocksDB: ${_bandit_rocksdb_prefix}")
+  list(PREPEND CMAKE_PREFIX_PATH "${_bandit_rocksdb_prefix}")
+  add_link_options(-Wl,--disable-new-dtags "-Wl,-rpath,${_bandit_rocksdb_prefix}/lib")
+endif()
+
 # Adds the sanitizer runtime defaults to every executable target defined under `dir`.
 function(bandit_sanitizer_hooks dir)
   if(NOT BANDIT_SANITIZERS)

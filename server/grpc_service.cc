@@ -1,5 +1,7 @@
 #include "server/grpc_service.h"
 
+#include <atomic>
+#include <cstdint>
 #include <deque>
 #include <functional>
 #include <optional>
@@ -74,6 +76,20 @@ void CountAnswer(ServerCounters& c, const absl::Status& s) {
 // at times much later on a loaded machine, so a client waiting for each answer before sending
 // the next call was refused while none of its calls was being worked on. The live count is
 // kept until OnDone (GrpcService::WaitCallsDone: a graceful stop lets the answer be written).
+// The edge from a reactor's StartRead / Finish to the OnReadDone / OnDone that gRPC then runs on
+// another thread, for ThreadSanitizer: gRPC provides it inside libgrpc's completion queue, which
+// TSan cannot see in Debian's uninstrumented library, so it reports the reactor's own members
+// (written before the call, read in the callback) as racing. Released just before each such call
+// and acquired first thing in each callback; it orders nothing that gRPC does not already order.
+class CallbackEdge {
+ public:
+  void Release() { edge_.fetch_add(1, std::memory_order_release); }
+  void Acquire() { (void)edge_.load(std::memory_order_acquire); }
+
+ private:
+  std::atomic<uint32_t> edge_{0};
+};
+
 class AdmittedUnaryReactor final : public grpc::ServerUnaryReactor {
  public:
   explicit AdmittedUnaryReactor(GrpcService::Admitted admitted)
@@ -348,9 +364,10 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
         Answer(admitted.status);
         return;
       }
-      StartRead(&request_);
+      Read();
     }
     void OnReadDone(bool ok) override {
+      callback_edge_.Acquire();
       if (!ok) {
         Answer(grpc::Status::OK);
         return;
@@ -359,14 +376,22 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
       // OnDone cannot run before it has returned.
       work_->Run([this] { Apply(); });
     }
-    void OnDone() override { delete this; }
+    void OnDone() override {
+      callback_edge_.Acquire();
+      delete this;
+    }
 
    private:
     // The stream's slot is given back when its summary is ready (as a unary call's: see
     // AdmittedUnaryReactor), the live count when gRPC reports it done.
     void Answer(const grpc::Status& status) {
       ticket_ = Admission::Ticket();
+      callback_edge_.Release();
       Finish(status);
+    }
+    void Read() {
+      callback_edge_.Release();
+      StartRead(&request_);
     }
     void Apply() {
       absl::StatusOr<RewardVerdict> v = core_->rewards().Reward(request_);
@@ -397,7 +422,7 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
       if (!v->message.empty() && summary_->errors_size() < 10) {
         summary_->add_errors(VerdictStatus(*v).ToString());
       }
-      StartRead(&request_);
+      Read();
     }
 
     BanditCore* core_;
@@ -406,6 +431,7 @@ grpc::ServerReadReactor<bandit::v1::RewardRequest>* GrpcService::RewardStream(
     bandit::v1::RewardRequest request_;
     Admission::Ticket ticket_;  // held until Answer
     LiveCall live_;             // held until OnDone
+    CallbackEdge callback_edge_;
   };
   return new Reactor(core_, blocking_.get(), summary,
                      Admit(ctx, RpcClass::kStream, "/bandit.v1.BanditService/RewardStream"));

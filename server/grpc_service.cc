@@ -71,11 +71,6 @@ void CountAnswer(ServerCounters& c, const absl::Status& s) {
   if (absl::IsResourceExhausted(s)) c.resource_exhausted.fetch_add(1);
 }
 
-// A unary call's reactor. It gives the call's admission slot back when the answer is ready,
-// just before Finish: gRPC reports a call done (OnDone) only after its client has the answer,
-// at times much later on a loaded machine, so a client waiting for each answer before sending
-// the next call was refused while none of its calls was being worked on. The live count is
-// kept until OnDone (GrpcService::WaitCallsDone: a graceful stop lets the answer be written).
 // The edge from a reactor's StartRead / Finish to the OnReadDone / OnDone that gRPC then runs on
 // another thread, for ThreadSanitizer: gRPC provides it inside libgrpc's completion queue, which
 // TSan cannot see in Debian's uninstrumented library, so it reports the reactor's own members
@@ -90,6 +85,11 @@ class CallbackEdge {
   std::atomic<uint32_t> edge_{0};
 };
 
+// A unary call's reactor. It gives the call's admission slot back when the answer is ready,
+// just before Finish: gRPC reports a call done (OnDone) only after its client has the answer,
+// at times much later on a loaded machine, so a client waiting for each answer before sending
+// the next call was refused while none of its calls was being worked on. The live count is
+// kept until OnDone (GrpcService::WaitCallsDone: a graceful stop lets the answer be written).
 class AdmittedUnaryReactor final : public grpc::ServerUnaryReactor {
  public:
   explicit AdmittedUnaryReactor(GrpcService::Admitted admitted)

@@ -62,6 +62,9 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
     if (r->apply_timeout_ms() == 0) r->set_apply_timeout_ms(5000);
     if (r->max_publisher_lead_ms() == 0) r->set_max_publisher_lead_ms(5000);
     if (r->duplicate_window_s() == 0) r->set_duplicate_window_s(120);
+    if (r->import_chunk_bytes() == 0) r->set_import_chunk_bytes(512 << 10);
+    if (r->import_buffer_bytes() == 0) r->set_import_buffer_bytes(int64_t{256} << 20);
+    if (r->import_span_records() == 0) r->set_import_span_records(100000);
   }
   if (c->metrics_address().empty() && c->metrics_port() > 0 && c->metrics_port() <= 65535) {
     c->set_metrics_address(absl::StrCat("127.0.0.1:", c->metrics_port()));
@@ -164,6 +167,12 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
     if (r.max_publisher_lead_ms() < 0)
       return bad("replicated_log.max_publisher_lead_ms", "must be >= 0");
     if (r.duplicate_window_s() < 1) return bad("replicated_log.duplicate_window_s", "must be >= 1");
+    if (r.import_chunk_bytes() < 256 || r.import_chunk_bytes() > (64 << 20))
+      return bad("replicated_log.import_chunk_bytes", "must be in [256, 67108864]");
+    if (r.import_buffer_bytes() < r.import_chunk_bytes())
+      return bad("replicated_log.import_buffer_bytes", "must be >= import_chunk_bytes");
+    if (r.import_span_records() < 1)
+      return bad("replicated_log.import_span_records", "must be >= 1");
   }
   if (c.block_cache_mb() < 8 || c.block_cache_mb() > (1 << 20))
     return bad("block_cache_mb", "must be in [8, 1048576]");

@@ -158,14 +158,15 @@ absl::Status ChooseForGroup(CoreContext* core, const bandit::v1::ChooseRequest& 
     p.set_imputed_reward(ImputedReward(m, *posteriors[t][chosen], chosen_x));
     p.set_deferred(req.defer_learning());
   }
-  if (absl::Status s = core->log->AppendGroupDecision(rows, client_id ? event_id : ""); !s.ok())
+  if (absl::Status s = core->shared_log != nullptr
+                          ? core->shared_log->PublishGroupDecision(rows, event_id, client_id)
+                          : core->log->AppendGroupDecision(rows, client_id ? event_id : "");
+      !s.ok())
     return s;
   for (int t = 0; t < n; ++t) task(t).runtime->decisions.fetch_add(1);
   core->counters.choose.fetch_add(1);
-  group.recent->Add(RecentDecision{
-      std::vector<double>(scratch.context.data(), scratch.context.data() + layout.context_dim),
-      std::vector<std::string>(rows[0].candidate_arms().begin(), rows[0].candidate_arms().end()),
-      scratch.arm_features});
+  // On a replicated log every replica's applier adds it (the same window everywhere).
+  if (core->shared_log == nullptr) group.recent->Add(RecentDecisionOf(rows[0]));
 
   resp->set_event_id(std::move(event_id));
   resp->set_arm_id(req.candidates(chosen).arm_id());

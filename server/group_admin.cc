@@ -27,11 +27,8 @@ absl::Status GroupNotFound(std::string_view name) {
   return absl::NotFoundError(absl::StrCat("name: task group \"", bandit::Sv(name), "\" not found"));
 }
 
-}  // namespace
-
-absl::StatusOr<bandit::v1::TaskGroup> GroupAdmin::CreateGroup(
-    const bandit::v1::CreateGroupRequest& req) {
-  const bandit::v1::TaskGroup& in = req.group();
+// What CreateGroup checks before any state is read.
+absl::Status ValidateGroup(const bandit::v1::TaskGroup& in) {
   if (absl::Status s = spec::ValidateModelName(in.name(), "group.name"); !s.ok()) return s;
   const int n = in.tasks_size();
   if (n == 0) return absl::InvalidArgumentError("group.tasks must name at least one model");
@@ -53,7 +50,25 @@ absl::StatusOr<bandit::v1::TaskGroup> GroupAdmin::CreateGroup(
         !s.ok())
       return s;
   }
+  return absl::OkStatus();
+}
 
+}  // namespace
+
+absl::StatusOr<bandit::v1::TaskGroup> GroupAdmin::CreateGroup(
+    const bandit::v1::CreateGroupRequest& req) {
+  if (core_->shared_log != nullptr) {
+    if (absl::Status s = ValidateGroup(req.group()); !s.ok()) return s;
+    return core_->shared_log->CreateGroup(req);
+  }
+  return ApplyCreateGroup(req, nullptr);
+}
+
+absl::StatusOr<bandit::v1::TaskGroup> GroupAdmin::ApplyCreateGroup(
+    const bandit::v1::CreateGroupRequest& req, const AlsoCommit& also) {
+  const bandit::v1::TaskGroup& in = req.group();
+  if (absl::Status s = ValidateGroup(in); !s.ok()) return s;
+  const int n = in.tasks_size();
   absl::MutexLock lock(&core_->admin_mu);
   if (core_->groups.ByName(in.name()) != nullptr) {
     return absl::AlreadyExistsError(
@@ -109,6 +124,7 @@ absl::StatusOr<bandit::v1::TaskGroup> GroupAdmin::CreateGroup(
   }
   storage::Batch batch = core_->store->NewBatch();
   batch.PutGroup(g->ToStored());
+  if (also) also(batch);
   if (absl::Status s = core_->store->Commit(batch); !s.ok()) return s;
   bandit::v1::TaskGroup out = g->ToApi();
   core_->groups.Put(std::move(g));
@@ -212,11 +228,21 @@ bandit::v1::ListGroupsResponse GroupAdmin::ListGroups() const {
 }
 
 absl::Status GroupAdmin::DeleteGroup(const bandit::v1::DeleteGroupRequest& req) {
+  if (core_->shared_log != nullptr) {
+    if (absl::Status s = spec::ValidateModelName(req.name(), "name"); !s.ok()) return s;
+    return core_->shared_log->DeleteGroup(req);
+  }
+  return ApplyDeleteGroup(req, nullptr);
+}
+
+absl::Status GroupAdmin::ApplyDeleteGroup(const bandit::v1::DeleteGroupRequest& req,
+                                          const AlsoCommit& also) {
   if (absl::Status s = spec::ValidateModelName(req.name(), "name"); !s.ok()) return s;
   absl::MutexLock lock(&core_->admin_mu);
   if (core_->groups.ByName(req.name()) == nullptr) return GroupNotFound(req.name());
   storage::Batch batch = core_->store->NewBatch();
   batch.DeleteGroup(req.name());
+  if (also) also(batch);
   if (absl::Status s = core_->store->Commit(batch); !s.ok()) return s;
   core_->groups.Remove(req.name());
   return absl::OkStatus();

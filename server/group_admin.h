@@ -12,6 +12,8 @@
 #ifndef SERVER_GROUP_ADMIN_H_
 #define SERVER_GROUP_ADMIN_H_
 
+#include <functional>
+
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "bandit/v1/bandit.pb.h"
@@ -42,6 +44,17 @@ class GroupAdmin {
   bandit::v1::ListGroupsResponse ListGroups() const;
   // INVALID_ARGUMENT / NOT_FOUND naming `name`; the store's error, nothing changed.
   absl::Status DeleteGroup(const bandit::v1::DeleteGroupRequest& req);
+
+  // On a replicated log (core->shared_log set) CreateGroup and DeleteGroup check what needs no
+  // state (the INVALID_ARGUMENT cases of the request's own fields), publish the request, and
+  // answer what this replica's applier made of it at its position (the contracts above, the
+  // same on every replica; UNAVAILABLE as SharedLog says). The applier applies them with the
+  // two below, `also` adding its cursor to the change's WriteBatch (called just before the
+  // commit, not when the request is refused; may be empty).
+  using AlsoCommit = std::function<void(storage::Batch&)>;
+  absl::StatusOr<bandit::v1::TaskGroup> ApplyCreateGroup(const bandit::v1::CreateGroupRequest& req,
+                                                         const AlsoCommit& also);
+  absl::Status ApplyDeleteGroup(const bandit::v1::DeleteGroupRequest& req, const AlsoCommit& also);
 
   // Publishes the stored groups (BanditCore::Restore, after the models). The store's error;
   // DATA_LOSS when a stored group names a model that no longer exists.

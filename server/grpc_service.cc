@@ -294,10 +294,7 @@ grpc::ServerUnaryReactor* GrpcService::CreateGroup(grpc::CallbackServerContext* 
                                                    const bandit::v1::CreateGroupRequest* req,
                                                    bandit::v1::TaskGroup* resp) {
   return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/CreateGroup"),
-               [&] {
-                 if (core_->context().shared_log != nullptr) return NotOnReplicatedLog("CreateGroup");
-                 return Assign(core_->groups().CreateGroup(*req), resp);
-               });
+               [&] { return Assign(core_->groups().CreateGroup(*req), resp); });
 }
 grpc::ServerUnaryReactor* GrpcService::GetGroup(grpc::CallbackServerContext* ctx,
                                                 const bandit::v1::GetGroupRequest* req,
@@ -317,7 +314,6 @@ grpc::ServerUnaryReactor* GrpcService::DeleteGroup(grpc::CallbackServerContext* 
                                                    const bandit::v1::DeleteGroupRequest* req,
                                                    bandit::v1::DeleteGroupResponse*) {
   return Unary(core_, ctx, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/DeleteGroup"), [&] {
-    if (core_->context().shared_log != nullptr) return NotOnReplicatedLog("DeleteGroup");
     return core_->groups().DeleteGroup(*req);
   });
 }

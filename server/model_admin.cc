@@ -158,9 +158,11 @@ absl::Status ModelAdmin::ApplyDeleteModel(const bandit::v1::DeleteModelRequest& 
   });
 }
 
-absl::StatusOr<bandit::v1::ImportModelResponse> ModelAdmin::ImportModel(
-    const bandit::v1::ImportModelRequest& req) {
-  if (core_->shared_log != nullptr) return NotOnReplicatedLog("ImportModel");
+namespace {
+
+// What ImportModel checks before any state is read: the format, the spec, every arm.
+absl::StatusOr<std::pair<ModelSpec, std::vector<std::pair<std::string, bandit::Posterior>>>>
+ValidateImport(const bandit::v1::ImportModelRequest& req) {
   const bandit::v1::ModelSnapshot& snap = req.snapshot();
   if (snap.format_version() != spec::kSnapshotFormatVersion) {
     return absl::InvalidArgumentError(absl::StrCat("snapshot.format_version ",
@@ -176,6 +178,27 @@ absl::StatusOr<bandit::v1::ImportModelResponse> ModelAdmin::ImportModel(
   absl::StatusOr<std::vector<std::pair<std::string, bandit::Posterior>>> arms =
       spec::DecodeSnapshotArms(snap, spec);
   if (!arms.ok()) return arms.status();
+  return std::make_pair(std::move(spec), *std::move(arms));
+}
+
+}  // namespace
+
+absl::StatusOr<bandit::v1::ImportModelResponse> ModelAdmin::ImportModel(
+    const bandit::v1::ImportModelRequest& req) {
+  if (core_->shared_log != nullptr) {
+    // Only what needs no state is checked here; the rest at the import's position in the log.
+    if (absl::Status s = ValidateImport(req).status(); !s.ok()) return s;
+    return core_->shared_log->ImportModel(req);
+  }
+  return ApplyImportModel(req, nullptr);
+}
+
+absl::StatusOr<bandit::v1::ImportModelResponse> ModelAdmin::ApplyImportModel(
+    const bandit::v1::ImportModelRequest& req, const AlsoCommit& also) {
+  auto valid = ValidateImport(req);
+  if (!valid.ok()) return valid.status();
+  const ModelSpec& spec = valid->first;
+  const std::vector<std::pair<std::string, bandit::Posterior>>* arms = &valid->second;
 
   absl::MutexLock lock(&core_->admin_mu);
   std::shared_ptr<const ModelState> current = core_->models.ByName(spec.name());
@@ -213,6 +236,7 @@ absl::StatusOr<bandit::v1::ImportModelResponse> ModelAdmin::ImportModel(
     }
     counters->set_stored_arms(counters->stored_arms() + added);
     batch.PutCounters(id, *counters);
+    if (also) also(batch);
     if (absl::Status c = core_->store->Commit(batch); !c.ok()) return c;
     // EraseModel also turns away reader fills that started before the import (ArmCache).
     core_->cache->EraseModel(id);

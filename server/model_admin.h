@@ -44,17 +44,22 @@ class ModelAdmin {
       const bandit::v1::ImportModelRequest& req);
 
   // On a replicated log (core->shared_log set) Create / Update / Delete publish the request
-  // (checked here first) and answer what this replica's applier made of it; ImportModel is
-  // FAILED_PRECONDITION. The applier (server/replicated/replica.h) applies the stream's admin
-  // records with the three below: the local change with the contracts above, `also` adding the
-  // applier's cursor to the change's WriteBatch (called just before the commit, not when the
-  // request is refused first; may be empty).
-  using AlsoCommit = std::function<void(storage::Batch&)>;
+  // (checked here first) and answer what this replica's applier made of it; ImportModel checks
+  // what needs no state (format_version, the spec, every arm: INVALID_ARGUMENT naming the
+  // field), publishes the request in chunks (server/replicated/import_chunks.h) and answers the
+  // applier's result at the last chunk (NOT_FOUND, INVALID_ARGUMENT for an immutable field that
+  // differs, ... as above, the same on every replica). The applier
+  // (server/replicated/replica.h) applies the stream's admin records with the Apply* below: the
+  // local change with the contracts above, `also` adding the applier's cursor (and, for an
+  // import, the removal of its buffered chunks) to the change's WriteBatch (called just before
+  // the commit, not when the request is refused first; may be empty).
   absl::StatusOr<bandit::v1::Model> ApplyCreateModel(const bandit::v1::CreateModelRequest& req,
                                                      const AlsoCommit& also);
   absl::StatusOr<bandit::v1::Model> ApplyUpdateModel(const bandit::v1::UpdateModelRequest& req,
                                                      const AlsoCommit& also);
   absl::Status ApplyDeleteModel(const bandit::v1::DeleteModelRequest& req, const AlsoCommit& also);
+  absl::StatusOr<bandit::v1::ImportModelResponse> ApplyImportModel(
+      const bandit::v1::ImportModelRequest& req, const AlsoCommit& also);
 
  private:
   absl::StatusOr<bandit::v1::Model> WithArmCount(const ModelState& state);

@@ -105,18 +105,26 @@ absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& r
     // Judged at its position in the stream, and counted there (by every replica's applier).
     return core_->shared_log->PublishReward(req.event_id(), req.reward(), named_model.get());
   }
+  absl::StatusOr<RewardVerdict> v = JudgeReward(req.event_id(), req.reward(), named_model);
+  if (!v.ok()) return v.status();
+  Count(*v);
+  return v;
+}
+
+absl::StatusOr<RewardVerdict> Rewards::JudgeReward(
+    std::string_view event_id, double reward, const std::shared_ptr<const ModelState>& named_model) {
   absl::StatusOr<RewardVerdict> v =
-      named_model != nullptr ? RewardNamed(req.event_id(), req.reward(), named_model)
-                             : core_->log->AppendReward(req.event_id(), req.reward(),
-                                                        core_->clock(), core_->models, nullptr);
+      named_model != nullptr ? RewardNamed(event_id, reward, named_model)
+                             : core_->log->AppendReward(event_id, reward, core_->clock(),
+                                                        core_->models, nullptr);
   if (!v.ok()) return v.status();
   if (v->kind == RewardVerdictKind::kUnknown && named_model == nullptr) {
     // Each task of a group decision has its own reward: the request must say whose.
-    absl::StatusOr<std::optional<GroupEvent>> g = FindGroupEvent(req.event_id(), nullptr);
+    absl::StatusOr<std::optional<GroupEvent>> g = FindGroupEvent(event_id, nullptr);
     if (!g.ok()) return g.status();
     if (g->has_value()) {
       v = RewardVerdict{RewardVerdictKind::kInvalid,
-                        absl::StrCat("model: event_id \"", req.event_id(),
+                        absl::StrCat("model: event_id \"", bandit::Sv(event_id),
                                      "\" is a decision of task group \"", (*g)->group->name,
                                      "\", whose tasks each take their own reward; name the task (",
                                      absl::StrJoin((*g)->group->tasks, ", "), ")"),
@@ -125,7 +133,6 @@ absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& r
   }
   // An unknown event id cannot be attributed to a model except through the name given.
   if (v->kind == RewardVerdictKind::kUnknown && v->model == nullptr) v->model = named_model;
-  Count(*v);
   return v;
 }
 
@@ -134,23 +141,29 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
   if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
     return *std::move(bad);
   }
-  // No task groups on a replicated log (their admin is not on it).
   if (core_->shared_log != nullptr) {
     return core_->shared_log->PublishActivate(req.event_id(), named_model.get());
   }
-  absl::StatusOr<std::optional<GroupEvent>> g = FindGroupEvent(req.event_id(), named_model.get());
+  absl::StatusOr<RewardVerdict> v = JudgeActivate(req.event_id(), named_model);
+  if (v.ok() && v->kind == RewardVerdictKind::kAccepted) core_->counters.activations.fetch_add(1);
+  return v;
+}
+
+absl::StatusOr<RewardVerdict> Rewards::JudgeActivate(
+    std::string_view event_id_view, const std::shared_ptr<const ModelState>& named_model) {
+  const std::string event_id(event_id_view);
+  absl::StatusOr<std::optional<GroupEvent>> g = FindGroupEvent(event_id, named_model.get());
   if (!g.ok()) return g.status();
   if (!g->has_value()) {
-    absl::StatusOr<RewardVerdict> v = core_->log->AppendActivate(req.event_id(), core_->clock(),
+    absl::StatusOr<RewardVerdict> v = core_->log->AppendActivate(event_id, core_->clock(),
                                                                  core_->models, named_model.get());
     // The task's own row of a decision of a group deleted since.
     if (v.ok() && v->kind == RewardVerdictKind::kUnknown && named_model != nullptr) {
-      const std::string row = GroupRowId(req.event_id(), named_model->id());
+      const std::string row = GroupRowId(event_id, named_model->id());
       absl::StatusOr<RewardVerdict> own =
           core_->log->AppendActivate(row, core_->clock(), core_->models, named_model.get());
       if (!own.ok() || own->kind != RewardVerdictKind::kUnknown) v = std::move(own);
     }
-    if (v.ok() && v->kind == RewardVerdictKind::kAccepted) core_->counters.activations.fetch_add(1);
     return v;
   }
   // The item was shown for every task of the group: activate each task's row.
@@ -163,17 +176,14 @@ absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateReques
         core_->log->AppendActivate((*g)->rows[t], core_->clock(), core_->models, task.get());
     if (!v.ok()) return v.status();
     v->message = absl::StrReplaceAll(
-        v->message, {{(*g)->rows[t], absl::StrCat(req.event_id(), "\" of task \"", task->name())}});
+        v->message, {{(*g)->rows[t], absl::StrCat(event_id, "\" of task \"", task->name())}});
     if (v->kind == RewardVerdictKind::kAccepted && !accepted.has_value()) accepted = *v;
     if (!first.has_value()) first = *std::move(v);
   }
-  if (accepted.has_value()) {
-    core_->counters.activations.fetch_add(1);
-    return *std::move(accepted);
-  }
+  if (accepted.has_value()) return *std::move(accepted);
   if (!first.has_value()) {
     return RewardVerdict{RewardVerdictKind::kUnknown,
-                         absl::StrCat("event_id \"", req.event_id(), "\": its tasks were deleted"),
+                         absl::StrCat("event_id \"", event_id, "\": its tasks were deleted"),
                          nullptr};
   }
   return *std::move(first);

@@ -42,6 +42,15 @@ class Rewards {
   // deleted, Activate naming a task activates that task's row only. Errors as Reward.
   absl::StatusOr<RewardVerdict> Activate(const bandit::v1::ActivateRequest& req);
 
+  // What Reward and Activate decide once the request checks passed (`named_model`: the model
+  // the request named, or null), at the core's clock, not counted (activations neither): the
+  // replicated log's applier (server/replicated/replica.h) judges every record with them, while
+  // staging, so task-group rows are found by every replica alike. Errors as Reward's.
+  absl::StatusOr<RewardVerdict> JudgeReward(std::string_view event_id, double reward,
+                                            const std::shared_ptr<const ModelState>& named_model);
+  absl::StatusOr<RewardVerdict> JudgeActivate(std::string_view event_id,
+                                              const std::shared_ptr<const ModelState>& named_model);
+
  private:
   void Count(const RewardVerdict& v);
   // Request checks shared by Reward and Activate: nullopt when they pass (and *model is the

@@ -19,6 +19,13 @@ std::string_view ClientEventId(std::string_view row_id) {
   return sep == std::string_view::npos ? row_id : row_id.substr(0, sep);
 }
 
+RecentDecision RecentDecisionOf(const bandit::storage::v1::PendingDecision& row) {
+  return RecentDecision{
+      std::vector<double>(row.context().begin(), row.context().end()),
+      std::vector<std::string>(row.candidate_arms().begin(), row.candidate_arms().end()),
+      std::vector<double>(row.arm_features().begin(), row.arm_features().end())};
+}
+
 void RecentDecisions::Add(RecentDecision d) {
   absl::MutexLock lock(&mu_);
   q_.push_back(std::move(d));

@@ -46,6 +46,9 @@ struct RecentDecision {
   std::vector<double> arm_features;  // candidate-major, arm_feature_dim each
 };
 
+// The recent-decision entry of a group decision, from any of its rows.
+RecentDecision RecentDecisionOf(const bandit::storage::v1::PendingDecision& row);
+
 // Decisions a group keeps for its diversity report.
 inline constexpr size_t kRecentGroupDecisions = 512;
 

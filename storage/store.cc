@@ -58,6 +58,7 @@ constexpr std::string_view kNextModelIdKey = "next_model_id";
 constexpr std::string_view kReplicaCursorKey = "replica_stream_cursor";
 constexpr std::string_view kReplicaClockKey = "replica_log_clock";
 constexpr std::string_view kQuarantinePrefix = "quarantine/";
+constexpr std::string_view kReplicaImportPrefix = "replica_import/";
 
 void AppendBe64(std::string* out, uint64_t v) {
   for (int i = 7; i >= 0; --i) out->push_back(static_cast<char>((v >> (8 * i)) & 0xFF));
@@ -356,6 +357,23 @@ void Batch::PutQuarantined(const QuarantinedEvent& q) {
   std::string key(kQuarantinePrefix);
   AppendBe64(&key, q.seq());
   batch_->Put(store_->cf(kMeta), key, Encode(q));
+}
+void Batch::PutReplicaImportChunk(const ReplicaImportChunk& chunk) {
+  std::string key = absl::StrCat(bandit::Sv(kReplicaImportPrefix), chunk.import_id, "/");
+  AppendBe32(&key, chunk.index);
+  std::string value(1, kValueVersion);
+  AppendBe64(&value, chunk.sequence);
+  AppendBe32(&value, chunk.count);
+  value.append(chunk.data);
+  batch_->Put(store_->cf(kMeta), key, value);
+}
+void Batch::DeleteReplicaImport(std::string_view import_id, uint32_t count) {
+  // Point deletes (see TrimEvents: no range tombstones in a column family read on every call).
+  for (uint32_t i = 0; i < count; ++i) {
+    std::string key = absl::StrCat(bandit::Sv(kReplicaImportPrefix), bandit::Sv(import_id), "/");
+    AppendBe32(&key, i);
+    batch_->Delete(store_->cf(kMeta), key);
+  }
 }
 void Batch::TrimEvents(uint64_t begin, uint64_t end) {
   for (uint64_t seq = begin; seq < end; ++seq) batch_->Delete(store_->cf(kEvents), Be64(seq));
@@ -789,6 +807,29 @@ absl::Status Store::ScanQuarantined(const std::function<bool(const QuarantinedEv
     QuarantinedEvent q;
     if (auto s = Decode(it->value().ToStringView(), &q, "quarantined event"); !s.ok()) return Corrupt(s);
     if (!fn(q)) break;
+  }
+  return Check(it->status(), StoreFault::kReadFailed);
+}
+
+absl::Status Store::ScanReplicaImportChunks(
+    const std::function<bool(const ReplicaImportChunk&)>& fn) {
+  std::unique_ptr<rocksdb::Iterator> it(db_->NewIterator(rocksdb::ReadOptions(), cf(kMeta)));
+  for (it->Seek(S(kReplicaImportPrefix));
+       it->Valid() && it->key().starts_with(S(kReplicaImportPrefix)); it->Next()) {
+    std::string_view key = it->key().ToStringView().substr(kReplicaImportPrefix.size());
+    std::string_view value = it->value().ToStringView();
+    const size_t slash = key.rfind('/');
+    if (slash == std::string_view::npos || key.size() - slash != 5 || value.size() < 13 ||
+        value[0] != kValueVersion) {
+      return Corrupt(absl::DataLossError("replica import chunk: corrupt row"));
+    }
+    ReplicaImportChunk c;
+    c.import_id = std::string(key.substr(0, slash));
+    c.index = ReadBe32(key.substr(slash + 1));
+    c.sequence = ReadBe64(value.substr(1));
+    c.count = ReadBe32(value.substr(9));
+    c.data = std::string(value.substr(13));
+    if (!fn(c)) break;
   }
   return Check(it->status(), StoreFault::kReadFailed);
 }

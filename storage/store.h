@@ -137,6 +137,16 @@ enum class RegretPart : uint8_t { kReservoir = 0, kRecent = 1 };
 class Store;
 
 // A set of writes committed atomically by Store::Commit.
+// One chunk of an ImportModel request on the replicated log, as Batch::PutReplicaImportChunk
+// stores it (storage/FORMAT.md: u8 version 1, u64 sequence, u32 count, then the bytes).
+struct ReplicaImportChunk {
+  std::string import_id;
+  uint32_t index = 0;
+  uint32_t count = 0;     // chunks of the whole import
+  uint64_t sequence = 0;  // the stream sequence that carried it
+  std::string data;
+};
+
 class Batch {
  public:
   ~Batch();
@@ -165,6 +175,12 @@ class Batch {
   void SetReplicaCursor(uint64_t stream_sequence, int64_t log_clock_us);
   // An event the learner will never apply (meta "quarantine/" + seq; storage/FORMAT.md).
   void PutQuarantined(const QuarantinedEvent& q);
+  // The replicated log's open ImportModel chunks (server/replicated/import_chunks.h): one row per
+  // chunk (meta "replica_import/" + import id + "/" + u32 index), written in the batch that
+  // moves the stream cursor past it, deleted (every row of the import) in the batch that
+  // applies or drops the import (rows of indexes [0, count)). REQUIRES: import_id holds no '/'.
+  void PutReplicaImportChunk(const ReplicaImportChunk& chunk);
+  void DeleteReplicaImport(std::string_view import_id, uint32_t count);
   // Deletes the applied events with seq in [begin, end), one point delete each. Not a range
   // delete: every read of the events column family would re-fragment a growing pile of range
   // tombstones in the memtable (it cost ~40% of the server's CPU under Choose load), while
@@ -253,6 +269,9 @@ class Store {
                                const std::function<bool(int, bandit::RegretSample)>& fn);
   // Every quarantined event, in seq order.
   absl::Status ScanQuarantined(const std::function<bool(const QuarantinedEvent&)>& fn);
+  // Every stored ImportModel chunk of the replicated log, by import id then index. DATA_LOSS
+  // for an undecodable row.
+  absl::Status ScanReplicaImportChunks(const std::function<bool(const ReplicaImportChunk&)>& fn);
   // Every stored arm of a model.
   absl::Status ScanArms(uint64_t model_id,
                         const std::function<bool(std::string_view, bandit::Posterior)>& fn);

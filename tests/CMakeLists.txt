@@ -50,7 +50,7 @@ target_compile_definitions(integration_harness PRIVATE
 file(GLOB integration_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/integration/*_test.cc)
 # The JetStream tests need the NATS C client (server/replicated); without it they are not built.
 if(NOT BANDIT_HAVE_NATS)
-  list(FILTER integration_srcs EXCLUDE REGEX "/(jetstream_[^/]*|replicated)_test\\.cc$")
+  list(FILTER integration_srcs EXCLUDE REGEX "/(jetstream_[^/]*|replicated[^/]*)_test\\.cc$")
 endif()
 foreach(src ${integration_srcs})
   get_filename_component(name ${src} NAME_WE)
@@ -80,6 +80,8 @@ target_link_libraries(integration_metrics_test PRIVATE civetweb)
 bandit_add_tests(replicated replicated_log_clock)
 # The core's side of the replicated log (EventLog staging, the learner's replicated mode).
 target_link_libraries(replicated_staging_test PRIVATE server_core)
+# ImportModel chunk reassembly and expiry (server/replicated/import_chunks.h), no NATS.
+target_link_libraries(replicated_import_chunks_test PRIVATE replicated_import_chunks)
 if(BANDIT_HAVE_NATS)
   add_library(nats_cluster STATIC integration/nats_cluster.cc)
   target_link_libraries(nats_cluster PUBLIC integration_harness absl::status absl::statusor
@@ -87,4 +89,6 @@ if(BANDIT_HAVE_NATS)
   target_link_libraries(integration_jetstream_client_test PRIVATE nats_cluster bandit_replicated)
   # bandit-server replicas on the cluster (server/replicated/replica.h), through gRPC only.
   target_link_libraries(integration_replicated_test PRIVATE nats_cluster)
+  # ImportModel and task groups through the log (server/replicated/import_chunks.h).
+  target_link_libraries(integration_replicated_admin_test PRIVATE nats_cluster)
 endif()

@@ -15,6 +15,13 @@ target_include_directories(replicated_log_clock PUBLIC ${replicated_root})
 target_link_libraries(replicated_log_clock PUBLIC absl::status absl::statusor absl::strings
   absl::flat_hash_map)
 
+# replicated_import_chunks: reassembly of ImportModel chunks (import_chunks.h), a pure function
+# of the stream (Abseil only; always built, unit-tested without NATS).
+add_library(replicated_import_chunks STATIC import_chunks.cc)
+target_include_directories(replicated_import_chunks PUBLIC ${replicated_root})
+target_link_libraries(replicated_import_chunks PUBLIC absl::status absl::statusor
+  PRIVATE absl::strings)
+
 # bandit_replicated: the JetStream client, on the NATS C client (Debian: libnats-dev, found by
 # pkg-config as PkgConfig::NATS in the top-level CMakeLists, which sets BANDIT_HAVE_NATS).
 # Built only when it is found.
@@ -26,7 +33,8 @@ if(BANDIT_HAVE_NATS)
   # bandit_replica: bandit-server as one replica on the JetStream log (replica.h): the core's
   # SharedLog, the applier and the ticker. bandit-server links it and defines BANDIT_HAVE_NATS.
   add_library(bandit_replica STATIC replica.cc)
-  target_link_libraries(bandit_replica PUBLIC server_core bandit_replicated PRIVATE absl::strings
+  target_link_libraries(bandit_replica PUBLIC server_core bandit_replicated
+    replicated_import_chunks PRIVATE absl::strings
     absl::str_format absl::time)
   target_link_libraries(bandit-server PRIVATE bandit_replica)
   target_compile_definitions(bandit-server PRIVATE BANDIT_HAVE_NATS=1)

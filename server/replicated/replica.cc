@@ -9,8 +9,13 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
+#include "google/protobuf/io/zero_copy_stream_impl_lite.h"
+#include "google/protobuf/util/delimited_message_util.h"
 #include "server/clock.h"
+#include "server/group_admin.h"
+#include "server/model_admin.h"
 #include "server/rewards.h"
+#include "server/task_groups.h"
 
 namespace server::replicated {
 namespace {
@@ -24,6 +29,10 @@ constexpr size_t kMaxResults = 1 << 16;
 // The decision-log retention sweep runs when the log clock crosses a multiple of this.
 constexpr int64_t kSweepPeriodUs = 60LL * 1'000'000;
 constexpr int kFetchBatch = 256;
+// Attempts of one import chunk's publish (same message id: the stream keeps one copy).
+constexpr int kChunkPublishAttempts = 3;
+// Reasons of dropped imports kept for their callers.
+constexpr size_t kMaxDroppedReasons = 64;
 
 std::string RandomId() {
   static thread_local std::mt19937_64 rng(std::random_device{}() ^
@@ -41,7 +50,9 @@ Replica::Replica(BanditCore* core, bandit::server::v1::ReplicatedLogConfig confi
       c_(core->context()),
       config_(std::move(config)),
       log_clock_us_(log_clock_us),
-      js_(std::move(js)) {}
+      js_(std::move(js)),
+      imports_(ImportLimits{config_.import_buffer_bytes(),
+                            static_cast<uint64_t>(config_.import_span_records())}) {}
 
 absl::StatusOr<std::unique_ptr<Replica>> Replica::Start(
     BanditCore* core, const bandit::server::v1::ReplicatedLogConfig& config,
@@ -62,6 +73,7 @@ absl::StatusOr<std::unique_ptr<Replica>> Replica::Start(
   if (absl::Status s = (*js)->EnsureStream(spec); !s.ok()) return s;
   auto replica = std::unique_ptr<Replica>(new Replica(core, config, log_clock_us, *std::move(js)));
   if (absl::Status s = replica->Restore(); !s.ok()) return s;
+  if (absl::Status s = replica->RestoreImports(); !s.ok()) return s;
   replica->apply_thread_ = std::thread([r = replica.get()] { r->ApplyLoop(); });
   replica->tick_thread_ = std::thread([r = replica.get()] { r->TickLoop(); });
   return replica;
@@ -220,21 +232,39 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
     absl::MutexLock lock(&mu_);
     if (m.sequence <= applied_seq_) return absl::OkStatus();  // delivered again
   }
-  enum class Kind { kDecision, kReward, kActivate, kTick, kAdmin, kUndecodable } kind =
-      Kind::kUndecodable;
+  enum class Kind {
+    kDecision,
+    kGroupDecision,
+    kReward,
+    kActivate,
+    kTick,
+    kAdmin,
+    kImportChunk,
+    kUndecodable
+  } kind = Kind::kUndecodable;
   storage::PendingDecision p;
+  std::vector<storage::PendingDecision> rows;  // kGroupDecision
+  absl::StatusOr<ChunkId> chunk = absl::UnknownError("");  // kImportChunk
   storage::LogEvent e;
   int64_t publisher_us = 0;
   if (m.subject == kDecisionSubject && p.ParseFromString(m.data) && !p.event_id().empty()) {
     kind = Kind::kDecision;
     publisher_us = p.decision_time_us();
+  } else if (m.subject == kGroupDecisionSubject &&
+             !(rows = DecodeGroupRows(m.data)).empty()) {
+    kind = Kind::kGroupDecision;
+    publisher_us = rows.front().decision_time_us();
+  } else if (m.subject == kImportModelSubject && (chunk = ParseChunkMessageId(m.message_id)).ok()) {
+    kind = Kind::kImportChunk;
+    publisher_us = m.stored_time_ns / 1000;
   } else if ((m.subject == kRewardSubject || m.subject == kActivateSubject) &&
              e.ParseFromString(m.data) && !e.event_id().empty()) {
     kind = m.subject == kRewardSubject ? Kind::kReward : Kind::kActivate;
     publisher_us = e.time_us();
   } else if (m.subject == kTickSubject && absl::SimpleAtoi(m.data, &publisher_us)) {
     kind = Kind::kTick;
-  } else if (absl::StartsWith(m.subject, "bandit.events.admin.")) {
+  } else if (absl::StartsWith(m.subject, "bandit.events.admin.") &&
+             m.subject != kImportModelSubject) {
     // An admin record carries no time of its own: the stream's store time is its time (model
     // create and update times come from the log clock).
     kind = Kind::kAdmin;
@@ -273,11 +303,76 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
     }
     expired.push_back(it->second);
   }
+  // Imports whose chunks did not all come within the span: dropped here, alike everywhere.
+  const std::vector<std::string> imports_expired = imports_.Expired(m.sequence);
+  for (const std::string& id : imports_expired) {
+    batch.DeleteReplicaImport(id, imports_.BufferedChunks(id));
+  }
   std::optional<Result> result;
   std::optional<std::pair<int64_t, std::string>> opened;
   uint64_t opened_model = 0;
+  std::vector<std::pair<std::pair<int64_t, std::string>, uint64_t>> opened_rows;  // group rows
+  std::shared_ptr<const TaskGroupState> recent_group;  // the group whose decision this is
+  std::optional<ImportAssembler::Judgement> judged;     // kImportChunk
   bool closed = false;  // a reward accepted: the decision will not expire
-  if (s.ok() && kind == Kind::kDecision) {
+  std::string closed_id = e.event_id();
+  if (s.ok() && kind == Kind::kImportChunk) {
+    judged = imports_.Judge(m.sequence, *chunk, m.data.size());
+    switch (judged->action) {
+      case ImportAssembler::Action::kBuffer:
+        batch.PutReplicaImportChunk(storage::ReplicaImportChunk{
+            chunk->import_id, chunk->index, chunk->count, m.sequence, m.data});
+        break;
+      case ImportAssembler::Action::kDrop:
+        batch.DeleteReplicaImport(chunk->import_id, imports_.BufferedChunks(chunk->import_id));
+        [[fallthrough]];
+      case ImportAssembler::Action::kIgnore:
+        std::fprintf(stderr, "replica: stream sequence %llu: %s\n",
+                     static_cast<unsigned long long>(m.sequence), judged->reason.c_str());
+        result.emplace();
+        result->status = absl::AbortedError(absl::StrCat(
+            "ImportModel was not applied: ", judged->reason,
+            chunk->index + 1 == chunk->count && dropped_imports_.contains(chunk->import_id)
+                ? absl::StrCat(" (", dropped_imports_[chunk->import_id], ")")
+                : "",
+            "; retry the import"));
+        break;
+      case ImportAssembler::Action::kComplete:
+        kind = Kind::kAdmin;  // applied as an admin record, at this position (ApplyImport)
+        break;
+    }
+  } else if (s.ok() && kind == Kind::kGroupDecision) {
+    // The rows of the tasks that still exist here, each with the log clock's decision time and
+    // its own model's window; none when the event id was already used (a client id reused after
+    // the duplicate window), alike everywhere.
+    bool used = false;
+    for (size_t i = 0; i <= rows.size() && !used && s.ok(); ++i) {
+      const std::string id =
+          i < rows.size() ? rows[i].event_id() : std::string(ClientEventId(rows[0].event_id()));
+      absl::StatusOr<std::optional<storage::PendingDecision>> pend = c_.store->GetPending(id);
+      absl::StatusOr<std::optional<storage::OutcomeRecord>> out = c_.store->GetOutcome(id);
+      if (!pend.ok() || !out.ok()) {
+        s = !pend.ok() ? pend.status() : out.status();
+        break;
+      }
+      used = pend->has_value() || out->has_value();
+    }
+    if (used) {
+      std::fprintf(stderr, "replica: stream sequence %llu: group decision %s was already used; "
+                   "ignored\n", static_cast<unsigned long long>(m.sequence),
+                   std::string(ClientEventId(rows[0].event_id())).c_str());
+    }
+    for (size_t i = 0; i < rows.size() && !used && s.ok(); ++i) {
+      storage::PendingDecision& row = rows[i];
+      std::shared_ptr<const ModelState> model = c_.models.ById(row.model_id());
+      if (model == nullptr) continue;  // the task was deleted since the publisher scored it
+      if (recent_group == nullptr) recent_group = c_.groups.OfModel(row.model_id());
+      row.set_decision_time_us(t);
+      row.set_deadline_us(t + model->reward_window_us);
+      s = c_.log->StageDecision(row, /*client_id=*/false);
+      if (s.ok()) opened_rows.push_back({{row.deadline_us(), row.event_id()}, row.model_id()});
+    }
+  } else if (s.ok() && kind == Kind::kDecision) {
     // Decision time and deadline from the log clock, with the window of the model as it is at
     // this position (deleted since the publisher scored it: nothing to store).
     std::shared_ptr<const ModelState> model = c_.models.ById(p.model_id());
@@ -311,9 +406,14 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
                                      e.event_id(), "\" was judged"),
                         nullptr};
     } else if (kind == Kind::kReward) {
-      v = c_.log->AppendReward(e.event_id(), e.reward(), t, c_.models, named.get());
+      // The embedded rules, task-group rows included; the core's clock is t here.
+      v = core_->rewards().JudgeReward(e.event_id(), e.reward(), named);
+      if (named != nullptr) {
+        const std::string row = GroupRowId(e.event_id(), named->id());
+        if (open_ids_.contains(row) && !open_ids_.contains(closed_id)) closed_id = row;
+      }
     } else {
-      v = c_.log->AppendActivate(e.event_id(), t, c_.models, named.get());
+      v = core_->rewards().JudgeActivate(e.event_id(), named);
     }
     if (!v.ok()) {
       s = v.status();
@@ -346,8 +446,25 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
     open_.insert(*opened);
     open_ids_[opened->second] = {opened->first, opened_model};
   }
+  for (auto& [deadline_id, model_id] : opened_rows) {
+    open_.insert(deadline_id);
+    open_ids_[deadline_id.second] = {deadline_id.first, model_id};
+  }
+  if (recent_group != nullptr) recent_group->recent->Add(RecentDecisionOf(rows.front()));
+  for (const std::string& id : imports_expired) {
+    std::fprintf(stderr, "replica: stream sequence %llu: import %s dropped: not complete within "
+                 "import_span_records\n", static_cast<unsigned long long>(m.sequence), id.c_str());
+    NoteDroppedImport(id, "not complete within import_span_records");
+  }
+  if (judged.has_value()) {
+    if (judged->action == ImportAssembler::Action::kBuffer) {
+      imports_.Buffer(m.sequence, *chunk, m.data);
+    } else if (judged->action == ImportAssembler::Action::kDrop) {
+      NoteDroppedImport(chunk->import_id, judged->reason);
+    }
+  }
   if (closed) {
-    const std::string& id = e.event_id();
+    const std::string& id = closed_id;
     if (auto it = open_ids_.find(id); it != open_ids_.end()) {
       open_.erase({it->second.first, id});
       open_ids_.erase(it);
@@ -361,7 +478,9 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
       c_.counters.activations.fetch_add(1);
     }
   }
-  if (kind == Kind::kAdmin) return ApplyAdmin(m, t);
+  if (kind == Kind::kAdmin) {
+    return judged.has_value() ? ApplyImport(m, t, *chunk) : ApplyAdmin(m, t);
+  }
   records_.fetch_add(1);
   Record(m.sequence, std::move(result));
   return absl::OkStatus();
@@ -401,9 +520,29 @@ absl::Status Replica::ApplyAdmin(const LogMessage& m, int64_t t) {
     r.status = req.ParseFromString(m.data)
                    ? core_->admin().ApplyDeleteModel(req, also)
                    : absl::InvalidArgumentError("undecodable DeleteModel record");
+  } else if (m.subject == kCreateGroupSubject) {
+    bandit::v1::CreateGroupRequest req;
+    if (!req.ParseFromString(m.data)) {
+      r.status = absl::InvalidArgumentError("undecodable CreateGroup record");
+    } else if (absl::StatusOr<bandit::v1::TaskGroup> g = core_->groups().ApplyCreateGroup(req, also);
+               g.ok()) {
+      r.group = *std::move(g);
+    } else {
+      r.status = g.status();
+    }
+  } else if (m.subject == kDeleteGroupSubject) {
+    bandit::v1::DeleteGroupRequest req;
+    r.status = req.ParseFromString(m.data)
+                   ? core_->groups().ApplyDeleteGroup(req, also)
+                   : absl::InvalidArgumentError("undecodable DeleteGroup record");
   } else {
     r.status = absl::InvalidArgumentError(absl::StrCat("unknown admin subject ", m.subject));
   }
+  return FinishAdmin(m, t, std::move(r), hooked, nullptr);
+}
+
+absl::Status Replica::FinishAdmin(const LogMessage& m, int64_t t, Result r, bool hooked,
+                                  const std::function<void(storage::Batch&)>& also) {
   if (hooked && !r.status.ok()) return r.status;  // the commit failed: retry the record
   if (!hooked) {
     // Refused before any write. A store error is this replica's, not the record's: retry, or
@@ -411,11 +550,84 @@ absl::Status Replica::ApplyAdmin(const LogMessage& m, int64_t t) {
     if (IsStoreRetry(r.status)) return r.status;
     storage::Batch b = c_.store->NewBatch();
     b.SetReplicaCursor(m.sequence, t);
+    if (also) also(b);
     if (absl::Status s = c_.store->Commit(b); !s.ok()) return s;
   }
   records_.fetch_add(1);
   Record(m.sequence, std::move(r));
   return absl::OkStatus();
+}
+
+absl::Status Replica::ApplyImport(const LogMessage& m, int64_t t, const ChunkId& id) {
+  // As every admin record: every earlier event is learned under the model as it was.
+  WaitForLearner();
+  const uint32_t buffered = imports_.BufferedChunks(id.import_id);
+  auto forget = [&](storage::Batch& b) { b.DeleteReplicaImport(id.import_id, buffered); };
+  bool hooked = false;
+  auto also = [&](storage::Batch& b) {
+    b.SetReplicaCursor(m.sequence, t);
+    forget(b);
+    hooked = true;
+  };
+  Result r;
+  bandit::v1::ImportModelRequest req;
+  if (!req.ParseFromString(imports_.Assemble(id.import_id, m.data))) {
+    r.status = absl::InvalidArgumentError(
+        absl::StrCat("import ", id.import_id, ": its chunks are no ImportModelRequest"));
+  } else if (absl::StatusOr<bandit::v1::ImportModelResponse> resp =
+                 core_->admin().ApplyImportModel(req, also);
+             resp.ok()) {
+    r.import = *std::move(resp);
+  } else {
+    r.status = resp.status();
+  }
+  if (absl::Status s = FinishAdmin(m, t, std::move(r), hooked, forget); !s.ok()) return s;
+  imports_.Remove(id.import_id);
+  return absl::OkStatus();
+}
+
+absl::Status Replica::RestoreImports() {
+  std::string open_id;
+  uint32_t next = 0;
+  return c_.store->ScanReplicaImportChunks([&](const storage::ReplicaImportChunk& c) {
+    if (c.import_id != open_id) {
+      open_id = c.import_id;
+      next = 0;
+    }
+    // Rows are written in order and deleted whole; a gap would be a damaged store: keep the
+    // prefix (the import then drops at its next chunk, as it would on a replica missing it).
+    if (c.index == next) {
+      imports_.Restore(c.sequence, ChunkId{c.import_id, c.index, c.count}, c.data);
+      ++next;
+    }
+    return true;
+  });
+}
+
+void Replica::NoteDroppedImport(const std::string& import_id, std::string reason) {
+  imports_.Remove(import_id);
+  dropped_imports_[import_id] = std::move(reason);
+  while (dropped_imports_.size() > kMaxDroppedReasons) {
+    dropped_imports_.erase(dropped_imports_.begin());
+  }
+}
+
+std::vector<storage::PendingDecision> Replica::DecodeGroupRows(const std::string& data) {
+  // Length-delimited PendingDecision rows (protobuf's delimited framing: a varint size, then
+  // the message), in the group's task order.
+  std::vector<storage::PendingDecision> rows;
+  google::protobuf::io::ArrayInputStream in(data.data(), static_cast<int>(data.size()));
+  for (;;) {
+    storage::PendingDecision row;
+    bool clean_eof = false;
+    if (!google::protobuf::util::ParseDelimitedFromZeroCopyStream(&row, &in, &clean_eof)) {
+      if (!clean_eof) rows.clear();
+      break;
+    }
+    if (row.event_id().empty()) return {};
+    rows.push_back(std::move(row));
+  }
+  return rows;
 }
 
 // ---------------------------------------------------------------- ticker
@@ -587,6 +799,101 @@ absl::Status Replica::DeleteModel(const bandit::v1::DeleteModelRequest& req) {
                           req.SerializeAsString());
   if (!r.ok()) return r.status();
   if (!r->second.has_value()) return absl::AbortedError("DeleteModel: outcome no longer known");
+  return r->second->status;
+}
+
+absl::Status Replica::PublishGroupDecision(const std::vector<storage::PendingDecision>& rows,
+                                           std::string_view event_id, bool client_id) {
+  if (client_id) {
+    // What this replica already holds under the id or any of its rows (the stream decides the
+    // rest: a duplicate PubAck below, or the applier ignoring a reuse after the window).
+    for (size_t i = 0; i <= rows.size(); ++i) {
+      const std::string id = i < rows.size() ? rows[i].event_id() : std::string(event_id);
+      absl::StatusOr<std::optional<storage::PendingDecision>> p = c_.store->GetPending(id);
+      if (!p.ok()) return p.status();
+      absl::StatusOr<std::optional<storage::OutcomeRecord>> o = c_.store->GetOutcome(id);
+      if (!o.ok()) return o.status();
+      if (p->has_value() || o->has_value()) {
+        return absl::AlreadyExistsError(
+            absl::StrCat("event_id \"", bandit::Sv(event_id), "\" was already used"));
+      }
+    }
+  }
+  std::string data;
+  {
+    google::protobuf::io::StringOutputStream out(&data);
+    const int64_t now = WallClockMicros();  // the publisher's clock moves the log clock
+    for (storage::PendingDecision row : rows) {
+      row.set_decision_time_us(now);
+      google::protobuf::util::SerializeDelimitedToZeroCopyStream(row, &out);
+    }
+  }
+  absl::StatusOr<PublishAck> ack =
+      js_->Publish(config_.stream(), kGroupDecisionSubject, absl::StrCat("d:", bandit::Sv(event_id)),
+                   data, absl::Milliseconds(config_.publish_timeout_ms()));
+  if (!ack.ok()) return ack.status();
+  NoteAcked(ack->sequence);
+  if (ack->duplicate) {
+    return absl::AlreadyExistsError(absl::StrCat("event_id \"", bandit::Sv(event_id),
+                                                 "\" was already used (stream sequence ",
+                                                 ack->sequence, ")"));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<bandit::v1::ImportModelResponse> Replica::ImportModel(
+    const bandit::v1::ImportModelRequest& req) {
+  const std::string data = req.SerializeAsString();
+  if (static_cast<int64_t>(data.size()) > config_.import_buffer_bytes()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "snapshot: the request is ", data.size(), " bytes, more than the replicas buffer "
+        "(replicated_log.import_buffer_bytes ", config_.import_buffer_bytes(), ")"));
+  }
+  const std::vector<std::string> chunks =
+      SplitIntoChunks(data, static_cast<size_t>(config_.import_chunk_bytes()));
+  ChunkId id{RandomId(), 0, static_cast<uint32_t>(chunks.size())};
+  if (chunks.size() > kMaxImportChunks) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "snapshot: the request needs ", chunks.size(), " chunks of import_chunk_bytes, more than ",
+        kMaxImportChunks));
+  }
+  // In order, each acknowledged before the next (the applier requires it); a chunk is retried
+  // with its message id, so the stream keeps one copy.
+  for (uint32_t i = 0; i + 1 < id.count; ++i) {
+    id.index = i;
+    absl::StatusOr<PublishAck> ack;
+    for (int attempt = 0; attempt < kChunkPublishAttempts; ++attempt) {
+      ack = js_->Publish(config_.stream(), kImportModelSubject, ChunkMessageId(id), chunks[i],
+                         absl::Milliseconds(config_.publish_timeout_ms()));
+      if (ack.ok() || !absl::IsUnavailable(ack.status())) break;
+    }
+    if (!ack.ok()) return ack.status();
+    NoteAcked(ack->sequence);
+  }
+  id.index = id.count - 1;
+  auto r = PublishAndWait(kImportModelSubject, ChunkMessageId(id), chunks.back());
+  if (!r.ok()) return r.status();
+  if (!r->second.has_value()) return absl::AbortedError("ImportModel: outcome no longer known");
+  if (!r->second->status.ok()) return r->second->status;
+  if (!r->second->import.has_value()) return absl::AbortedError("ImportModel: not applied");
+  return *r->second->import;
+}
+
+absl::StatusOr<bandit::v1::TaskGroup> Replica::CreateGroup(
+    const bandit::v1::CreateGroupRequest& req) {
+  auto r = PublishAndWait(kCreateGroupSubject, absl::StrCat("m:", RandomId()),
+                          req.SerializeAsString());
+  if (!r.ok()) return r.status();
+  if (!r->second.has_value()) return absl::AbortedError("CreateGroup: outcome no longer known");
+  if (!r->second->status.ok()) return r->second->status;
+  return *r->second->group;
+}
+
+absl::Status Replica::DeleteGroup(const bandit::v1::DeleteGroupRequest& req) {
+  auto r = PublishAndWait(kDeleteGroupSubject, absl::StrCat("m:", RandomId()),
+                          req.SerializeAsString());
+  if (!r.ok()) return r.status();
+  if (!r->second.has_value()) return absl::AbortedError("DeleteGroup: outcome no longer known");
   return r->second->status;
 }
 

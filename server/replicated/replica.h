@@ -13,8 +13,11 @@
 //   WriteBatch: a crash neither loses nor doubles a stream record. Verdicts are therefore a pure
 //   function of the stream prefix, the same on every replica. The learner applies the local
 //   events as on a single server (no expiry thread; finalised at the events' log times).
-// - Admin records wait until the learner has applied every earlier local event (the learner
-//   reads model specs at apply time), then apply with the cursor in the change's WriteBatch.
+// - Admin records (model create / update / delete / import, task-group create / delete) wait
+//   until the learner has applied every earlier local event (the learner reads model specs at
+//   apply time), then apply with the cursor in the change's WriteBatch. An import comes in
+//   chunks (import_chunks.h): each buffered chunk is stored (meta row) in the batch that moves
+//   the cursor past it, and the whole import applies at its last chunk, deleting those rows.
 //   The decision-log retention sweep runs the same way, when the log clock crosses a minute.
 // - Ticker (one thread): publishes tick:<floor(now / tick_interval)> each interval.
 //
@@ -24,6 +27,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <memory>
 #include <optional>
@@ -31,6 +35,7 @@
 #include <string>
 #include <thread>
 #include <utility>
+#include <vector>
 
 #include "absl/base/thread_annotations.h"
 #include "absl/container/flat_hash_map.h"
@@ -39,6 +44,7 @@
 #include "absl/synchronization/mutex.h"
 #include "bandit/server/v1/server_config.pb.h"
 #include "server/bandit_core.h"
+#include "server/replicated/import_chunks.h"
 #include "server/replicated/jetstream_client.h"
 #include "server/replicated/shared_log.h"
 
@@ -53,6 +59,12 @@ inline constexpr char kCreateModelSubject[] = "bandit.events.admin.create_model"
 inline constexpr char kUpdateModelSubject[] = "bandit.events.admin.update_model";
 inline constexpr char kDeleteModelSubject[] = "bandit.events.admin.delete_model";
 inline constexpr char kTickSubject[] = "bandit.events.tick";
+// A task group's decision: every task's row in one record (message id d:<event id>).
+inline constexpr char kGroupDecisionSubject[] = "bandit.events.group_decision";
+// One chunk of an ImportModelRequest (message id import:<id>:<i>/<n>, import_chunks.h).
+inline constexpr char kImportModelSubject[] = "bandit.events.admin.import_model";
+inline constexpr char kCreateGroupSubject[] = "bandit.events.admin.create_group";
+inline constexpr char kDeleteGroupSubject[] = "bandit.events.admin.delete_group";
 
 // What a replica has done, for metrics, tests and the load tool.
 struct ReplicaStats {
@@ -96,6 +108,13 @@ class Replica final : public SharedLog {
   absl::StatusOr<bandit::v1::Model> CreateModel(const bandit::v1::CreateModelRequest& req) override;
   absl::StatusOr<bandit::v1::Model> UpdateModel(const bandit::v1::UpdateModelRequest& req) override;
   absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req) override;
+  absl::Status PublishGroupDecision(const std::vector<storage::PendingDecision>& rows,
+                                    std::string_view event_id, bool client_id) override;
+  absl::StatusOr<bandit::v1::ImportModelResponse> ImportModel(
+      const bandit::v1::ImportModelRequest& req) override;
+  absl::StatusOr<bandit::v1::TaskGroup> CreateGroup(
+      const bandit::v1::CreateGroupRequest& req) override;
+  absl::Status DeleteGroup(const bandit::v1::DeleteGroupRequest& req) override;
   bool WaitCaughtUp(absl::Duration max_wait) override;
 
  private:
@@ -104,6 +123,8 @@ class Replica final : public SharedLog {
     absl::Status status;                  // admin: the local application's status
     std::optional<RewardVerdict> verdict;  // reward / activate
     std::optional<bandit::v1::Model> model;
+    std::optional<bandit::v1::ImportModelResponse> import;
+    std::optional<bandit::v1::TaskGroup> group;
   };
   Replica(BanditCore* core, bandit::server::v1::ReplicatedLogConfig config,
           std::atomic<int64_t>* log_clock_us, std::unique_ptr<JetStreamClient> js);
@@ -114,6 +135,21 @@ class Replica final : public SharedLog {
   // Applies one record (retried by the loop on a store error: nothing of it was committed).
   absl::Status ApplyMessage(const LogMessage& m);
   absl::Status ApplyAdmin(const LogMessage& m, int64_t t);
+  // The last chunk of an import (import_chunks.h): the whole request applied at its position,
+  // with the cursor and the removal of the import's buffered chunks in one WriteBatch.
+  absl::Status ApplyImport(const LogMessage& m, int64_t t, const ChunkId& id);
+  // Rebuilds the ImportAssembler from the chunks the store holds (at start, after Restore).
+  absl::Status RestoreImports();
+  // The end of an admin record: `r` recorded for the caller. `hooked`: the change's own batch
+  // (with the cursor) was committed or failed; otherwise a batch with the cursor and `also` is
+  // committed here (the record was refused alike everywhere), unless the refusal is a store
+  // error of this replica (returned: the record is retried).
+  absl::Status FinishAdmin(const LogMessage& m, int64_t t, Result r, bool hooked,
+                           const std::function<void(storage::Batch&)>& also);
+  // Forgets a dropped import, keeping why for its caller.
+  void NoteDroppedImport(const std::string& import_id, std::string reason);
+  // Group decision records: the rows, decoded (empty: undecodable).
+  static std::vector<storage::PendingDecision> DecodeGroupRows(const std::string& data);
   absl::Status SweepIfDue(int64_t t);
   // Blocks until the learner has applied every local event logged so far (or stop).
   void WaitForLearner();
@@ -139,6 +175,11 @@ class Replica final : public SharedLog {
   // Open decisions: (deadline, event id) in expiry order, and by id (deadline, model id).
   std::set<std::pair<int64_t, std::string>> open_;
   absl::flat_hash_map<std::string, std::pair<int64_t, uint64_t>> open_ids_;
+  // Chunks of imports not complete yet (mirrored in the store's replica_import rows).
+  ImportAssembler imports_;
+  // Why recent imports were dropped, for the caller waiting on their last chunk (memory only,
+  // bounded; after a restart the caller is told "not open").
+  std::map<std::string, std::string> dropped_imports_;
 
   mutable absl::Mutex mu_;
   uint64_t applied_seq_ ABSL_GUARDED_BY(mu_) = 0;

@@ -9,12 +9,11 @@
 #define SERVER_REPLICATED_SHARED_LOG_H_
 
 #include <string_view>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "absl/strings/str_cat.h"
 #include "absl/time/time.h"
-#include "bandit/absl_compat.h"
 #include "bandit/v1/bandit.pb.h"
 #include "server/event_log.h"
 #include "server/model_registry.h"
@@ -33,6 +32,11 @@ class SharedLog {
   // within the duplicate window); UNAVAILABLE when no acknowledgement came (no quorum, the
   // connection down): outcome unknown, a retry with the same event id is deduplicated.
   virtual absl::Status PublishDecision(const storage::PendingDecision& pending, bool client_id) = 0;
+  // Choose on a task of a task group: one record with every task's row (server/task_groups.h),
+  // under the client-visible event id `event_id`; each replica's applier stores the rows that
+  // the group's tasks still have at that position, alike. Errors as PublishDecision's.
+  virtual absl::Status PublishGroupDecision(const std::vector<storage::PendingDecision>& rows,
+                                            std::string_view event_id, bool client_id) = 0;
 
   // Reward / Activate: appends the record, waits until this replica's applier has applied it,
   // and returns the verdict given at its position (the same on every replica). A retry the
@@ -53,18 +57,22 @@ class SharedLog {
   virtual absl::StatusOr<bandit::v1::Model> UpdateModel(
       const bandit::v1::UpdateModelRequest& req) = 0;
   virtual absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req) = 0;
+  // ImportModel: the request in chunks (server/replicated/import_chunks.h), applied by every
+  // replica at the position of the last chunk. Answers ModelAdmin's result there, or ABORTED
+  // when the replicas dropped the import (a chunk missing, the import buffer full: retry), or
+  // UNAVAILABLE as above (a retry publishes a new import; applying one twice leaves the same
+  // state, but its version is counted twice).
+  virtual absl::StatusOr<bandit::v1::ImportModelResponse> ImportModel(
+      const bandit::v1::ImportModelRequest& req) = 0;
+  // Task groups (GroupAdmin's contracts), as model administration.
+  virtual absl::StatusOr<bandit::v1::TaskGroup> CreateGroup(
+      const bandit::v1::CreateGroupRequest& req) = 0;
+  virtual absl::Status DeleteGroup(const bandit::v1::DeleteGroupRequest& req) = 0;
 
   // The Drain RPC: waits at most max_wait until this replica has applied everything the stream
   // held at the call (and its learner every local event that produced). Returns whether it did.
   virtual bool WaitCaughtUp(absl::Duration max_wait) = 0;
 };
-
-// What an RPC the replicated log does not carry answers: FAILED_PRECONDITION naming it.
-inline absl::Status NotOnReplicatedLog(std::string_view rpc) {
-  return absl::FailedPreconditionError(
-      absl::StrCat(bandit::Sv(rpc), " is not supported with a replicated log (replicated_log is set): it "
-                        "would change one replica only"));
-}
 
 }  // namespace server
 

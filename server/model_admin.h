@@ -53,6 +53,7 @@ class ModelAdmin {
   // local change with the contracts above, `also` adding the applier's cursor (and, for an
   // import, the removal of its buffered chunks) to the change's WriteBatch (called just before
   // the commit, not when the request is refused first; may be empty).
+  using AlsoCommit = std::function<void(storage::Batch&)>;
   absl::StatusOr<bandit::v1::Model> ApplyCreateModel(const bandit::v1::CreateModelRequest& req,
                                                      const AlsoCommit& also);
   absl::StatusOr<bandit::v1::Model> ApplyUpdateModel(const bandit::v1::UpdateModelRequest& req,

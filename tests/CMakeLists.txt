@@ -90,5 +90,5 @@ if(BANDIT_HAVE_NATS)
   # bandit-server replicas on the cluster (server/replicated/replica.h), through gRPC only.
   target_link_libraries(integration_replicated_test PRIVATE nats_cluster)
   # ImportModel and task groups through the log (server/replicated/import_chunks.h).
-  target_link_libraries(integration_replicated_admin_test PRIVATE nats_cluster)
+  target_link_libraries(integration_replicated_admin_test PRIVATE nats_cluster bandit_replicated)
 endif()

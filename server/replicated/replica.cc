@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
+#include "bandit/absl_compat.h"
 #include "google/protobuf/io/zero_copy_stream_impl_lite.h"
 #include "google/protobuf/util/delimited_message_util.h"
 #include "server/clock.h"
@@ -737,7 +738,10 @@ absl::StatusOr<RewardVerdict> Replica::PublishReward(std::string_view event_id, 
   e.set_model_id(model != nullptr ? model->id() : 0);
   e.set_reward(reward);
   e.set_time_us(WallClockMicros());
-  auto r = PublishAndWait(kRewardSubject, absl::StrCat("r:", bandit::Sv(event_id)), e.SerializeAsString());
+  // Per task: a task group's decision takes one reward per task under one event id.
+  std::string message_id = absl::StrCat("r:", bandit::Sv(event_id));
+  if (model != nullptr) absl::StrAppend(&message_id, ":", model->id());
+  auto r = PublishAndWait(kRewardSubject, std::move(message_id), e.SerializeAsString());
   if (!r.ok()) return r.status();
   const PublishAck& ack = r->first;
   if (!r->second.has_value() || !r->second->verdict.has_value()) {

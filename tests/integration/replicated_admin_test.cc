@@ -278,19 +278,19 @@ class ReplicatedAdminTest : public testing::Test {
 
 TEST_F(ReplicatedAdminTest, AChunkedImportIsAppliedByEveryReplicaAndTheyStayIdentical) {
   AddReplicas(3, kSmallChunkBytes);
-  // 48 arms at d = 4: ~15 KB serialised, 4 chunks of 4 KB.
-  const v1::ImportModelRequest req = ImportRequest(Spec("imp"), 48, kDim, /*create=*/true);
+  // 160 arms at d = 4: ~31 KB serialised, 8 chunks of 4 KB.
+  const v1::ImportModelRequest req = ImportRequest(Spec("imp"), 160, kDim, /*create=*/true);
   ASSERT_GT(req.ByteSizeLong(), 3u * kSmallChunkBytes);
   absl::StatusOr<v1::ImportModelResponse> resp = Import(*replicas_[0], req);
   ASSERT_THAT(resp, IsOk());
-  EXPECT_EQ(resp->arms_imported(), 48);
+  EXPECT_EQ(resp->arms_imported(), 160);
   EXPECT_EQ(resp->model().version(), 1);
   CatchUpAll();
   ExpectArmsAre("imp", req);
   for (auto& r : replicas_) {
     absl::StatusOr<v1::Model> m = GetModel(*r, "imp");
     ASSERT_THAT(m, IsOk());
-    EXPECT_EQ(m->arm_count(), 48);
+    EXPECT_EQ(m->arm_count(), 160);
     // The times come from the log clock at the import's last chunk: the same everywhere.
     EXPECT_EQ(m->create_time().SerializeAsString(), resp->model().create_time().SerializeAsString());
   }
@@ -357,7 +357,7 @@ TEST_F(ReplicatedAdminTest, AChunkedImportIsAppliedByEveryReplicaAndTheyStayIden
     absl::StatusOr<v1::Model> m = GetModel(*r, "imp");
     ASSERT_THAT(m, IsOk());
     EXPECT_EQ(m->version(), 2);
-    EXPECT_EQ(m->arm_count(), 48);
+    EXPECT_EQ(m->arm_count(), 160);
   }
   ExpectSameArms("imp");
   DumpLogsOnFailure();
@@ -371,7 +371,7 @@ TEST_F(ReplicatedAdminTest, AReplicaKilledBetweenChunksAppliesTheImportLikeTheOt
   AddReplicas(3, kSmallChunkBytes);
   ASSERT_THAT(CreateModel(*replicas_[0], Spec("warm")), IsOk());
   CatchUpAll();
-  const v1::ImportModelRequest req = ImportRequest(Spec("warm"), 40, kDim, /*create=*/false);
+  const v1::ImportModelRequest req = ImportRequest(Spec("warm"), 100, kDim, /*create=*/false);
   const std::string data = req.SerializeAsString();
   const size_t chunk = 3000;
   const uint32_t n = static_cast<uint32_t>((data.size() + chunk - 1) / chunk);
@@ -410,7 +410,7 @@ TEST_F(ReplicatedAdminTest, AReplicaKilledBetweenChunksAppliesTheImportLikeTheOt
     absl::StatusOr<v1::Model> m = GetModel(*r, "warm");
     ASSERT_THAT(m, IsOk());
     EXPECT_EQ(m->version(), 2);
-    EXPECT_EQ(m->arm_count(), 40);
+    EXPECT_EQ(m->arm_count(), 100);
   }
   for (int i = 0; i < 20; ++i) {
     const std::string id = absl::StrCat("after-", i);

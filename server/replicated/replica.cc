@@ -676,12 +676,18 @@ absl::StatusOr<std::pair<PublishAck, std::optional<Replica::Result>>> Replica::P
 }
 
 absl::Status Replica::PreCheckReward(std::string_view event_id, double reward, bool activate,
+                                     const ModelState* named,
                                      std::optional<RewardVerdict>* rejected) {
   // Only what is certain before the log decides: a reward outside the range of a decision this
   // replica already holds (a retry with a corrected value must not be deduplicated against it).
   if (activate) return absl::OkStatus();
   absl::StatusOr<std::optional<storage::PendingDecision>> p = c_.store->GetPending(event_id);
   if (!p.ok()) return p.status();
+  if (!p->has_value() && named != nullptr) {
+    // The named task's row of a task group's decision.
+    p = c_.store->GetPending(GroupRowId(event_id, named->id()));
+    if (!p.ok()) return p.status();
+  }
   if (!p->has_value()) return absl::OkStatus();
   std::shared_ptr<const ModelState> model = c_.models.ById((*p)->model_id());
   if (model == nullptr) return absl::OkStatus();
@@ -727,7 +733,7 @@ absl::Status Replica::PublishDecision(const storage::PendingDecision& pending, b
 absl::StatusOr<RewardVerdict> Replica::PublishReward(std::string_view event_id, double reward,
                                                      const ModelState* model) {
   std::optional<RewardVerdict> rejected;
-  if (absl::Status s = PreCheckReward(event_id, reward, false, &rejected); !s.ok()) return s;
+  if (absl::Status s = PreCheckReward(event_id, reward, false, model, &rejected); !s.ok()) return s;
   if (rejected.has_value()) {
     CountRewardVerdict(c_.counters, *rejected);
     return *std::move(rejected);

@@ -2,9 +2,10 @@
 // "Server on the log"): the SharedLog the core's RPC paths call, and the applier that turns the
 // stream into this replica's local events.
 //
-// - RPC paths: Choose publishes the scored decision and answers after the PubAck; Reward,
-//   Activate and model admin publish, then wait until the applier has passed their sequence
-//   and answer the verdict (or admin result) recorded there.
+// - RPC paths: Choose publishes the scored decision (a task group's: every task's row in one
+//   record) and answers after the PubAck; Reward, Activate, model and group admin publish,
+//   then wait until the applier has passed their sequence and answer the verdict (or admin
+//   result) recorded there; ImportModel publishes its chunks in order and waits at the last.
 // - Applier (one thread): reads the stream in order from the replica's stream cursor. For each
 //   record it moves the log clock to T = max(clock, effective publisher time), expires (in
 //   (deadline, event id) order) every open decision with deadline < T, then applies the record
@@ -161,6 +162,7 @@ class Replica final : public SharedLog {
   // Waits until the applier's sleep would end or Stop is called; false once stopping.
   bool Pause(absl::Duration d);
   absl::Status PreCheckReward(std::string_view event_id, double reward, bool activate,
+                              const ModelState* named,
                               std::optional<RewardVerdict>* rejected);
 
   BanditCore* const core_;

@@ -1,6 +1,7 @@
 // The replicated log as the server core sees it (issue 12; server/replicated/README.md): what
-// Choose, Reward, Activate, model administration and Drain do instead of writing the embedded
-// event log when the server runs on a JetStream stream. Header-only, so server_core builds
+// Choose (also on a task group), Reward, Activate, model and task-group administration
+// (ImportModel included) and Drain do instead of writing the embedded event log when the
+// server runs on a JetStream stream. Header-only, so server_core builds
 // without libnats; the implementation is server/replicated/replica.h.
 //
 // Threading: every method is thread-safe and may block (a publish, then a wait for this

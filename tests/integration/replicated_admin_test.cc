@@ -508,6 +508,14 @@ TEST_F(ReplicatedAdminTest, ATaskGroupOnTheLogDecidesAndIsDeletedAlikeOnEveryRep
   // A group decision's reward must name the task: the applier's verdict, INVALID_ARGUMENT.
   absl::StatusOr<v1::RewardResponse> unnamed = Reward(Random(), "g-0", 1.0);
   EXPECT_TRUE(absl::IsInvalidArgument(unnamed.status())) << unnamed.status();
+  // A task's reward outside its range is refused before publishing, so the corrected retry
+  // (same event id and task) is not deduplicated against it.
+  absl::StatusOr<v1::RewardResponse> out_of_range = Reward(*replicas_[1], "g-2", 5.0, "t1");
+  EXPECT_TRUE(absl::IsInvalidArgument(out_of_range.status())) << out_of_range.status();
+  absl::StatusOr<v1::RewardResponse> corrected = Reward(*replicas_[1], "g-2", 0.5, "t1");
+  ASSERT_THAT(corrected, IsOk());
+  EXPECT_FALSE(corrected->duplicate());
+  ++rewards_t1;
   // A second reward for the same task's row: duplicate, through any replica.
   absl::StatusOr<v1::RewardResponse> dup = Reward(*replicas_[2], "g-0", 0.9, "t1");
   ASSERT_THAT(dup, IsOk());

@@ -82,6 +82,8 @@ bandit_add_tests(replicated replicated_log_clock)
 target_link_libraries(replicated_staging_test PRIVATE server_core)
 # ImportModel chunk reassembly and expiry (server/replicated/import_chunks.h), no NATS.
 target_link_libraries(replicated_import_chunks_test PRIVATE replicated_import_chunks)
+# The core's side of model import and task groups on the log (Apply*, chunk rows, JudgeReward).
+target_link_libraries(replicated_admin_apply_test PRIVATE server_core)
 if(BANDIT_HAVE_NATS)
   add_library(nats_cluster STATIC integration/nats_cluster.cc)
   target_link_libraries(nats_cluster PUBLIC integration_harness absl::status absl::statusor

@@ -62,7 +62,7 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
     if (r->apply_timeout_ms() == 0) r->set_apply_timeout_ms(5000);
     if (r->max_publisher_lead_ms() == 0) r->set_max_publisher_lead_ms(5000);
     if (r->duplicate_window_s() == 0) r->set_duplicate_window_s(120);
-    if (r->import_chunk_bytes() == 0) r->set_import_chunk_bytes(512 << 10);
+    if (r->import_chunk_bytes() == 0) r->set_import_chunk_bytes(64 << 10);
     if (r->import_buffer_bytes() == 0) r->set_import_buffer_bytes(int64_t{256} << 20);
     if (r->import_span_records() == 0) r->set_import_span_records(100000);
   }

@@ -112,6 +112,9 @@ class ReplicatedAdminTest : public testing::Test {
     dir_ = tmpl;
   }
   void TearDown() override {
+    if (HasFailure()) {
+      for (auto& r : replicas_) ADD_FAILURE() << "replica log:\n" << r->LogTail(3000);
+    }
     replicas_.clear();
     std::error_code ec;
     if (!dir_.empty()) std::filesystem::remove_all(dir_, ec);
@@ -263,10 +266,6 @@ class ReplicatedAdminTest : public testing::Test {
       }
     }
   }
-  void DumpLogsOnFailure() {
-    if (!HasFailure()) return;
-    for (auto& r : replicas_) ADD_FAILURE() << "replica log:\n" << r->LogTail(3000);
-  }
 
   static constexpr int kArms = 4;
   std::unique_ptr<NatsCluster> cluster_;
@@ -360,7 +359,6 @@ TEST_F(ReplicatedAdminTest, AChunkedImportIsAppliedByEveryReplicaAndTheyStayIden
     EXPECT_EQ(m->arm_count(), 160);
   }
   ExpectSameArms("imp");
-  DumpLogsOnFailure();
 }
 
 // The test publishes the chunks itself (the format server/replicated/import_chunks.h documents)
@@ -422,11 +420,10 @@ TEST_F(ReplicatedAdminTest, AReplicaKilledBetweenChunksAppliesTheImportLikeTheOt
   const v1::GetRegretResponse counters = ExpectSameCounters("warm");
   EXPECT_EQ(counters.decisions(), n / 2 + 20);
   EXPECT_EQ(counters.rewards_received(), 20);
-  DumpLogsOnFailure();
 }
 
-// With the default chunk size (512 KiB) an import larger than nats-server's default max_payload
-// (1 MB: one message could not carry it) goes through in a few chunks.
+// With the default chunk size (64 KiB) an import larger than nats-server's default max_payload
+// (1 MB: one message could not carry it) goes through in chunks.
 TEST_F(ReplicatedAdminTest, AnImportLargerThanOneNatsMessageIsAppliedEverywhere) {
   AddReplicas(3, /*chunk_bytes=*/0);
   // d = 16: 1,285 bytes per posterior; 1,000 arms ~1.3 MB.
@@ -442,7 +439,6 @@ TEST_F(ReplicatedAdminTest, AnImportLargerThanOneNatsMessageIsAppliedEverywhere)
     ASSERT_THAT(m, IsOk());
     EXPECT_EQ(m->arm_count(), 1000);
   }
-  DumpLogsOnFailure();
 }
 
 TEST_F(ReplicatedAdminTest, ATaskGroupOnTheLogDecidesAndIsDeletedAlikeOnEveryReplica) {
@@ -576,7 +572,6 @@ TEST_F(ReplicatedAdminTest, ATaskGroupOnTheLogDecidesAndIsDeletedAlikeOnEveryRep
               IsOk());
   CatchUpAll();
   for (auto& r : replicas_) EXPECT_TRUE(absl::IsNotFound(GetModel(*r, "t2").status()));
-  DumpLogsOnFailure();
 }
 
 }  // namespace

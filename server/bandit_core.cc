@@ -149,13 +149,14 @@ absl::Status BanditCore::Restore() {
     c.models.Put(std::move(state));
   }
   if (absl::Status s = groups_->Restore(); !s.ok()) return s;
-  if (absl::Status s = c.log->Recover(); !s.ok()) return s;
-  // Apply the unapplied tail before serving, so counters and posteriors are current.
-  if (absl::Status s = c.learner->Drain(); !s.ok()) return s;
+  // The regret estimators first, from the slots as the learner last committed them: draining
+  // the tail below finalises samples kept there (Finish rewrites a slot only where the
+  // estimator says the sample is held) and observes new ones in order. Restored after the
+  // drain, a crash with an unapplied tail left those samples pending in the store for good,
+  // and the restarted server's interval differed from a server that never stopped.
   for (const auto& model : c.models.All()) {
     absl::StatusOr<storage::ModelCounters> counters = c.store->GetCounters(model->id());
     if (!counters.ok()) return counters.status();
-    model->runtime->decisions = counters->decisions();
     std::vector<bandit::RegretSample> reservoir, recent;
     auto collect = [](std::vector<bandit::RegretSample>* out) {
       return [out](int, bandit::RegretSample x) {
@@ -176,6 +177,14 @@ absl::Status BanditCore::Restore() {
     absl::MutexLock lock(&model->regret->mu);
     model->regret->estimator.Restore(DecisionsLearned(*counters), counters->reward_sum(),
                                      std::move(reservoir), std::move(recent));
+  }
+  if (absl::Status s = c.log->Recover(); !s.ok()) return s;
+  // Apply the unapplied tail before serving, so counters and posteriors are current.
+  if (absl::Status s = c.learner->Drain(); !s.ok()) return s;
+  for (const auto& model : c.models.All()) {
+    absl::StatusOr<storage::ModelCounters> counters = c.store->GetCounters(model->id());
+    if (!counters.ok()) return counters.status();
+    model->runtime->decisions = counters->decisions();
   }
   return absl::OkStatus();
 }

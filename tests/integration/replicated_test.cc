@@ -226,14 +226,9 @@ class ReplicatedTest : public testing::Test {
     return st;
   }
   // Every replica: the counters say each acknowledged decision and reward was applied exactly
-  // once, and the states are identical to the first replica's.
-  // `sigkilled`: replicas that were SIGKILLed during the run or started from a checkpoint. Their
-  // regret estimate (point and interval) is not compared: the estimator's samples are not yet
-  // restored exactly from a crashed or copied store (a CI run saw cumulative_regret_lo 6.25591
-  // on the killed replica against 6.26882; a seeded one 5.02481 against 5.03837), a known defect
-  // of the regret state, not of the posteriors, counters or decision logs, which are still
-  // compared exactly for every replica.
-  void ExpectConverged(int64_t defaulted, const std::vector<size_t>& sigkilled = {}) {
+  // once, and the states are identical to the first replica's: counters (rejection totals too),
+  // regret estimate (point, interval, recent rate, series), posteriors and decision logs.
+  void ExpectConverged(int64_t defaulted) {
     std::vector<ReplicaState> states;
     for (auto& r : replicas_) states.push_back(StateOf(*r));
     for (size_t i = 0; i < states.size(); ++i) {
@@ -246,10 +241,20 @@ class ReplicatedTest : public testing::Test {
       EXPECT_EQ(static_cast<int64_t>(states[i].decisions.size()), rewards_ + defaulted);
       if (i == 0) continue;
       EXPECT_EQ(g.mean_reward(), states[0].regret.mean_reward());
-      if (std::find(sigkilled.begin(), sigkilled.end(), i) == sigkilled.end()) {
-        EXPECT_EQ(g.cumulative_regret(), states[0].regret.cumulative_regret());
-        EXPECT_EQ(g.cumulative_regret_lo(), states[0].regret.cumulative_regret_lo());
-        EXPECT_EQ(g.recent_regret_rate(), states[0].regret.recent_regret_rate());
+      EXPECT_EQ(g.duplicate_rewards(), states[0].regret.duplicate_rewards());
+      EXPECT_EQ(g.unknown_rewards(), states[0].regret.unknown_rewards());
+      EXPECT_EQ(g.late_rewards(), states[0].regret.late_rewards());
+      EXPECT_EQ(g.late_learned(), states[0].regret.late_learned());
+      EXPECT_EQ(g.cumulative_regret(), states[0].regret.cumulative_regret());
+      EXPECT_EQ(g.cumulative_regret_lo(), states[0].regret.cumulative_regret_lo());
+      EXPECT_EQ(g.cumulative_regret_hi(), states[0].regret.cumulative_regret_hi());
+      EXPECT_EQ(g.recent_regret_rate(), states[0].regret.recent_regret_rate());
+      EXPECT_EQ(g.recent_regret_rate_lo(), states[0].regret.recent_regret_rate_lo());
+      EXPECT_EQ(g.recent_window(), states[0].regret.recent_window());
+      ASSERT_EQ(g.series_size(), states[0].regret.series_size());
+      for (int b = 0; b < g.series_size(); ++b) {
+        EXPECT_EQ(g.series(b).SerializeAsString(), states[0].regret.series(b).SerializeAsString())
+            << "regret series point " << b;
       }
       for (int a = 0; a < kArms; ++a) {
         EXPECT_EQ(states[i].arms[a], states[0].arms[a]) << "posterior of " << ArmId(a);
@@ -310,7 +315,7 @@ TEST_F(ReplicatedTest, ReplicasApplyEveryEventOnceAndStayIdenticalAcrossCrashes)
     ASSERT_THAT(r->Restart(), IsOk());
   }
   CatchUpAll();
-  ExpectConverged(expiring, /*sigkilled=*/{1});
+  ExpectConverged(expiring);
 }
 
 TEST_F(ReplicatedTest, WithoutQuorumCallsAreUnavailableAndNothingIsApplied) {
@@ -419,7 +424,7 @@ TEST_F(ReplicatedTest, AReplicaSeededFromAnotherReplicasCheckpointConverges) {
   ASSERT_THAT(CatchUp(*replicas_.back()), IsOk());  // as in AnEmptyReplicaJoiningLaterConverges
   Traffic("joined", 30, /*rewarded=*/true);
   CatchUpAll();
-  ExpectConverged(/*defaulted=*/0, /*sigkilled=*/{2});
+  ExpectConverged(/*defaulted=*/0);
 }
 
 }  // namespace

@@ -164,6 +164,12 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
     if (r.max_publisher_lead_ms() < 0)
       return bad("replicated_log.max_publisher_lead_ms", "must be >= 0");
     if (r.duplicate_window_s() < 1) return bad("replicated_log.duplicate_window_s", "must be >= 1");
+    if (r.stream_max_messages() < 0)
+      return bad("replicated_log.stream_max_messages", "must be >= 0 (0: no limit)");
+    if (r.stream_max_bytes() < 0)
+      return bad("replicated_log.stream_max_bytes", "must be >= 0 (0: no limit)");
+    if (r.stream_max_age_s() < 0)
+      return bad("replicated_log.stream_max_age_s", "must be >= 0 (0: no limit)");
   }
   if (c.block_cache_mb() < 8 || c.block_cache_mb() > (1 << 20))
     return bad("block_cache_mb", "must be in [8, 1048576]");

@@ -188,6 +188,7 @@ std::string Decisions::NewEventId() {
 
 absl::Status Decisions::Choose(const bandit::v1::ChooseRequest& req,
                                bandit::v1::ChooseResponse* resp) {
+  if (absl::Status s = CheckReplicaServing(core_->shared_log); !s.ok()) return s;
   absl::StatusOr<std::shared_ptr<const ModelState>> found =
       core_->models.Find(req.model(), "model");
   if (!found.ok()) return found.status();

@@ -168,19 +168,23 @@ Learner::Attempt Learner::TryBatch(bool fold_all, int limit) {
                 std::make_shared<const bandit::Posterior>(std::move(posterior)));
   }
   for (auto& [id, w] : work.work()) {
-    if (w.samples.empty() && w.finalised.empty()) continue;
-    absl::MutexLock tracker_lock(&w.model->regret->mu);
-    for (const LearnerBatch::Finalised& f : w.finalised) {
-      w.model->regret->estimator.Finalise(f.index, f.r_old, f.r_new);
-    }
-    for (bandit::RegretSample& s : w.samples) {
-      // In order by construction (indices come from the committed counters); a refusal is a
-      // bug, counted and reported, and the estimate then skips the sample.
-      if (absl::Status o = w.model->regret->estimator.Observe(std::move(s)); !o.ok()) {
-        counters_->CountError(ErrorKind::kRegretObserve);
-        std::fprintf(stderr, "learner: %s\n", o.ToString().c_str());
+    if (!w.samples.empty() || !w.finalised.empty()) {
+      absl::MutexLock tracker_lock(&w.model->regret->mu);
+      for (const LearnerBatch::Finalised& f : w.finalised) {
+        w.model->regret->estimator.Finalise(f.index, f.r_old, f.r_new);
+      }
+      for (bandit::RegretSample& s : w.samples) {
+        // In order by construction (indices come from the committed counters); a refusal is a
+        // bug, counted and reported, and the estimate then skips the sample.
+        if (absl::Status o = w.model->regret->estimator.Observe(std::move(s)); !o.ok()) {
+          counters_->CountError(ErrorKind::kRegretObserve);
+          std::fprintf(stderr, "learner: %s\n", o.ToString().c_str());
+        }
       }
     }
+    // GetRegret's cached estimate is stale now. Bumped after the estimator and the arms
+    // changed, so an estimate that read the new generation sees both.
+    w.model->regret->generation.fetch_add(1);
   }
   log_->MarkApplied(end, work.finalized_ids());
   batches_.fetch_add(1);

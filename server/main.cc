@@ -68,6 +68,8 @@ ABSL_FLAG(std::string, nats_urls, "",
           "comma-separated NATS URLs: run as one replica on the JetStream log (replicated_log)");
 ABSL_FLAG(std::string, replicated_stream, "", "replicated_log.stream (default BANDIT_EVENTS)");
 ABSL_FLAG(int, stream_replicas, 0, "replicated_log.stream_replicas (default 3)");
+ABSL_FLAG(int64_t, stream_max_messages, 0,
+          "replicated_log.stream_max_messages: the stream's retention (default 0: no limit)");
 ABSL_FLAG(std::string, checkpoint_root, "",
           "absolute directory CreateCheckpoint may write into (default: checkpoints off)");
 ABSL_FLAG(int64_t, admission_delay_target_us, -1,
@@ -143,6 +145,8 @@ absl::StatusOr<bandit::server::v1::ServerConfig> LoadConfig() {
     config.mutable_replicated_log()->set_stream(v);
   if (auto v = absl::GetFlag(FLAGS_stream_replicas); v > 0)
     config.mutable_replicated_log()->set_stream_replicas(v);
+  if (auto v = absl::GetFlag(FLAGS_stream_max_messages); v > 0)
+    config.mutable_replicated_log()->set_stream_max_messages(v);
   server::ApplyConfigDefaults(&config);
   if (const int port = absl::GetFlag(FLAGS_port); port >= 0) {
     std::string host = config.listen_address();
@@ -270,8 +274,15 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "bandit-server: cannot listen on %s\n", config->listen_address().c_str());
     return 1;
   }
-  grpc_server->GetHealthCheckService()->SetServingStatus(true);
-  grpc_server->GetHealthCheckService()->SetServingStatus("bandit.v1.BanditService", true);
+  // A replica serves once it has caught up with the stream (Replica::serving); it starts
+  // NOT_SERVING when it is behind, so a load balancer never sees it SERVING before then.
+  bool initially_serving = true;
+#ifdef BANDIT_HAVE_NATS
+  if (replica != nullptr) initially_serving = replica->serving();
+#endif
+  grpc_server->GetHealthCheckService()->SetServingStatus(initially_serving);
+  grpc_server->GetHealthCheckService()->SetServingStatus("bandit.v1.BanditService",
+                                                         initially_serving);
 
   std::string metrics_address;
   if (metrics != nullptr) {
@@ -330,14 +341,21 @@ int main(int argc, char** argv) {
 #ifdef BANDIT_HAVE_NATS
   // A replica without its log can only answer UNAVAILABLE: NOT_SERVING meanwhile.
   std::thread log_watch([&] {
-    bool serving = true;
+    bool serving = initially_serving;
+    if (!serving) {
+      std::fprintf(stderr, "bandit-server: NOT_SERVING: %s\n",
+                   std::string(replica->CheckServing().message()).c_str());
+    }
     while (replica != nullptr && !stopping.load()) {
       const bool now = replica->serving();
       if (now != serving) {
         serving = now;
-        std::fprintf(stderr, "bandit-server: JetStream log %s: %s\n",
-                     now ? "reachable" : "lost", now ? "SERVING" : "NOT_SERVING");
+        const absl::Status why = replica->CheckServing();
+        std::fprintf(stderr, "bandit-server: replica %s: %s\n",
+                     now ? "serving" : std::string(why.message()).c_str(),
+                     now ? "SERVING" : "NOT_SERVING");
         grpc_server->GetHealthCheckService()->SetServingStatus(now);
+        grpc_server->GetHealthCheckService()->SetServingStatus("bandit.v1.BanditService", now);
       }
       absl::SleepFor(absl::Milliseconds(100));
     }

@@ -183,6 +183,23 @@ std::vector<MetricFamily> CoreCollector::Collect() const {
       MetricType::Histogram);
   lag.metric.push_back(LagHistogram(c.learner_lag));
 
+  if (const SharedLog* log = core_->context().shared_log; log != nullptr) {
+    // One series per state, 1 for the current one (a replica's health says only SERVING or
+    // NOT_SERVING; this says why).
+    MetricFamily& state = f.Family(
+        "bandit_replica_state",
+        "This replica's state on the replicated log: serving, catching_up (applying the stream "
+        "up to its last sequence as of the start), disconnected (from NATS), out_of_range (the "
+        "stream's retention removed its position: restore it from a checkpoint).",
+        MetricType::Gauge);
+    const ReplicaState now = log->State();
+    for (auto [name, s] : {std::pair{"serving", ReplicaState::kServing},
+                           std::pair{"catching_up", ReplicaState::kCatchingUp},
+                           std::pair{"disconnected", ReplicaState::kDisconnected},
+                           std::pair{"out_of_range", ReplicaState::kOutOfRange}}) {
+      Families::Add(state, {{"state", name}}, now == s ? 1.0 : 0.0);
+    }
+  }
   f.Gauge("bandit_arm_cache_entries", "Arm posteriors held in the hot-arm cache.",
           static_cast<double>(core_->cached_arms()));
   const ArmCache::Lookups lookups = core_->arm_cache_lookups();

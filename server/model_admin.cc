@@ -44,6 +44,7 @@ absl::StatusOr<Model> ModelAdmin::WithArmCount(const ModelState& state) {
 
 absl::StatusOr<Model> ModelAdmin::CreateModel(const bandit::v1::CreateModelRequest& req) {
   if (core_->shared_log != nullptr) {
+    if (absl::Status s = core_->shared_log->CheckServing(); !s.ok()) return s;
     ModelSpec spec = req.spec();
     spec::ApplySpecDefaults(&spec);
     if (absl::Status s = spec::ValidateSpec(spec); !s.ok()) return s;
@@ -94,6 +95,7 @@ absl::StatusOr<bandit::v1::ListModelsResponse> ModelAdmin::ListModels() {
 
 absl::StatusOr<Model> ModelAdmin::UpdateModel(const bandit::v1::UpdateModelRequest& req) {
   if (core_->shared_log != nullptr) {
+    if (absl::Status s = core_->shared_log->CheckServing(); !s.ok()) return s;
     if (absl::Status s = spec::ValidateModelName(req.spec().name(), "spec.name"); !s.ok()) return s;
     if (core_->models.ByName(req.spec().name()) == nullptr) return NotFound(req.spec().name());
     return core_->shared_log->UpdateModel(req);
@@ -126,6 +128,7 @@ absl::StatusOr<Model> ModelAdmin::ApplyUpdateModel(const bandit::v1::UpdateModel
 
 absl::Status ModelAdmin::DeleteModel(const bandit::v1::DeleteModelRequest& req) {
   if (core_->shared_log != nullptr) {
+    if (absl::Status s = core_->shared_log->CheckServing(); !s.ok()) return s;
     if (absl::StatusOr<std::shared_ptr<const ModelState>> m = core_->models.Find(req.name(), "name");
         !m.ok())
       return m.status();

@@ -44,11 +44,15 @@ struct RegretTracker {
   explicit RegretTracker(const bandit::RegretOptions& options) : estimator(options) {}
   absl::Mutex mu;
   bandit::RegretEstimator estimator ABSL_GUARDED_BY(mu);
+  // Bumped by the learner after every committed batch that touched the model (samples,
+  // finalisations, posteriors): an estimate made at the same generation is exact.
+  std::atomic<uint64_t> generation{0};
   // The last estimate and when it was made: re-scoring costs up to ~1 s at large reservoirs,
   // so GetRegret reuses an estimate younger than a second.
   absl::Mutex cache_mu;
   bandit::RegretEstimate cached ABSL_GUARDED_BY(cache_mu);
   int64_t cached_at_us ABSL_GUARDED_BY(cache_mu) = -1;
+  uint64_t cached_generation ABSL_GUARDED_BY(cache_mu) = 0;  // `generation` read before it
   // A GetRegret is re-scoring now: others serve `cached` meanwhile (one re-score at a time).
   bool refreshing ABSL_GUARDED_BY(cache_mu) = false;
 };

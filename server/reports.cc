@@ -46,21 +46,27 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
   bandit::RegretEstimate e;
   bool fresh = false;
   int64_t observed = 0;
+  // Read before the samples are copied: an estimate stored with it is at least that current.
+  const uint64_t generation = model.regret->generation.load();
   {
     absl::MutexLock lock(&model.regret->mu);
     observed = model.regret->estimator.decisions();
   }
   int64_t age_us = 0;
   {
-    // Reuse: exact when nothing new was observed; under traffic, within the caller's age and
-    // share of decisions (RPC default: 1 s and 1%: the estimate moves less than its interval in
-    // that time); and whenever another call is re-scoring it already.
+    // Reuse: exact when the learner committed nothing for the model since (no new sample, no
+    // finalisation, no posterior change: the same generation, so two replicas at the same
+    // position answer the same estimate whenever they are asked); under traffic, within the
+    // caller's age and share of decisions (RPC default: 1 s and 1%: the estimate moves less
+    // than its interval in that time; with no new decision, only finalisations, it is
+    // re-scored, so replicas that stopped taking decisions agree); and whenever another call
+    // is re-scoring it already.
     absl::MutexLock lock(&model.regret->cache_mu);
     const int64_t behind = observed - model.regret->cached.decisions;
     const int64_t age = now - model.regret->cached_at_us;
     if (model.regret->cached_at_us >= 0 &&
-        (behind == 0 || model.regret->refreshing ||
-         (age < reuse.max_age_us &&
+        (model.regret->cached_generation == generation || model.regret->refreshing ||
+         (behind > 0 && age < reuse.max_age_us &&
           static_cast<double>(behind) <= reuse.max_behind_fraction * static_cast<double>(observed)))) {
       e = model.regret->cached;
       age_us = std::max<int64_t>(age, 0);
@@ -83,6 +89,7 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
     if (!read_error.ok()) return read_error;
     model.regret->cached = e;
     model.regret->cached_at_us = now;
+    model.regret->cached_generation = generation;
   }
   if (estimate_age_us != nullptr) *estimate_age_us = age_us;
   bandit::v1::GetRegretResponse r;

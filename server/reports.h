@@ -25,8 +25,9 @@ namespace server {
 struct RegretReuse {
   // Reused when younger than this ...
   int64_t max_age_us = 1000000;
-  // ... and at most this fraction of the decisions behind; with no new decision it is exact
-  // and always reused.
+  // ... and behind by at least one and at most this fraction of the decisions (finalisations
+  // alone re-score it). When the learner committed nothing for the model since
+  // (RegretTracker::generation) it is exact and always reused.
   double max_behind_fraction = 0.01;
 };
 

@@ -90,6 +90,7 @@ absl::StatusOr<RewardVerdict> Rewards::RewardNamed(std::string_view event_id, do
 }
 
 absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& req) {
+  if (absl::Status s = CheckReplicaServing(core_->shared_log); !s.ok()) return s;
   std::shared_ptr<const ModelState> named_model;
   if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
     Count(*bad);
@@ -130,6 +131,7 @@ absl::StatusOr<RewardVerdict> Rewards::Reward(const bandit::v1::RewardRequest& r
 }
 
 absl::StatusOr<RewardVerdict> Rewards::Activate(const bandit::v1::ActivateRequest& req) {
+  if (absl::Status s = CheckReplicaServing(core_->shared_log); !s.ok()) return s;
   std::shared_ptr<const ModelState> named_model;
   if (std::optional<RewardVerdict> bad = CheckRequest(req.event_id(), req.model(), &named_model)) {
     return *std::move(bad);

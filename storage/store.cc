@@ -58,6 +58,8 @@ constexpr std::string_view kNextModelIdKey = "next_model_id";
 constexpr std::string_view kReplicaCursorKey = "replica_stream_cursor";
 constexpr std::string_view kReplicaClockKey = "replica_log_clock";
 constexpr std::string_view kQuarantinePrefix = "quarantine/";
+constexpr std::string_view kReplicaRejectionsPrefix = "replica_rejections/";
+constexpr char kRejectionsVersion = 1;
 
 void AppendBe64(std::string* out, uint64_t v) {
   for (int i = 7; i >= 0; --i) out->push_back(static_cast<char>((v >> (8 * i)) & 0xFF));
@@ -352,6 +354,15 @@ void Batch::SetReplicaCursor(uint64_t stream_sequence, int64_t log_clock_us) {
   batch_->Put(store_->cf(kMeta), S(kReplicaCursorKey), Be64(stream_sequence));
   batch_->Put(store_->cf(kMeta), S(kReplicaClockKey), Be64(static_cast<uint64_t>(log_clock_us)));
 }
+void Batch::PutReplicaRejections(uint64_t model_id, const RejectionTotals& totals) {
+  std::string key(kReplicaRejectionsPrefix);
+  AppendBe64(&key, model_id);
+  std::string value(1, kRejectionsVersion);
+  for (int64_t v : {totals.duplicate, totals.unknown, totals.late}) {
+    AppendBe64(&value, static_cast<uint64_t>(v));
+  }
+  batch_->Put(store_->cf(kMeta), key, value);
+}
 void Batch::PutQuarantined(const QuarantinedEvent& q) {
   std::string key(kQuarantinePrefix);
   AppendBe64(&key, q.seq());
@@ -365,6 +376,9 @@ void Batch::DeleteModelData(uint64_t model_id) {
   for (int cf : {kArms, kDecisions, kCounters, kRegret}) {
     batch_->DeleteRange(store_->cf(cf), lo, hi);
   }
+  std::string rejections(kReplicaRejectionsPrefix);
+  AppendBe64(&rejections, model_id);
+  batch_->Delete(store_->cf(kMeta), rejections);
 }
 
 // ---------------------------------------------------------------- Store
@@ -727,6 +741,24 @@ absl::StatusOr<Store::ReplicaCursor> Store::GetReplicaCursor() {
   absl::StatusOr<uint64_t> clock = GetU64(kReplicaClockKey, 0);
   if (!clock.ok()) return clock.status();
   return ReplicaCursor{*seq, static_cast<int64_t>(*clock)};
+}
+
+absl::StatusOr<std::optional<Batch::RejectionTotals>> Store::GetReplicaRejections(
+    uint64_t model_id) {
+  std::string key(kReplicaRejectionsPrefix);
+  AppendBe64(&key, model_id);
+  std::string value;
+  rocksdb::Status s = db_->Get(rocksdb::ReadOptions(), cf(kMeta), key, &value);
+  if (s.IsNotFound()) return std::optional<Batch::RejectionTotals>();
+  if (!s.ok()) return Check(s, StoreFault::kReadFailed);
+  if (value.size() != 25 || value[0] != kRejectionsVersion) {
+    return Corrupt(absl::DataLossError(
+        absl::StrCat("meta replica_rejections of model ", model_id, ": bad size or version")));
+  }
+  const std::string_view v(value);
+  return std::optional<Batch::RejectionTotals>(Batch::RejectionTotals{
+      static_cast<int64_t>(ReadBe64(v.substr(1))), static_cast<int64_t>(ReadBe64(v.substr(9))),
+      static_cast<int64_t>(ReadBe64(v.substr(17)))});
 }
 
 absl::StatusOr<int> Store::ScanEvents(uint64_t from, int limit,

@@ -163,6 +163,15 @@ class Batch {
   // The replicated log (server/replicated/): the last stream sequence this directory reflects
   // and the log clock there, committed with the local events that record produced.
   void SetReplicaCursor(uint64_t stream_sequence, int64_t log_clock_us);
+  // A replica's per-model rejected-reward totals (duplicate / unknown / late), as its applier
+  // judged the stream's records: committed with the record judged, so they are exact across a
+  // crash (meta "replica_rejections/" + u64 model id; storage/FORMAT.md).
+  struct RejectionTotals {
+    int64_t duplicate = 0;
+    int64_t unknown = 0;
+    int64_t late = 0;
+  };
+  void PutReplicaRejections(uint64_t model_id, const RejectionTotals& totals);
   // An event the learner will never apply (meta "quarantine/" + seq; storage/FORMAT.md).
   void PutQuarantined(const QuarantinedEvent& q);
   // Deletes the applied events with seq in [begin, end), one point delete each. Not a range
@@ -228,6 +237,9 @@ class Store {
     int64_t log_clock_us = 0;
   };
   absl::StatusOr<ReplicaCursor> GetReplicaCursor();
+  // What Batch::PutReplicaRejections stored for the model; nullopt when absent (no rejection
+  // judged yet, or a directory from before they were kept). DATA_LOSS for a malformed value.
+  absl::StatusOr<std::optional<Batch::RejectionTotals>> GetReplicaRejections(uint64_t model_id);
 
   // Calls fn(seq, event) for events with seq >= from in order, at most `limit`; returns the
   // number visited. fn returns false to stop early.

@@ -145,6 +145,10 @@ std::string ConfigDifference(const StreamSpec& spec, const jsStreamConfig& have)
   if (have.MaxBytes != spec.max_bytes) {
     return absl::StrCat("max_bytes: stream has ", have.MaxBytes, ", spec wants ", spec.max_bytes);
   }
+  if (have.MaxMsgs != spec.max_messages) {
+    return absl::StrCat("max_messages: stream has ", have.MaxMsgs, ", spec wants ",
+                        spec.max_messages);
+  }
   if (!have.DenyDelete || !have.DenyPurge) {
     return "deny_delete / deny_purge: stream allows removing messages from inside the log";
   }
@@ -244,6 +248,7 @@ absl::Status JetStreamClient::EnsureStream(const StreamSpec& spec) {
     cfg.Duplicates = Nanos(spec.duplicate_window);
     cfg.MaxAge = Nanos(spec.max_age);
     cfg.MaxBytes = spec.max_bytes;
+    cfg.MaxMsgs = spec.max_messages;
     cfg.Discard = js_DiscardOld;
     // The log has no holes: only retention removes messages, and only from the front.
     cfg.DenyDelete = true;

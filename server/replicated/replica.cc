@@ -59,9 +59,18 @@ absl::StatusOr<std::unique_ptr<Replica>> Replica::Start(
   spec.subjects = {kSubjects};
   spec.replicas = config.stream_replicas();
   spec.duplicate_window = absl::Seconds(config.duplicate_window_s());
+  // Retention (0: no limit). A replica whose position it removed stops serving until restored
+  // from a checkpoint, so keep it above the checkpoint interval plus a restore.
+  spec.max_age = absl::Seconds(config.stream_max_age_s());
+  spec.max_bytes = config.stream_max_bytes() > 0 ? config.stream_max_bytes() : -1;
+  spec.max_messages = config.stream_max_messages() > 0 ? config.stream_max_messages() : -1;
   if (absl::Status s = (*js)->EnsureStream(spec); !s.ok()) return s;
   auto replica = std::unique_ptr<Replica>(new Replica(core, config, log_clock_us, *std::move(js)));
   if (absl::Status s = replica->Restore(); !s.ok()) return s;
+  // Serving waits until the stream's last sequence as of now is applied (else the replica
+  // would answer from state the others left behind: models it has not read are NOT_FOUND).
+  replica->start_time_ = absl::Now();
+  replica->LearnCatchUpTarget();
   replica->apply_thread_ = std::thread([r = replica.get()] { r->ApplyLoop(); });
   replica->tick_thread_ = std::thread([r = replica.get()] { r->TickLoop(); });
   return replica;
@@ -95,7 +104,36 @@ absl::Status Replica::Restore() {
     return true;
   });
   open_count_ = static_cast<int64_t>(open_.size());
-  return s;
+  if (!s.ok()) return s;
+  // The rejection totals as the applier committed them (BanditCore restored the counters
+  // row's, which the learner stores a batch later: a SIGKILL in between lost some).
+  for (const auto& model : c_.models.All()) {
+    absl::StatusOr<std::optional<storage::Batch::RejectionTotals>> t =
+        c_.store->GetReplicaRejections(model->id());
+    if (!t.ok()) return t.status();
+    if (!t->has_value()) continue;
+    RuntimeCounters& rc = *model->runtime;
+    rc.duplicate = (*t)->duplicate;
+    rc.unknown = (*t)->unknown;
+    rc.late = (*t)->late;
+    rc.dirty = true;  // the learner's next batch stores them in the counters row too
+  }
+  return absl::OkStatus();
+}
+
+void Replica::StageRejection(const RewardVerdict& v, storage::Batch& batch) {
+  // Only the applier counts a model's rejections on a replica (SharedLog::PublishReward), so
+  // the totals after this record are the runtime ones plus this verdict.
+  if (v.model == nullptr) return;
+  const RuntimeCounters& rc = *v.model->runtime;
+  storage::Batch::RejectionTotals t{rc.duplicate.load(), rc.unknown.load(), rc.late.load()};
+  switch (v.kind) {
+    case RewardVerdictKind::kDuplicate: ++t.duplicate; break;
+    case RewardVerdictKind::kUnknown: ++t.unknown; break;
+    case RewardVerdictKind::kLate: ++t.late; break;
+    default: return;
+  }
+  batch.PutReplicaRejections(v.model->id(), t);
 }
 
 bool Replica::Pause(absl::Duration d) {
@@ -111,7 +149,105 @@ void Replica::NoteAcked(uint64_t seq) {
   }
 }
 
-bool Replica::serving() const { return js_->connected() && !out_of_range_.load(); }
+bool Replica::serving() const { return State() == ReplicaState::kServing; }
+
+ReplicaState Replica::State() const {
+  if (out_of_range_.load()) return ReplicaState::kOutOfRange;
+  if (!caught_up_.load()) return ReplicaState::kCatchingUp;
+  if (!js_->connected()) return ReplicaState::kDisconnected;
+  return ReplicaState::kServing;
+}
+
+absl::Status Replica::CheckServing() const {
+  if (out_of_range_.load()) {
+    uint64_t applied = 0;
+    {
+      absl::MutexLock lock(&mu_);
+      applied = applied_seq_;
+    }
+    return absl::UnavailableError(absl::StrCat(
+        "replica out of range: stream ", config_.stream(), " no longer holds sequence ",
+        applied + 1, " (oldest held: ", oldest_held_.load(),
+        "); restore this replica from a checkpoint of another one"));
+  }
+  if (!caught_up_.load()) {
+    uint64_t applied = 0;
+    {
+      absl::MutexLock lock(&mu_);
+      applied = applied_seq_;
+    }
+    return absl::UnavailableError(
+        target_known_.load()
+            ? absl::StrCat("replica catching up: applied ", applied, " of ",
+                           catch_up_target_.load(), " (stream ", config_.stream(), ")")
+            : absl::StrCat("replica catching up: applied ", applied,
+                           ", the stream's last sequence not yet known (stream ",
+                           config_.stream(), ")"));
+  }
+  if (!js_->connected()) {
+    return absl::UnavailableError(
+        absl::StrCat("replica: not connected to NATS (stream ", config_.stream(), "); retry"));
+  }
+  return absl::OkStatus();
+}
+
+bool Replica::LearnCatchUpTarget() {
+  if (target_known_.load()) return true;
+  absl::StatusOr<StreamState> state = js_->GetStreamState(config_.stream());
+  if (!state.ok()) return false;
+  absl::MutexLock lock(&mu_);
+  catch_up_target_ = state->last_sequence;
+  target_known_ = true;
+  start_sequence_ = applied_seq_;
+  if (state->first_sequence > applied_seq_ + 1 && state->last_sequence > applied_seq_) {
+    // Retention removed this replica's position already: the reader will say OUT_OF_RANGE.
+    std::fprintf(stderr, "replica: starting at sequence %llu; the stream holds %llu..%llu\n",
+                 static_cast<unsigned long long>(applied_seq_ + 1),
+                 static_cast<unsigned long long>(state->first_sequence),
+                 static_cast<unsigned long long>(state->last_sequence));
+  }
+  NoteCaughtUpLocked();
+  if (!caught_up_.load()) {
+    std::fprintf(stderr,
+                 "replica: behind the stream at start: applied %llu of %llu: NOT_SERVING until "
+                 "caught up\n",
+                 static_cast<unsigned long long>(applied_seq_),
+                 static_cast<unsigned long long>(catch_up_target_.load()));
+  }
+  return true;
+}
+
+void Replica::NoteCaughtUpLocked() {
+  if (caught_up_.load() || !target_known_.load() || applied_seq_ < catch_up_target_.load()) return;
+  caught_up_ = true;
+  const double seconds = absl::ToDoubleSeconds(absl::Now() - start_time_);
+  const uint64_t records = applied_seq_ - start_sequence_;
+  // The figures of a restart (server/replicated/README.md): records applied and how fast.
+  std::fprintf(stderr,
+               "replica: caught up with stream %s: applied sequence %llu (the stream's last at "
+               "start: %llu), %llu records in %.3f s (%.0f records/s): serving\n",
+               config_.stream().c_str(), static_cast<unsigned long long>(applied_seq_),
+               static_cast<unsigned long long>(catch_up_target_.load()),
+               static_cast<unsigned long long>(records), seconds,
+               seconds > 0 ? static_cast<double>(records) / seconds : 0.0);
+}
+
+void Replica::NoteOutOfRange(const absl::Status& s) {
+  if (!absl::IsOutOfRange(s)) return;
+  if (absl::StatusOr<StreamState> state = js_->GetStreamState(config_.stream()); state.ok()) {
+    oldest_held_ = state->first_sequence;
+  }
+  // Logged before the state changes, so whoever sees the state finds the line.
+  if (!out_of_range_.load()) {
+    std::fprintf(stderr,
+                 "replica: OUT_OF_RANGE: %s: the oldest sequence stream %s holds is %llu; "
+                 "NOT_SERVING until this replica is restored from a checkpoint (CreateCheckpoint "
+                 "on another replica, then start on a copy of it: server/replicated/README.md)\n",
+                 std::string(s.message()).c_str(), config_.stream().c_str(),
+                 static_cast<unsigned long long>(oldest_held_.load()));
+    out_of_range_ = true;
+  }
+}
 
 ReplicaStats Replica::stats() const {
   ReplicaStats s;
@@ -119,6 +255,10 @@ ReplicaStats Replica::stats() const {
     absl::MutexLock lock(&mu_);
     s.applied_sequence = applied_seq_;
   }
+  s.catch_up_target = catch_up_target_.load();
+  s.caught_up = caught_up_.load();
+  s.out_of_range = out_of_range_.load();
+  s.oldest_held = oldest_held_.load();
   s.log_clock_us = log_clock_us_->load();
   s.records_applied = records_.load();
   s.expiries = expiries_.load();
@@ -149,24 +289,19 @@ void Replica::ApplyLoop() {
       absl::StatusOr<std::unique_ptr<StreamReader>> r =
           js_->OpenReader(config_.stream(), kSubjects, next);
       if (!r.ok()) {
-        if (absl::IsOutOfRange(r.status()) && !out_of_range_.exchange(true)) {
-          std::fprintf(stderr, "replica: %s: restore this replica from a snapshot\n",
-                       r.status().ToString().c_str());
-        }
+        NoteOutOfRange(r.status());
         errors_.fetch_add(1);
         if (!Pause(absl::Milliseconds(200))) return;
         continue;
       }
       reader_ = *std::move(r);
     }
+    if (!target_known_.load()) LearnCatchUpTarget();  // the stream did not answer at start
     const int want = behind ? kFetchBatch : 1;
     absl::StatusOr<std::vector<LogMessage>> msgs =
         reader_->Next(want, behind ? absl::Milliseconds(2) : absl::Milliseconds(200));
     if (!msgs.ok()) {
-      if (absl::IsOutOfRange(msgs.status()) && !out_of_range_.exchange(true)) {
-        std::fprintf(stderr, "replica: %s: restore this replica from a snapshot\n",
-                     msgs.status().ToString().c_str());
-      }
+      NoteOutOfRange(msgs.status());
       errors_.fetch_add(1);
       if (!Pause(absl::Milliseconds(200))) return;
       continue;
@@ -199,6 +334,7 @@ void Replica::WaitForLearner() {
 void Replica::Record(uint64_t seq, std::optional<Result> r) {
   absl::MutexLock lock(&mu_);
   applied_seq_ = std::max(applied_seq_, seq);
+  NoteCaughtUpLocked();
   if (r.has_value()) {
     results_[seq] = *std::move(r);
     while (results_.size() > kMaxResults) results_.erase(results_.begin());
@@ -324,6 +460,7 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
       result->verdict = *std::move(v);
     }
   }
+  if (s.ok() && kind == Kind::kReward) StageRejection(*result->verdict, batch);
   if (s.ok()) {
     // An admin record commits its change with its own cursor (ApplyAdmin); the expiries due
     // before it are committed here first, re-derived alike should the change fail to commit.
@@ -601,7 +738,9 @@ bool Replica::WaitCaughtUp(absl::Duration max_wait) {
     mu_.AwaitWithDeadline(absl::Condition(&stopping), deadline);
     return false;
   }
-  const uint64_t target = std::max(state->last_sequence, max_acked_.load());
+  // Never below the catch-up target: a Drain that reports caught up means serving too.
+  const uint64_t target = std::max({state->last_sequence, max_acked_.load(),
+                                    target_known_.load() ? catch_up_target_.load() : 0});
   {
     absl::MutexLock lock(&mu_);
     auto applied = [this, target]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {

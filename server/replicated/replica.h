@@ -57,6 +57,13 @@ inline constexpr char kTickSubject[] = "bandit.events.tick";
 // What a replica has done, for metrics, tests and the load tool.
 struct ReplicaStats {
   uint64_t applied_sequence = 0;  // the stream cursor
+  // The stream's last sequence when this process started (0 until the stream said); serving
+  // begins once applied_sequence reaches it.
+  uint64_t catch_up_target = 0;
+  bool caught_up = false;
+  // The stream no longer holds applied_sequence + 1 (retention): restore from a checkpoint.
+  bool out_of_range = false;
+  uint64_t oldest_held = 0;  // the oldest sequence the stream held when it said so
   int64_t log_clock_us = 0;
   int64_t records_applied = 0;    // by this process
   int64_t expiries = 0;           // derived by this process
@@ -82,8 +89,9 @@ class Replica final : public SharedLog {
   // Idempotent. Call before the core shuts down.
   void Stop();
 
-  // Whether this replica can serve: connected to NATS and its stream position still held by
-  // the stream (false after OUT_OF_RANGE: it must be restored from a snapshot).
+  // Whether this replica can serve: it has applied the stream's last sequence as of its start,
+  // is connected to NATS, and its stream position is still held by the stream (false for good
+  // after OUT_OF_RANGE: it must be restored from a checkpoint). CheckServing says why not.
   bool serving() const;
   ReplicaStats stats() const;
 
@@ -97,6 +105,8 @@ class Replica final : public SharedLog {
   absl::StatusOr<bandit::v1::Model> UpdateModel(const bandit::v1::UpdateModelRequest& req) override;
   absl::Status DeleteModel(const bandit::v1::DeleteModelRequest& req) override;
   bool WaitCaughtUp(absl::Duration max_wait) override;
+  absl::Status CheckServing() const override;
+  ReplicaState State() const override;
 
  private:
   // What the applier recorded for a record a caller may be waiting for.
@@ -115,12 +125,20 @@ class Replica final : public SharedLog {
   absl::Status ApplyMessage(const LogMessage& m);
   absl::Status ApplyAdmin(const LogMessage& m, int64_t t);
   absl::Status SweepIfDue(int64_t t);
+  // Puts the model's rejection totals after verdict `v` (duplicate / unknown / late) into the
+  // record's batch; nothing for other verdicts.
+  void StageRejection(const RewardVerdict& v, storage::Batch& batch);
   // Blocks until the learner has applied every local event logged so far (or stop).
   void WaitForLearner();
   // Publishes and waits for the applier's result at the acknowledged sequence.
   absl::StatusOr<std::pair<PublishAck, std::optional<Result>>> PublishAndWait(
       std::string_view subject, std::string message_id, const std::string& data);
   void Record(uint64_t seq, std::optional<Result> r);
+  // Reads the stream's last sequence as the catch-up target, once (false: the stream did not
+  // answer; asked again before the next fetch).
+  bool LearnCatchUpTarget();
+  void NoteCaughtUpLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void NoteOutOfRange(const absl::Status& s);
   void NoteAcked(uint64_t seq);
   // Waits until the applier's sleep would end or Stop is called; false once stopping.
   bool Pause(absl::Duration d);
@@ -145,6 +163,13 @@ class Replica final : public SharedLog {
   std::map<uint64_t, Result> results_ ABSL_GUARDED_BY(mu_);  // bounded: kMaxResults newest
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   std::atomic<bool> out_of_range_{false};
+  std::atomic<uint64_t> oldest_held_{0};
+  // Readiness: the stream's last sequence at start (known once target_known_), reached.
+  std::atomic<bool> target_known_{false};
+  std::atomic<uint64_t> catch_up_target_{0};
+  std::atomic<bool> caught_up_{false};
+  uint64_t start_sequence_ = 0;       // the cursor at start (for the catch-up log line)
+  absl::Time start_time_;
   // The highest sequence a publish of this replica was acknowledged at: Drain waits for it too
   // (a stream state answered by a node still catching up may be older).
   std::atomic<uint64_t> max_acked_{0};

@@ -22,6 +22,10 @@
 
 namespace server {
 
+// Where a replica is with respect to serving (CheckServing's reasons; metric
+// bandit_replica_state).
+enum class ReplicaState { kServing, kCatchingUp, kDisconnected, kOutOfRange };
+
 class SharedLog {
  public:
   virtual ~SharedLog() = default;
@@ -57,7 +61,20 @@ class SharedLog {
   // The Drain RPC: waits at most max_wait until this replica has applied everything the stream
   // held at the call (and its learner every local event that produced). Returns whether it did.
   virtual bool WaitCaughtUp(absl::Duration max_wait) = 0;
+
+  // Whether this replica may serve (Choose, Reward, Activate, model admin; also its health):
+  // OK once it has applied the stream's last sequence as of its start and while connected;
+  // UNAVAILABLE otherwise, saying why: "replica catching up: applied X of Y", the NATS
+  // connection down, or the stream no longer holding its position (OUT_OF_RANGE: it serves
+  // again only when restored from a checkpoint). Cheap (atomics); any thread.
+  virtual absl::Status CheckServing() const = 0;
+  virtual ReplicaState State() const = 0;
 };
+
+// What a serving RPC checks first: OK without a replicated log.
+inline absl::Status CheckReplicaServing(const SharedLog* log) {
+  return log == nullptr ? absl::OkStatus() : log->CheckServing();
+}
 
 // What an RPC the replicated log does not carry answers: FAILED_PRECONDITION naming it.
 inline absl::Status NotOnReplicatedLog(std::string_view rpc) {

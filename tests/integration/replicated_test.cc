@@ -19,6 +19,7 @@
 #include <stdlib.h>
 
 #include <algorithm>
+#include <cstdio>
 #include <filesystem>
 #include <map>
 #include <memory>
@@ -27,6 +28,7 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "tests/integration/nats_cluster.h"
@@ -44,6 +46,7 @@ using integration::ServerHarness;
 using integration::ServerOptions;
 using integration::ToAbsl;
 using testutil::IsOk;
+using testutil::StatusIs;
 
 constexpr char kStream[] = "BANDIT_EVENTS";
 constexpr char kModel[] = "rep";
@@ -84,8 +87,11 @@ class ReplicatedTest : public testing::Test {
 
   // Starts one more replica (empty data directory, unless `extra` names another with
   // --data_dir: the last one wins) on the cluster.
-  ServerHarness* AddReplica(const std::vector<std::string>& extra = {}) {
+  // `behind`: the replica may start behind the stream, so Start returns once health answers at
+  // all (NOT_SERVING until it caught up), not only SERVING.
+  ServerHarness* AddReplica(const std::vector<std::string>& extra = {}, bool behind = false) {
     ServerOptions options;
+    options.accept_not_serving = behind;
     options.extra_flags = {"--nats_urls=" + absl::StrJoin(cluster_->client_urls(), ","),
                            absl::StrCat("--replicated_stream=", kStream)};
     options.extra_flags.insert(options.extra_flags.end(), extra.begin(), extra.end());
@@ -177,6 +183,25 @@ class ReplicatedTest : public testing::Test {
     return last;
   }
 
+  // A reward the log rejects (an event id no decision has, or a decision whose window ran
+  // out), with the model named: every replica's applier judges its record and counts it in
+  // the model's unknown / late totals. Retried while UNAVAILABLE (the stream deduplicates the
+  // retry: counted once). Returns the last status (NOT_FOUND / FAILED_PRECONDITION expected).
+  absl::Status RejectedReward(ServerHarness& s, const std::string& id) {
+    absl::Status last;
+    for (int attempt = 0; attempt < kAttempts; ++attempt) {
+      if (attempt > 0) WaitOnServer(s);
+      v1::RewardRequest req;
+      req.set_model(kModel);
+      req.set_event_id(id);
+      req.set_reward(0.5);
+      v1::RewardResponse resp;
+      last = ToAbsl(s.stub().Reward(MakeContext().get(), req, &resp));
+      if (!absl::IsUnavailable(last)) return last;
+    }
+    return last;
+  }
+
   // `n` decisions through random running replicas; a fraction rewarded through another one.
   void Traffic(const std::string& prefix, int n, bool rewarded) {
     std::vector<ServerHarness*> up;
@@ -239,6 +264,8 @@ class ReplicatedTest : public testing::Test {
       EXPECT_EQ(g.defaulted(), defaulted);
       EXPECT_EQ(g.pending(), decisions_ - rewards_ - defaulted);
       EXPECT_EQ(static_cast<int64_t>(states[i].decisions.size()), rewards_ + defaulted);
+      EXPECT_EQ(g.unknown_rewards(), unknown_);
+      EXPECT_EQ(g.late_rewards(), late_);
       if (i == 0) continue;
       EXPECT_EQ(g.mean_reward(), states[0].regret.mean_reward());
       EXPECT_EQ(g.duplicate_rewards(), states[0].regret.duplicate_rewards());
@@ -266,12 +293,31 @@ class ReplicatedTest : public testing::Test {
     }
   }
 
+  static integration::ServingStatus NextStatus(integration::HealthWatch& watch) {
+    absl::StatusOr<integration::ServingStatus> s = watch.Next();
+    EXPECT_THAT(s, IsOk());
+    return s.ok() ? *s : integration::ServingStatus::kUnknown;
+  }
+  // One Choose, not retried: what a load balancer's call would get.
+  absl::Status ChooseOnce(ServerHarness& s, const std::string& id) {
+    v1::ChooseResponse resp;
+    return ToAbsl(s.stub().Choose(MakeContext().get(), ChooseRequest(id), &resp));
+  }
+  // The replica's own report of its catch-up (Replica: "caught up with stream ...").
+  static std::string CatchUpLine(const ServerHarness& s) {
+    const std::string log = s.LogTail(100000);
+    const size_t at = log.rfind("caught up with stream");
+    return at == std::string::npos ? "" : log.substr(at, log.find('\n', at) - at);
+  }
+
   std::unique_ptr<NatsCluster> cluster_;
   std::vector<std::unique_ptr<ServerHarness>> replicas_;
   std::mt19937_64 rng_{20261216};
   std::normal_distribution<double> normal_{0.0, 1.0};
   int64_t decisions_ = 0;
   int64_t rewards_ = 0;
+  int64_t unknown_ = 0;  // rejected rewards (RejectedReward), per model on every replica
+  int64_t late_ = 0;
 };
 
 TEST_F(ReplicatedTest, ReplicasApplyEveryEventOnceAndStayIdenticalAcrossCrashes) {
@@ -280,7 +326,15 @@ TEST_F(ReplicatedTest, ReplicasApplyEveryEventOnceAndStayIdenticalAcrossCrashes)
   CatchUpAll();  // every replica knows the model before serving it
   Traffic("a", 120, /*rewarded=*/true);
 
-  // A replica crashes; the others go on; it comes back from its own cursor.
+  // A replica crashes right after judging rejected rewards (its answer waited for its own
+  // applier): their counts must survive, as every other effect of the records it applied.
+  // (They were stored by the learner's next batch only, so the SIGKILL lost them.)
+  for (int i = 0; i < 5; ++i) {
+    ASSERT_THAT(RejectedReward(*replicas_[1], absl::StrCat("nobody-", i)),
+                StatusIs(absl::StatusCode::kNotFound, testing::_));
+    ++unknown_;
+  }
+  // ... the others go on; it comes back from its own cursor.
   ASSERT_THAT(replicas_[1]->Kill(), IsOk());
   Traffic("b", 60, true);
   ASSERT_THAT(replicas_[1]->Restart(), IsOk());
@@ -306,10 +360,17 @@ TEST_F(ReplicatedTest, ReplicasApplyEveryEventOnceAndStayIdenticalAcrossCrashes)
         [&](const v1::GetRegretResponse& g) { return g.defaulted() == expiring; });
     ASSERT_THAT(g, IsOk()) << r->LogTail();
   }
+  // Rewards for them now are late, judged at their position alike everywhere.
+  for (int i = 0; i < 3; ++i) {
+    ASSERT_THAT(RejectedReward(*replicas_[i], absl::StrCat("x-", i)),
+                StatusIs(absl::StatusCode::kFailedPrecondition, testing::_));
+    ++late_;
+  }
   CatchUpAll();
-  // GetRegret reuses an estimate while no new decision was learned (server/reports.cc), also
-  // across the finalisations of the polls above; fresh processes re-score from their restored
-  // samples, so their intervals compare too (and restore is checked against the running state).
+  // The running processes compare as they are (GetRegret re-scores once the learner committed
+  // anything for the model since its last estimate), and again after a clean restart of every
+  // replica: restored from their stores, the estimates still agree.
+  ExpectConverged(expiring);
   for (auto& r : replicas_) {
     ASSERT_THAT(r->Stop(), IsOk());
     ASSERT_THAT(r->Restart(), IsOk());
@@ -383,8 +444,8 @@ TEST_F(ReplicatedTest, AnEmptyReplicaJoiningLaterConverges) {
   CatchUpAll();
   Traffic("early", 80, /*rewarded=*/true);
   ASSERT_NE(AddReplica(), nullptr);  // reads the stream from sequence 1
-  // A replica serves as soon as it is up, before it has read the models from the stream (a
-  // Choose there meanwhile is NOT_FOUND): traffic waits for it to catch up.
+  // It answers UNAVAILABLE until caught up (AReplicaBehindABacklogServesOnlyOnceCaughtUp);
+  // traffic waits for that.
   ASSERT_THAT(CatchUp(*replicas_.back()), IsOk());
   Traffic("late", 40, /*rewarded=*/true);
   CatchUpAll();
@@ -423,6 +484,122 @@ TEST_F(ReplicatedTest, AReplicaSeededFromAnotherReplicasCheckpointConverges) {
   ASSERT_NE(AddReplica({"--data_dir=" + copy.string()}), nullptr);
   ASSERT_THAT(CatchUp(*replicas_.back()), IsOk());  // as in AnEmptyReplicaJoiningLaterConverges
   Traffic("joined", 30, /*rewarded=*/true);
+  CatchUpAll();
+  ExpectConverged(/*defaulted=*/0);
+}
+
+// A replica started behind a backlog is NOT_SERVING until it has applied the stream's last
+// sequence as of its start; then SERVING. Its start state is computed before its applier runs
+// and reported in its log (the health it starts with may already be SERVING by the time a client
+// asks: catching up ~2,000 records takes ~0.3 s here); the order is what the server reports.
+// Its RPCs are refused meanwhile by the same check the out-of-range test below pins.
+TEST_F(ReplicatedTest, AReplicaBehindABacklogServesOnlyOnceCaughtUp) {
+  for (int i = 0; i < 2; ++i) ASSERT_NE(AddReplica(), nullptr);
+  ASSERT_THAT(CreateModel(*replicas_[0]), IsOk());
+  CatchUpAll();
+  Traffic("backlog", 1000, /*rewarded=*/true);
+
+  ServerHarness* late = AddReplica({}, /*behind=*/true);
+  ASSERT_NE(late, nullptr);
+  EXPECT_THAT(late->LogTail(100000),
+              testing::HasSubstr("behind the stream at start: applied 0 of"));
+  ASSERT_THAT(CatchUp(*late), IsOk());  // Drain: caught up with what the stream held
+  // SERVING now, or as soon as the health watcher saw it (one change later).
+  integration::HealthWatch watch(late->channel());
+  integration::ServingStatus status = NextStatus(watch);
+  if (status == integration::ServingStatus::kNotServing) status = NextStatus(watch);
+  EXPECT_EQ(status, integration::ServingStatus::kServing);
+  const std::string figures = CatchUpLine(*late);
+  EXPECT_THAT(figures, testing::HasSubstr("(the stream's last at start: "));
+  std::printf("joining replica: %s\n", figures.c_str());
+
+  // A restarted replica is behind what the others served meanwhile: the same.
+  ASSERT_THAT(replicas_[1]->Stop(), IsOk());
+  Traffic("while-down", 300, true);
+  ASSERT_THAT(replicas_[1]->Restart(), IsOk());  // waits for SERVING: caught up
+  const std::string restarted = CatchUpLine(*replicas_[1]);
+  EXPECT_THAT(restarted, testing::HasSubstr("(the stream's last at start: "));
+  std::printf("restarted replica: %s\n", restarted.c_str());
+  Traffic("after", 30, true);
+  CatchUpAll();
+  ExpectConverged(/*defaulted=*/0);
+}
+
+// Retention (replicated_log.stream_max_messages) removed the position of a stopped replica: it
+// starts, refuses to serve (NOT_SERVING, UNAVAILABLE naming the oldest sequence held and the
+// fix), and stays so; started on a copy of another replica's checkpoint it catches up from the
+// checkpoint's cursor and converges: posteriors, counters, regret.
+TEST_F(ReplicatedTest, AReplicaBehindRetentionServesOnlyOnceSeededFromACheckpoint) {
+  char tmpl[] = "/tmp/replicated-retention-XXXXXX";
+  ASSERT_NE(mkdtemp(tmpl), nullptr);
+  const std::filesystem::path root(tmpl);
+  struct Cleanup {
+    std::filesystem::path p;
+    ~Cleanup() {
+      std::error_code ec;
+      std::filesystem::remove_all(p, ec);
+    }
+  } cleanup{root};
+  // Every replica must ask for the same stream (a different limit is FAILED_PRECONDITION).
+  const std::string retention = "--stream_max_messages=300";
+  ASSERT_NE(AddReplica({retention, "--checkpoint_root=" + (root / "ck").string()}), nullptr);
+  ASSERT_NE(AddReplica({retention}, /*behind=*/true), nullptr);
+  ASSERT_THAT(CreateModel(*replicas_[0]), IsOk());
+  CatchUpAll();
+  Traffic("before", 30, /*rewarded=*/true);
+  CatchUpAll();
+
+  // Stopped while more than the retention is appended: the stream loses its position.
+  ASSERT_THAT(replicas_[1]->Stop(), IsOk());
+  Traffic("while-down", 250, /*rewarded=*/true);  // ~450 records: the front moves past it
+  ASSERT_THAT(replicas_[1]->Restart(), IsOk());
+  ServerHarness& behind = *replicas_[1];
+  integration::HealthWatch watch(behind.channel());
+  EXPECT_EQ(NextStatus(watch), integration::ServingStatus::kNotServing);
+  // Until its applier found the position gone it says "catching up"; then, for good, why not.
+  absl::Status refused;
+  for (int attempt = 0; attempt < kAttempts; ++attempt) {
+    refused = ChooseOnce(behind, absl::StrCat("refused-", attempt));
+    if (absl::StrContains(refused.message(), "out of range")) break;
+    WaitOnServer(behind);
+  }
+  EXPECT_THAT(refused, StatusIs(absl::StatusCode::kUnavailable,
+                                testing::AllOf(testing::HasSubstr("oldest held"),
+                                               testing::HasSubstr("restore this replica from a "
+                                                                  "checkpoint"))));
+  EXPECT_THAT(behind.LogTail(100000), testing::HasSubstr("OUT_OF_RANGE"));
+  // Every serving RPC, not only Choose.
+  {
+    v1::RewardRequest reward;
+    reward.set_event_id("before-0");
+    reward.set_reward(1.0);
+    v1::RewardResponse resp;
+    EXPECT_THAT(ToAbsl(behind.stub().Reward(MakeContext().get(), reward, &resp)),
+                StatusIs(absl::StatusCode::kUnavailable, testing::HasSubstr("out of range")));
+    EXPECT_THAT(ShortenWindow(behind),
+                StatusIs(absl::StatusCode::kUnavailable, testing::HasSubstr("out of range")));
+  }
+  v1::DrainRequest drain;
+  v1::DrainResponse drained;
+  ASSERT_THAT(ToAbsl(behind.stub().Drain(MakeContext().get(), drain, &drained)), IsOk());
+  EXPECT_FALSE(drained.caught_up());
+
+  // The fix: a copy of the other replica's checkpoint as its data directory.
+  v1::CreateCheckpointRequest req;
+  req.set_directory((root / "ck" / "1").string());
+  v1::CreateCheckpointResponse ck;
+  ASSERT_THAT(ToAbsl(replicas_[0]->stub().CreateCheckpoint(MakeContext().get(), req, &ck)), IsOk());
+  Traffic("after-checkpoint", 20, /*rewarded=*/true);  // in the stream only
+  ASSERT_THAT(behind.Stop(), IsOk());
+  replicas_.erase(replicas_.begin() + 1);
+  const std::filesystem::path copy = root / "seeded";
+  std::filesystem::copy(root / "ck" / "1", copy, std::filesystem::copy_options::recursive);
+  ServerHarness* seeded = AddReplica({retention, "--data_dir=" + copy.string()});
+  ASSERT_NE(seeded, nullptr);
+  ASSERT_THAT(CatchUp(*seeded), IsOk());
+  integration::HealthWatch seeded_watch(seeded->channel());
+  EXPECT_EQ(NextStatus(seeded_watch), integration::ServingStatus::kServing);
+  Traffic("seeded", 20, /*rewarded=*/true);
   CatchUpAll();
   ExpectConverged(/*defaulted=*/0);
 }

@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/strings/str_cat.h"
 #include "bandit/v1/bandit.pb.h"
 #include "storage/store.h"
 #include "tests/testutil/core_harness.h"
@@ -34,7 +35,7 @@ std::vector<std::string> Decide(testutil::CoreHarness& h) {
   for (int i = 0; i < kDecisions; ++i) {
     bandit::v1::ChooseResponse resp;
     EXPECT_THAT(h->decisions().Choose(testutil::MakeChoose("m", {0.1 * (i % 10), 1.0},
-                                                           {"a", "b", "c"}, "d" + std::to_string(i)),
+                                                           {"a", "b", "c"}, absl::StrCat("d", i)),
                                       &resp),
                 IsOk());
     chosen.push_back(resp.arm_id());
@@ -65,7 +66,7 @@ TEST(RegretRestoreTest, SamplesFinalisedByTheTailAppliedAtStartAreStoredFinalise
   // The reference learns the rewards while running, then restarts cleanly.
   for (int i = 0; i < kDecisions; i += 2) {
     bandit::v1::RewardRequest req;
-    req.set_event_id("d" + std::to_string(i));
+    req.set_event_id(absl::StrCat("d", i));
     req.set_reward(RewardOf(chosen[i]));
     ASSERT_THAT(running->rewards().Reward(req), IsOk());
   }
@@ -77,8 +78,9 @@ TEST(RegretRestoreTest, SamplesFinalisedByTheTailAppliedAtStartAreStoredFinalise
   const uint64_t model_id = crashed->models().front()->id();
   crashed.Close();
   {
-    absl::StatusOr<std::unique_ptr<storage::Store>> store =
-        storage::Store::Open({.path = crashed.config().data_dir()});
+    storage::StoreOptions so;
+    so.path = crashed.config().data_dir();
+    absl::StatusOr<std::unique_ptr<storage::Store>> store = storage::Store::Open(so);
     ASSERT_THAT(store, IsOk());
     absl::StatusOr<uint64_t> end = (*store)->EndOfEvents();
     ASSERT_THAT(end, IsOk());
@@ -89,7 +91,7 @@ TEST(RegretRestoreTest, SamplesFinalisedByTheTailAppliedAtStartAreStoredFinalise
     for (int i = 0; i < kDecisions; i += 2) {
       storage::LogEvent e;
       e.set_type(bandit::storage::v1::REWARD);
-      e.set_event_id("d" + std::to_string(i));
+      e.set_event_id(absl::StrCat("d", i));
       e.set_model_id(model_id);
       e.set_reward(RewardOf(chosen[i]));
       e.set_time_us(crashed.clock().Now());

@@ -17,6 +17,12 @@
 //   reads model specs at apply time), then apply with the cursor in the change's WriteBatch.
 //   The decision-log retention sweep runs the same way, when the log clock crosses a minute.
 // - Ticker (one thread): publishes tick:<floor(now / tick_interval)> each interval.
+// - Rejected rewards (duplicate / unknown / late) are counted by the applier only, and their
+//   per-model totals committed in the judged record's WriteBatch (restored at start), so they
+//   are exact across a crash like every other effect.
+// - Readiness: a replica serves (health SERVING; CheckServing OK) once it has applied the
+//   stream's last sequence as of its start, while connected, and never after OUT_OF_RANGE
+//   (retention removed its position: restore it from another replica's checkpoint).
 //
 // Threading: the SharedLog methods are thread-safe; Start/Stop from one thread.
 #ifndef SERVER_REPLICATED_REPLICA_H_
@@ -74,9 +80,11 @@ struct ReplicaStats {
 
 class Replica final : public SharedLog {
  public:
-  // Connects to config.nats_urls, creates or checks the stream, restores the cursor, the log
-  // clock and the open decisions from the core's store, writes the log clock to *log_clock_us
-  // (what the core's Clock reads: model times, scoring), and starts the applier and the ticker.
+  // Connects to config.nats_urls, creates or checks the stream (retention included), restores
+  // the cursor, the log clock, the open decisions and the rejection totals from the core's
+  // store, reads the stream's last sequence (the catch-up target), writes the log clock to
+  // *log_clock_us (what the core's Clock reads: model times, scoring), and starts the applier
+  // and the ticker. It returns before it caught up: serving() says when.
   // The core must have been created with the same config (its learner without expiry thread).
   // Errors: INVALID_ARGUMENT (config); UNAVAILABLE (no NATS server answers, no meta leader);
   // FAILED_PRECONDITION (the stream exists with another configuration); the store's.

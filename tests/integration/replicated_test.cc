@@ -585,13 +585,13 @@ TEST_F(ReplicatedTest, AReplicaBehindRetentionServesOnlyOnceSeededFromACheckpoin
   EXPECT_FALSE(drained.caught_up());
 
   // The fix: a copy of the other replica's checkpoint as its data directory.
+  ASSERT_THAT(behind.Stop(), IsOk());
+  replicas_.erase(replicas_.begin() + 1);
   v1::CreateCheckpointRequest req;
   req.set_directory((root / "ck" / "1").string());
   v1::CreateCheckpointResponse ck;
   ASSERT_THAT(ToAbsl(replicas_[0]->stub().CreateCheckpoint(MakeContext().get(), req, &ck)), IsOk());
   Traffic("after-checkpoint", 20, /*rewarded=*/true);  // in the stream only
-  ASSERT_THAT(behind.Stop(), IsOk());
-  replicas_.erase(replicas_.begin() + 1);
   const std::filesystem::path copy = root / "seeded";
   std::filesystem::copy(root / "ck" / "1", copy, std::filesystem::copy_options::recursive);
   ServerHarness* seeded = AddReplica({retention, "--data_dir=" + copy.string()});

@@ -727,5 +727,28 @@ TEST_F(StoreTest, UnusableDirectoryFailsCleanly) {
               StatusIs(absl::StatusCode::kUnavailable, ::testing::_));
 }
 
+// A replica's per-model rejection totals (meta replica_rejections/<model id>): absent until
+// written, stored whole across a reopen, per model, and removed with the model's data.
+TEST_F(StoreTest, ReplicaRejectionTotalsRoundTripPerModelAndLeaveWithTheModel) {
+  EXPECT_EQ(*store_->GetReplicaRejections(7), std::nullopt);
+  Batch b = store_->NewBatch();
+  b.PutReplicaRejections(7, {.duplicate = 1, .unknown = 1LL << 40, .late = 3});
+  b.PutReplicaRejections(8, {.duplicate = 0, .unknown = 0, .late = 9});
+  Commit(b);
+  Reopen();
+  absl::StatusOr<std::optional<Batch::RejectionTotals>> got = store_->GetReplicaRejections(7);
+  ASSERT_THAT(got, IsOk());
+  ASSERT_TRUE(got->has_value());
+  EXPECT_EQ((*got)->duplicate, 1);
+  EXPECT_EQ((*got)->unknown, 1LL << 40);
+  EXPECT_EQ((*got)->late, 3);
+  EXPECT_EQ((*store_->GetReplicaRejections(8))->late, 9);
+  Batch d = store_->NewBatch();
+  d.DeleteModelData(7);
+  Commit(d);
+  EXPECT_EQ(*store_->GetReplicaRejections(7), std::nullopt);
+  EXPECT_TRUE(store_->GetReplicaRejections(8)->has_value());
+}
+
 }  // namespace
 }  // namespace storage

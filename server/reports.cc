@@ -67,7 +67,8 @@ absl::StatusOr<bandit::v1::GetRegretResponse> Reports::GetRegret(
     if (model.regret->cached_at_us >= 0 &&
         (model.regret->cached_generation == generation || model.regret->refreshing ||
          (behind > 0 && age < reuse.max_age_us &&
-          static_cast<double>(behind) <= reuse.max_behind_fraction * static_cast<double>(observed)))) {
+          static_cast<double>(behind) <=
+              reuse.max_behind_fraction * static_cast<double>(observed)))) {
       e = model.regret->cached;
       age_us = std::max<int64_t>(age, 0);
       fresh = true;

@@ -59,8 +59,9 @@ struct StreamSpec {
   // retry an append safely.
   absl::Duration duplicate_window = absl::Minutes(2);
   // Retention: messages older than max_age (0: no limit), beyond max_bytes or max_messages
-  // (-1: no limit) are removed from the front. Deletes and purges of single messages are refused (the log has no
-  // holes), so a reader only ever finds the front moved (StreamReader::Next: OUT_OF_RANGE).
+  // (-1: no limit) are removed from the front. Deletes and purges of single messages are refused
+  // (the log has no holes), so a reader only ever finds the front moved (StreamReader::Next:
+  // OUT_OF_RANGE).
   absl::Duration max_age = absl::ZeroDuration();
   int64_t max_bytes = -1;
   int64_t max_messages = -1;  // messages beyond it are removed from the front (-1: no limit)

@@ -128,10 +128,17 @@ void Replica::StageRejection(const RewardVerdict& v, storage::Batch& batch) {
   const RuntimeCounters& rc = *v.model->runtime;
   storage::Batch::RejectionTotals t{rc.duplicate.load(), rc.unknown.load(), rc.late.load()};
   switch (v.kind) {
-    case RewardVerdictKind::kDuplicate: ++t.duplicate; break;
-    case RewardVerdictKind::kUnknown: ++t.unknown; break;
-    case RewardVerdictKind::kLate: ++t.late; break;
-    default: return;
+    case RewardVerdictKind::kDuplicate:
+      ++t.duplicate;
+      break;
+    case RewardVerdictKind::kUnknown:
+      ++t.unknown;
+      break;
+    case RewardVerdictKind::kLate:
+      ++t.late;
+      break;
+    default:
+      return;
   }
   batch.PutReplicaRejections(v.model->id(), t);
 }
@@ -181,8 +188,8 @@ absl::Status Replica::CheckServing() const {
             ? absl::StrCat("replica catching up: applied ", applied, " of ",
                            catch_up_target_.load(), " (stream ", config_.stream(), ")")
             : absl::StrCat("replica catching up: applied ", applied,
-                           ", the stream's last sequence not yet known (stream ",
-                           config_.stream(), ")"));
+                           ", the stream's last sequence not yet known (stream ", config_.stream(),
+                           ")"));
   }
   if (!js_->connected()) {
     return absl::UnavailableError(

@@ -176,7 +176,7 @@ class Replica final : public SharedLog {
   std::atomic<bool> target_known_{false};
   std::atomic<uint64_t> catch_up_target_{0};
   std::atomic<bool> caught_up_{false};
-  uint64_t start_sequence_ = 0;       // the cursor at start (for the catch-up log line)
+  uint64_t start_sequence_ = 0;  // the cursor at start (for the catch-up log line)
   absl::Time start_time_;
   // The highest sequence a publish of this replica was acknowledged at: Drain waits for it too
   // (a stream state answered by a node still catching up may be older).

@@ -15,7 +15,6 @@
 // and the cluster's monitoring endpoints (NatsCluster). Skips when nats-server is missing.
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
-
 #include <stdlib.h>
 
 #include <algorithm>

@@ -173,6 +173,12 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
       return bad("replicated_log.import_buffer_bytes", "must be >= import_chunk_bytes");
     if (r.import_span_records() < 1)
       return bad("replicated_log.import_span_records", "must be >= 1");
+    if (r.stream_max_messages() < 0)
+      return bad("replicated_log.stream_max_messages", "must be >= 0 (0: no limit)");
+    if (r.stream_max_bytes() < 0)
+      return bad("replicated_log.stream_max_bytes", "must be >= 0 (0: no limit)");
+    if (r.stream_max_age_s() < 0)
+      return bad("replicated_log.stream_max_age_s", "must be >= 0 (0: no limit)");
   }
   if (c.block_cache_mb() < 8 || c.block_cache_mb() > (1 << 20))
     return bad("block_cache_mb", "must be in [8, 1048576]");

@@ -59,6 +59,7 @@ absl::StatusOr<bandit::v1::TaskGroup> GroupAdmin::CreateGroup(
     const bandit::v1::CreateGroupRequest& req) {
   if (core_->shared_log != nullptr) {
     if (absl::Status s = ValidateGroup(req.group()); !s.ok()) return s;
+    if (absl::Status s = core_->shared_log->CheckServing(); !s.ok()) return s;
     return core_->shared_log->CreateGroup(req);
   }
   return ApplyCreateGroup(req, nullptr);
@@ -230,6 +231,7 @@ bandit::v1::ListGroupsResponse GroupAdmin::ListGroups() const {
 absl::Status GroupAdmin::DeleteGroup(const bandit::v1::DeleteGroupRequest& req) {
   if (core_->shared_log != nullptr) {
     if (absl::Status s = spec::ValidateModelName(req.name(), "name"); !s.ok()) return s;
+    if (absl::Status s = core_->shared_log->CheckServing(); !s.ok()) return s;
     return core_->shared_log->DeleteGroup(req);
   }
   return ApplyDeleteGroup(req, nullptr);

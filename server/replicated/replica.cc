@@ -795,10 +795,36 @@ void Replica::TickLoop() {
 
 // ---------------------------------------------------------------- RPC paths
 
+absl::StatusOr<PublishAck> Replica::Publish(std::string_view subject,
+                                            const std::string& message_id, std::string_view data,
+                                            bool derive) {
+  // Each client retry during an outage can leave one more staged id behind.
+  constexpr int kMaxDerived = 8;
+  std::string id = message_id;
+  for (int n = 0;; ++n) {
+    absl::StatusOr<PublishAck> ack = js_->Publish(
+        config_.stream(), subject, id, data, absl::Milliseconds(config_.publish_timeout_ms()));
+    if (!ack.ok() || !ack->duplicate || ack->sequence != 0) return ack;
+    if (!derive || n == kMaxDerived) {
+      return absl::UnavailableError(absl::StrCat(
+          "stream ", config_.stream(), ": ", id,
+          " was proposed by a publish that lost its quorum and is not stored (duplicate of "
+          "sequence 0); retry after the stream's duplicate window (duplicate_window_s)"));
+    }
+    std::fprintf(stderr,
+                 "bandit-server: replica: %s answered duplicate of sequence 0 (proposed when the "
+                 "quorum was lost, never stored): publishing it as %s~%d\n",
+                 id.c_str(), message_id.c_str(), n + 1);
+    id = absl::StrCat(message_id, "~", n + 1);
+  }
+}
+
 absl::StatusOr<std::pair<PublishAck, std::optional<Replica::Result>>> Replica::PublishAndWait(
     std::string_view subject, std::string message_id, const std::string& data) {
-  absl::StatusOr<PublishAck> ack = js_->Publish(config_.stream(), subject, message_id, data,
-                                                absl::Milliseconds(config_.publish_timeout_ms()));
+  // Admin records and import chunks are not republished under another id: a second copy would
+  // apply twice (an update's version) or break the chunk id.
+  const bool derive = absl::StartsWith(message_id, "r:") || absl::StartsWith(message_id, "a:");
+  absl::StatusOr<PublishAck> ack = Publish(subject, message_id, data, derive);
   if (!ack.ok()) return ack.status();
   const uint64_t seq = ack->sequence;
   NoteAcked(seq);
@@ -862,8 +888,8 @@ absl::Status Replica::PublishDecision(const storage::PendingDecision& pending, b
   storage::PendingDecision record = pending;
   record.set_decision_time_us(WallClockMicros());
   absl::StatusOr<PublishAck> ack =
-      js_->Publish(config_.stream(), kDecisionSubject, absl::StrCat("d:", pending.event_id()),
-                   record.SerializeAsString(), absl::Milliseconds(config_.publish_timeout_ms()));
+      Publish(kDecisionSubject, absl::StrCat("d:", pending.event_id()), record.SerializeAsString(),
+              /*derive=*/true);
   if (!ack.ok()) return ack.status();
   NoteAcked(ack->sequence);
   if (ack->duplicate) {
@@ -983,8 +1009,8 @@ absl::Status Replica::PublishGroupDecision(const std::vector<storage::PendingDec
     }
   }
   absl::StatusOr<PublishAck> ack =
-      js_->Publish(config_.stream(), kGroupDecisionSubject, absl::StrCat("d:", bandit::Sv(event_id)),
-                   data, absl::Milliseconds(config_.publish_timeout_ms()));
+      Publish(kGroupDecisionSubject, absl::StrCat("d:", bandit::Sv(event_id)), data,
+              /*derive=*/true);
   if (!ack.ok()) return ack.status();
   NoteAcked(ack->sequence);
   if (ack->duplicate) {
@@ -1017,8 +1043,7 @@ absl::StatusOr<bandit::v1::ImportModelResponse> Replica::ImportModel(
     id.index = i;
     absl::StatusOr<PublishAck> ack;
     for (int attempt = 0; attempt < kChunkPublishAttempts; ++attempt) {
-      ack = js_->Publish(config_.stream(), kImportModelSubject, ChunkMessageId(id), chunks[i],
-                         absl::Milliseconds(config_.publish_timeout_ms()));
+      ack = Publish(kImportModelSubject, ChunkMessageId(id), chunks[i], /*derive=*/false);
       if (ack.ok() || !absl::IsUnavailable(ack.status())) break;
     }
     if (!ack.ok()) return ack.status();
@@ -1053,7 +1078,14 @@ absl::Status Replica::DeleteGroup(const bandit::v1::DeleteGroupRequest& req) {
 
 bool Replica::WaitCaughtUp(absl::Duration max_wait) {
   const absl::Time deadline = absl::Now() + max_wait;
-  absl::StatusOr<StreamState> state = js_->GetStreamState(config_.stream());
+  // The target is the sequence of a tick published now, not the stream info's last sequence:
+  // every message stored before the call precedes it, while a stream info can be answered by a
+  // leader just elected that has not yet applied the newest entries (after a quorum loss, a
+  // Drain then reported caught up one record early). A tick is harmless to apply (it moves the
+  // log clock to its publisher's time, as the periodic ones do).
+  absl::StatusOr<PublishAck> state =
+      js_->Publish(config_.stream(), kTickSubject, absl::StrCat("barrier:", RandomId()),
+                   absl::StrCat(WallClockMicros()), absl::Milliseconds(config_.publish_timeout_ms()));
   if (!state.ok()) {
     // The cluster cannot say (no leader): wait out max_wait, so a caller polling Drain waits
     // on the server rather than spinning.
@@ -1063,7 +1095,7 @@ bool Replica::WaitCaughtUp(absl::Duration max_wait) {
     return false;
   }
   // Never below the catch-up target: a Drain that reports caught up means serving too.
-  const uint64_t target = std::max({state->last_sequence, max_acked_.load(),
+  const uint64_t target = std::max({state->sequence, max_acked_.load(),
                                     target_known_.load() ? catch_up_target_.load() : 0});
   {
     absl::MutexLock lock(&mu_);

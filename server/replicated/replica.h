@@ -175,6 +175,16 @@ class Replica final : public SharedLog {
   void StageRejection(const RewardVerdict& v, storage::Batch& batch);
   // Blocks until the learner has applied every local event logged so far (or stop).
   void WaitForLearner();
+  // js_->Publish on this replica's stream, except for a "duplicate of sequence 0" PubAck: the
+  // stream leader records a message id when it *proposes* the message, with sequence 0 until
+  // the proposal commits (nats-server 2.9), so a publish whose proposal was lost with the quorum
+  // leaves its id behind for the duplicate window, and every retry would be answered
+  // "duplicate" although nothing was stored (a lost decision or reward). Such an ack is
+  // republished under a derived id `<id>~<n>` when `derive` (decisions, rewards, activations:
+  // the applier's own rules make a second copy a no-op, should the lost proposal still commit),
+  // else answered UNAVAILABLE. Thread-safe.
+  absl::StatusOr<PublishAck> Publish(std::string_view subject, const std::string& message_id,
+                                     std::string_view data, bool derive);
   // Publishes and waits for the applier's result at the acknowledged sequence.
   absl::StatusOr<std::pair<PublishAck, std::optional<Result>>> PublishAndWait(
       std::string_view subject, std::string message_id, const std::string& data);

@@ -76,6 +76,8 @@ class SharedLog {
 
   // The Drain RPC: waits at most max_wait until this replica has applied everything the stream
   // held at the call (and its learner every local event that produced). Returns whether it did.
+  // "Held at the call": up to a tick it publishes, so it may take up to the publish timeout
+  // beyond max_wait, and answers false without a quorum.
   virtual bool WaitCaughtUp(absl::Duration max_wait) = 0;
 
   // Whether this replica may serve (Choose, Reward, Activate, model admin; also its health):

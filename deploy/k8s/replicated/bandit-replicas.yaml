@@ -39,6 +39,11 @@ data:
       nats_urls: "nats://bandit-nats-1.bandit-nats-headless:4222"
       nats_urls: "nats://bandit-nats-2.bandit-nats-headless:4222"
       stream: "BANDIT_EVENTS"
+      # Retention of the stream (0 / unset: none; the same on every replica, checked at start).
+      # A replica whose position it removed stays NOT_SERVING until restored from a checkpoint,
+      # so keep it well above the checkpoint CronJob's interval (hourly, checkpoints.yaml) plus
+      # the time to copy one: 2 days here.
+      stream_max_age_s: 172800
     }
     # Identical on every replica (they enter the regret samples and the decision log).
     regret_reservoir: 4096

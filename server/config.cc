@@ -167,8 +167,10 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
     if (r.max_publisher_lead_ms() < 0)
       return bad("replicated_log.max_publisher_lead_ms", "must be >= 0");
     if (r.duplicate_window_s() < 1) return bad("replicated_log.duplicate_window_s", "must be >= 1");
-    if (r.import_chunk_bytes() < 256 || r.import_chunk_bytes() > (64 << 20))
-      return bad("replicated_log.import_chunk_bytes", "must be in [256, 67108864]");
+    // At most 64 KiB: with 512 KiB chunks replicas crashed in libnats' message delivery
+    // (server/replicated/README.md), a defect not found yet.
+    if (r.import_chunk_bytes() < 256 || r.import_chunk_bytes() > (64 << 10))
+      return bad("replicated_log.import_chunk_bytes", "must be in [256, 65536]");
     if (r.import_buffer_bytes() < r.import_chunk_bytes())
       return bad("replicated_log.import_buffer_bytes", "must be >= import_chunk_bytes");
     if (r.import_span_records() < 1)

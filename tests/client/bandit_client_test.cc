@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <chrono>
 #include <memory>
 #include <string>
 #include <vector>
@@ -13,7 +14,6 @@
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/synchronization/notification.h"
-#include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "tests/testutil/status_matchers.h"
 
@@ -298,17 +298,17 @@ TEST_F(BanditClientTest, DeadlineExceededGetModelIsRetriedWithAFreshDeadlineEach
 }
 
 TEST_F(BanditClientTest, DefaultDeadlineOfTwoSecondsReachesTheServer) {
+  // The default is the option's value; that an attempt carries ClientOptions::deadline is shown
+  // by DeadlineEndsABlockedChooseWithoutRetry (200 ms). Here: the default one reaches the
+  // server at all. No wall-clock bounds on where it lies (they measured elapsed time).
+  EXPECT_EQ(ClientOptions().deadline, absl::Seconds(2));
   auto client = MakeClient(Options());
-  const absl::Time before = absl::Now();
   ASSERT_THAT(client->GetModel("ctr"), IsOk());
-  const absl::Time after = absl::Now();
   absl::MutexLock lock(&service_.mu);
   ASSERT_EQ(service_.deadlines.size(), 1u);
-  // The client sets now + 2 s; gRPC sends the remaining timeout, rounded up to its wire unit
-  // (at most a few ms for a 2 s timeout), and the server adds it to its own now. So the server's
-  // deadline lies in [before + 2 s, after + 2 s + 0.1 s]; a missing deadline would be infinite.
-  EXPECT_GE(service_.deadlines[0], before + absl::Seconds(2) - absl::Milliseconds(100));
-  EXPECT_LE(service_.deadlines[0], after + absl::Seconds(2) + absl::Milliseconds(100));
+  // gRPC reports a call without a deadline as the clock's largest time point.
+  EXPECT_NE(service_.deadlines[0], absl::FromChrono(std::chrono::system_clock::time_point::max()))
+      << "the call reached the server without a deadline";
 }
 
 TEST_F(BanditClientTest, BearerTokenIsSentAsAuthorizationMetadataOnEveryCall) {

@@ -20,6 +20,8 @@
 set -euo pipefail
 
 here="$(cd "$(dirname "$0")/.." && pwd)"
+# shellcheck source=sanitizers/debian_source.sh
+source "$here/sanitizers/debian_source.sh"
 prefix="$(realpath -m "${1:-$here/build-tsan/absl-tsan}")"
 work="$prefix.work"
 jobs="${JOBS:-$(nproc)}"
@@ -30,27 +32,8 @@ cd "$work"
 
 # 1. The source package (orig tarball + Debian patches), unpacked with the patches applied.
 if [[ ! -f src/absl/base/options.h ]]; then
-  dsc=""
-  if [[ -n "${ABSL_SRC_DIR:-}" ]]; then
-    dsc="$(ls "$ABSL_SRC_DIR"/abseil_"$version"-*.dsc 2>/dev/null | head -n1 || true)"
-  fi
-  if [[ -z "$dsc" ]]; then
-    cat >"$work/src.sources" <<'X'
-Types: deb-src
-URIs: http://deb.debian.org/debian
-Suites: bookworm
-Components: main
-Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg
-X
-    apt_src=(-o Dir::Etc::sourcelist="$work/src.sources" -o Dir::Etc::sourceparts=-)
-    apt-get "${apt_src[@]}" update
-    mkdir -p "$work/download"
-    (cd "$work/download" && apt-get "${apt_src[@]}" --download-only source abseil)
-    dsc="$(ls "$work"/download/abseil_"$version"-*.dsc | head -n1)"
-  fi
-  rm -rf src
   # Applies debian/patches (series): configure.diff sets the SONAMEs and options.h.
-  dpkg-source -x "$dsc" src
+  unpack_debian_source abseil "$version" "${ABSL_SRC_DIR:-}"
 fi
 grep -q 'ABSL_OPTION_INLINE_NAMESPACE_NAME debian3' src/absl/base/options.h || {
   echo "build_tsan_abseil: src/absl/base/options.h lacks Debian's patches" >&2

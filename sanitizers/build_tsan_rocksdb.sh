@@ -29,6 +29,8 @@
 set -euo pipefail
 
 here="$(cd "$(dirname "$0")/.." && pwd)"
+# shellcheck source=sanitizers/debian_source.sh
+source "$here/sanitizers/debian_source.sh"
 prefix="$(realpath -m "${1:-$here/build-tsan/rocksdb-tsan}")"
 work="$prefix.work"
 jobs="${JOBS:-$(nproc)}"
@@ -40,27 +42,8 @@ cd "$work"
 
 # 1. The source package (orig tarball + Debian patches), unpacked with the patches applied.
 if [[ ! -f src/include/rocksdb/version.h ]]; then
-  dsc=""
-  if [[ -n "${ROCKSDB_SRC_DIR:-}" ]]; then
-    dsc="$(ls "$ROCKSDB_SRC_DIR"/rocksdb_"$version"-*.dsc 2>/dev/null | head -n1 || true)"
-  fi
-  if [[ -z "$dsc" ]]; then
-    cat >"$work/src.sources" <<'X'
-Types: deb-src
-URIs: http://deb.debian.org/debian
-Suites: bookworm
-Components: main
-Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg
-X
-    apt_src=(-o Dir::Etc::sourcelist="$work/src.sources" -o Dir::Etc::sourceparts=-)
-    apt-get "${apt_src[@]}" update
-    mkdir -p "$work/download"
-    (cd "$work/download" && apt-get "${apt_src[@]}" --download-only source rocksdb)
-    dsc="$(ls "$work"/download/rocksdb_"$version"-*.dsc | head -n1)"
-  fi
-  rm -rf src
   # Applies debian/patches (series): library_version.patch sets the SONAME to major.minor.
-  dpkg-source -x "$dsc" src
+  unpack_debian_source rocksdb "$version" "${ROCKSDB_SRC_DIR:-}"
 fi
 grep -q 'rocksdb_VERSION_LIB' src/cmake/modules/ReadVersion.cmake || {
   echo "build_tsan_rocksdb: src lacks Debian's patches (library_version.patch)" >&2

@@ -64,6 +64,25 @@ function(bandit_test_timeout out seconds)
   set(${out} ${scaled} PARENT_SCOPE)
 endfunction()
 
+# What both prefixes below do (one of sanitizers/build_tsan_*.sh installed `what` there, its
+# CMake package at <prefix>/`config`): find_package finds that copy first, and every executable
+# gets a DT_RPATH to <prefix>/lib. A macro: CMAKE_PREFIX_PATH must change in the caller's scope.
+macro(bandit_tsan_library_prefix prefix_var what config script)
+  if(${prefix_var})
+    if(NOT "thread" IN_LIST BANDIT_SANITIZERS)
+      message(FATAL_ERROR "${prefix_var} is for -DBANDIT_SANITIZE=thread builds")
+    endif()
+    get_filename_component(_bandit_tsan_prefix "${${prefix_var}}" ABSOLUTE)
+    if(NOT EXISTS "${_bandit_tsan_prefix}/${config}")
+      message(FATAL_ERROR "${prefix_var}: no ${what} in ${_bandit_tsan_prefix} "
+                          "(run sanitizers/${script} ${_bandit_tsan_prefix})")
+    endif()
+    message(STATUS "TSan-instrumented ${what}: ${_bandit_tsan_prefix}")
+    list(PREPEND CMAKE_PREFIX_PATH "${_bandit_tsan_prefix}")
+    add_link_options(-Wl,--disable-new-dtags "-Wl,-rpath,${_bandit_tsan_prefix}/lib")
+  endif()
+endmacro()
+
 # BANDIT_TSAN_ABSEIL_PREFIX: with -DBANDIT_SANITIZE=thread, build and run against the
 # TSan-instrumented Abseil that sanitizers/build_tsan_abseil.sh installed there (Debian's
 # libabsl is not instrumented, so TSan cannot see absl::Mutex and reports correctly locked code).
@@ -76,19 +95,8 @@ endfunction()
 # the instrumented libraries into an uninstrumented interpreter without the TSan runtime).
 set(BANDIT_TSAN_ABSEIL_PREFIX "" CACHE PATH
     "TSan-instrumented Abseil from sanitizers/build_tsan_abseil.sh (with BANDIT_SANITIZE=thread)")
-if(BANDIT_TSAN_ABSEIL_PREFIX)
-  if(NOT "thread" IN_LIST BANDIT_SANITIZERS)
-    message(FATAL_ERROR "BANDIT_TSAN_ABSEIL_PREFIX is for -DBANDIT_SANITIZE=thread builds")
-  endif()
-  get_filename_component(_bandit_absl_prefix "${BANDIT_TSAN_ABSEIL_PREFIX}" ABSOLUTE)
-  if(NOT EXISTS "${_bandit_absl_prefix}/lib/cmake/absl/abslConfig.cmake")
-    message(FATAL_ERROR "BANDIT_TSAN_ABSEIL_PREFIX: no Abseil in ${_bandit_absl_prefix} "
-                        "(run sanitizers/build_tsan_abseil.sh ${_bandit_absl_prefix})")
-  endif()
-  message(STATUS "TSan-instrumented Abseil: ${_bandit_absl_prefix}")
-  list(PREPEND CMAKE_PREFIX_PATH "${_bandit_absl_prefix}")
-  add_link_options(-Wl,--disable-new-dtags "-Wl,-rpath,${_bandit_absl_prefix}/lib")
-endif()
+bandit_tsan_library_prefix(BANDIT_TSAN_ABSEIL_PREFIX Abseil lib/cmake/absl/abslConfig.cmake
+  build_tsan_abseil.sh)
 
 # BANDIT_TSAN_ROCKSDB_PREFIX: likewise the TSan-instrumented RocksDB 7.8.3 that
 # sanitizers/build_tsan_rocksdb.sh installed there (Debian's librocksdb is not instrumented, so
@@ -98,19 +106,8 @@ endif()
 # <prefix>/lib, which resolves librocksdb.so.7.8 there in every process, as for Abseil.
 set(BANDIT_TSAN_ROCKSDB_PREFIX "" CACHE PATH
     "TSan-instrumented RocksDB from sanitizers/build_tsan_rocksdb.sh (with BANDIT_SANITIZE=thread)")
-if(BANDIT_TSAN_ROCKSDB_PREFIX)
-  if(NOT "thread" IN_LIST BANDIT_SANITIZERS)
-    message(FATAL_ERROR "BANDIT_TSAN_ROCKSDB_PREFIX is for -DBANDIT_SANITIZE=thread builds")
-  endif()
-  get_filename_component(_bandit_rocksdb_prefix "${BANDIT_TSAN_ROCKSDB_PREFIX}" ABSOLUTE)
-  if(NOT EXISTS "${_bandit_rocksdb_prefix}/lib/cmake/rocksdb/RocksDBConfig.cmake")
-    message(FATAL_ERROR "BANDIT_TSAN_ROCKSDB_PREFIX: no RocksDB in ${_bandit_rocksdb_prefix} "
-                        "(run sanitizers/build_tsan_rocksdb.sh ${_bandit_rocksdb_prefix})")
-  endif()
-  message(STATUS "TSan-instrumented RocksDB: ${_bandit_rocksdb_prefix}")
-  list(PREPEND CMAKE_PREFIX_PATH "${_bandit_rocksdb_prefix}")
-  add_link_options(-Wl,--disable-new-dtags "-Wl,-rpath,${_bandit_rocksdb_prefix}/lib")
-endif()
+bandit_tsan_library_prefix(BANDIT_TSAN_ROCKSDB_PREFIX RocksDB
+  lib/cmake/rocksdb/RocksDBConfig.cmake build_tsan_rocksdb.sh)
 
 # Adds the sanitizer runtime defaults to every executable target defined under `dir`.
 function(bandit_sanitizer_hooks dir)

@@ -309,6 +309,39 @@ class ReplicatedTest : public testing::Test {
     return at == std::string::npos ? "" : log.substr(at, log.find('\n', at) - at);
   }
 
+  // A new directory under /tmp, removed with the fixture (after its replicas stopped).
+  std::filesystem::path TempDir(const std::string& prefix) {
+    std::string tmpl = "/tmp/" + prefix + "-XXXXXX";
+    if (mkdtemp(tmpl.data()) == nullptr) return {};
+    temp_dirs_.paths.emplace_back(tmpl);
+    return temp_dirs_.paths.back();
+  }
+  // A checkpoint of `source` at `dir` (inside its --checkpoint_root).
+  static absl::Status Checkpoint(ServerHarness& source, const std::filesystem::path& dir) {
+    v1::CreateCheckpointRequest req;
+    req.set_directory(dir.string());
+    v1::CreateCheckpointResponse ck;
+    return ToAbsl(source.stub().CreateCheckpoint(MakeContext().get(), req, &ck));
+  }
+  // A replica started on `copy`, a copy of `checkpoint` (a server must not open the checkpoint
+  // itself: it is another server's), with `extra` flags.
+  ServerHarness* AddSeededReplica(const std::filesystem::path& checkpoint,
+                                  const std::filesystem::path& copy,
+                                  std::vector<std::string> extra = {}) {
+    std::filesystem::copy(checkpoint, copy, std::filesystem::copy_options::recursive);
+    extra.push_back("--data_dir=" + copy.string());
+    return AddReplica(extra);
+  }
+
+  struct TempDirs {
+    std::vector<std::filesystem::path> paths;
+    ~TempDirs() {
+      for (const auto& p : paths) {
+        std::error_code ec;
+        std::filesystem::remove_all(p, ec);
+      }
+    }
+  } temp_dirs_;  // declared before replicas_: destroyed after them
   std::unique_ptr<NatsCluster> cluster_;
   std::vector<std::unique_ptr<ServerHarness>> replicas_;
   std::mt19937_64 rng_{20261216};
@@ -455,32 +488,19 @@ TEST_F(ReplicatedTest, AnEmptyReplicaJoiningLaterConverges) {
 // how a new or long-dead replica catches up) resumes the stream after the checkpoint's
 // replica_stream_cursor and converges: every event once, identical posteriors.
 TEST_F(ReplicatedTest, AReplicaSeededFromAnotherReplicasCheckpointConverges) {
-  char tmpl[] = "/tmp/replicated-checkpoints-XXXXXX";
-  ASSERT_NE(mkdtemp(tmpl), nullptr);
-  const std::filesystem::path root(tmpl);
-  struct Cleanup {
-    std::filesystem::path p;
-    ~Cleanup() {
-      std::error_code ec;
-      std::filesystem::remove_all(p, ec);
-    }
-  } cleanup{root};
+  const std::filesystem::path root = TempDir("replicated-checkpoints");
+  ASSERT_FALSE(root.empty());
   ASSERT_NE(AddReplica({"--checkpoint_root=" + (root / "ck").string()}), nullptr);
   ASSERT_NE(AddReplica(), nullptr);
   ASSERT_THAT(CreateModel(*replicas_[0]), IsOk());
   CatchUpAll();
   Traffic("before", 60, /*rewarded=*/true);
 
-  v1::CreateCheckpointRequest req;
-  req.set_directory((root / "ck" / "1").string());
-  v1::CreateCheckpointResponse ck;
-  ASSERT_THAT(ToAbsl(replicas_[0]->stub().CreateCheckpoint(MakeContext().get(), req, &ck)), IsOk());
+  ASSERT_THAT(Checkpoint(*replicas_[0], root / "ck" / "1"), IsOk());
   Traffic("after", 40, /*rewarded=*/true);  // in the stream only, not in the checkpoint
 
-  // The copy is the new replica's data directory (a server must not open the checkpoint itself).
-  const std::filesystem::path copy = root / "seeded";
-  std::filesystem::copy(root / "ck" / "1", copy, std::filesystem::copy_options::recursive);
-  ASSERT_NE(AddReplica({"--data_dir=" + copy.string()}), nullptr);
+  // The copy is the new replica's data directory.
+  ASSERT_NE(AddSeededReplica(root / "ck" / "1", root / "seeded"), nullptr);
   ASSERT_THAT(CatchUp(*replicas_.back()), IsOk());  // as in AnEmptyReplicaJoiningLaterConverges
   Traffic("joined", 30, /*rewarded=*/true);
   CatchUpAll();
@@ -529,16 +549,8 @@ TEST_F(ReplicatedTest, AReplicaBehindABacklogServesOnlyOnceCaughtUp) {
 // fix), and stays so; started on a copy of another replica's checkpoint it catches up from the
 // checkpoint's cursor and converges: posteriors, counters, regret.
 TEST_F(ReplicatedTest, AReplicaBehindRetentionServesOnlyOnceSeededFromACheckpoint) {
-  char tmpl[] = "/tmp/replicated-retention-XXXXXX";
-  ASSERT_NE(mkdtemp(tmpl), nullptr);
-  const std::filesystem::path root(tmpl);
-  struct Cleanup {
-    std::filesystem::path p;
-    ~Cleanup() {
-      std::error_code ec;
-      std::filesystem::remove_all(p, ec);
-    }
-  } cleanup{root};
+  const std::filesystem::path root = TempDir("replicated-retention");
+  ASSERT_FALSE(root.empty());
   // Every replica must ask for the same stream (a different limit is FAILED_PRECONDITION).
   const std::string retention = "--stream_max_messages=300";
   ASSERT_NE(AddReplica({retention, "--checkpoint_root=" + (root / "ck").string()}), nullptr);
@@ -586,14 +598,9 @@ TEST_F(ReplicatedTest, AReplicaBehindRetentionServesOnlyOnceSeededFromACheckpoin
   // The fix: a copy of the other replica's checkpoint as its data directory.
   ASSERT_THAT(behind.Stop(), IsOk());
   replicas_.erase(replicas_.begin() + 1);
-  v1::CreateCheckpointRequest req;
-  req.set_directory((root / "ck" / "1").string());
-  v1::CreateCheckpointResponse ck;
-  ASSERT_THAT(ToAbsl(replicas_[0]->stub().CreateCheckpoint(MakeContext().get(), req, &ck)), IsOk());
+  ASSERT_THAT(Checkpoint(*replicas_[0], root / "ck" / "1"), IsOk());
   Traffic("after-checkpoint", 20, /*rewarded=*/true);  // in the stream only
-  const std::filesystem::path copy = root / "seeded";
-  std::filesystem::copy(root / "ck" / "1", copy, std::filesystem::copy_options::recursive);
-  ServerHarness* seeded = AddReplica({retention, "--data_dir=" + copy.string()});
+  ServerHarness* seeded = AddSeededReplica(root / "ck" / "1", root / "seeded", {retention});
   ASSERT_NE(seeded, nullptr);
   ASSERT_THAT(CatchUp(*seeded), IsOk());
   integration::HealthWatch seeded_watch(seeded->channel());

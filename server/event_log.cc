@@ -33,7 +33,7 @@ absl::Status EventLog::Recover() {
   return n.status();
 }
 
-absl::StatusOr<bool> EventLog::StoredLocked(const std::string& id) const {
+absl::StatusOr<bool> EventLog::Stored(const std::string& id) const {
   absl::StatusOr<std::optional<storage::PendingDecision>> p = store_->GetPending(id);
   if (!p.ok()) return p.status();
   if (p->has_value()) return true;
@@ -86,7 +86,7 @@ absl::Status EventLog::AppendDecision(const storage::PendingDecision& pending, b
     absl::MutexLock lock(&mu_);
     if (absl::Status s = CheckLagLocked(); !s.ok()) return s;
     if (client_id) {
-      absl::StatusOr<bool> stored = StoredLocked(pending.event_id());
+      absl::StatusOr<bool> stored = Stored(pending.event_id());
       if (!stored.ok()) return stored.status();
       if (*stored || in_flight_ids_.contains(pending.event_id())) {
         return absl::AlreadyExistsError(
@@ -123,7 +123,7 @@ absl::Status EventLog::AppendGroupDecision(const std::vector<storage::PendingDec
       for (const storage::PendingDecision& p : rows) keys.push_back(p.event_id());
       bool used = in_flight_ids_.contains(client_id);
       for (size_t i = 0; i < keys.size() && !used; ++i) {
-        absl::StatusOr<bool> stored = StoredLocked(keys[i]);
+        absl::StatusOr<bool> stored = Stored(keys[i]);
         if (!stored.ok()) return stored.status();
         used = *stored;
       }
@@ -418,7 +418,7 @@ absl::Status EventLog::StageDecision(const storage::PendingDecision& pending, bo
   absl::MutexLock lock(&mu_);
   if (stage_ == nullptr) return absl::FailedPreconditionError("StageDecision outside staging");
   if (client_id) {
-    absl::StatusOr<bool> stored = StoredLocked(pending.event_id());
+    absl::StatusOr<bool> stored = Stored(pending.event_id());
     if (!stored.ok()) return stored.status();
     if (*stored) {
       return absl::AlreadyExistsError(

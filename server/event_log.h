@@ -122,6 +122,10 @@ class EventLog {
   // ids it finalised, so they leave the in-flight sets.
   void MarkApplied(uint64_t end_seq, const std::vector<std::string>& finalized_ids);
 
+  // Whether `id` has a pending row or an outcome in the store (a client event id reused, also
+  // by the replicated log's publishers); errors: the store's. Thread-safe: reads the store only.
+  absl::StatusOr<bool> Stored(const std::string& id) const;
+
   // ---- The replicated log (server/replicated/replica.h). Its applier thread is then the only
   // appender: it turns each stream record into local events and commits them, with its stream
   // cursor, in one WriteBatch of its own. Between BeginStaging and EndStaging (on that one
@@ -148,9 +152,6 @@ class EventLog {
 
  private:
   absl::Status CheckLagLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  // Whether `id` has a pending row or an outcome in the store (a client event id reused);
-  // errors: the store's.
-  absl::StatusOr<bool> StoredLocked(const std::string& id) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   uint64_t VisibleLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // What the store knows of an event: its pending row, else its outcome; `rejected` is set
   // when the event is unknown, belongs to another model than `expected_model`, or is pending

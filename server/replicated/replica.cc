@@ -493,13 +493,12 @@ absl::Status Replica::ApplyMessage(const LogMessage& m) {
     for (size_t i = 0; i <= rows.size() && !used && s.ok(); ++i) {
       const std::string id =
           i < rows.size() ? rows[i].event_id() : std::string(ClientEventId(rows[0].event_id()));
-      absl::StatusOr<std::optional<storage::PendingDecision>> pend = c_.store->GetPending(id);
-      absl::StatusOr<std::optional<storage::OutcomeRecord>> out = c_.store->GetOutcome(id);
-      if (!pend.ok() || !out.ok()) {
-        s = !pend.ok() ? pend.status() : out.status();
+      absl::StatusOr<bool> stored = c_.log->Stored(id);
+      if (!stored.ok()) {
+        s = stored.status();
         break;
       }
-      used = pend->has_value() || out->has_value();
+      used = *stored;
     }
     if (used) {
       std::fprintf(stderr, "replica: stream sequence %llu: group decision %s was already used; "
@@ -871,33 +870,50 @@ absl::Status Replica::PreCheckReward(std::string_view event_id, double reward, b
   return absl::OkStatus();
 }
 
-absl::Status Replica::PublishDecision(const storage::PendingDecision& pending, bool client_id) {
-  if (client_id) {
-    absl::StatusOr<std::optional<storage::PendingDecision>> p =
-        c_.store->GetPending(pending.event_id());
-    if (!p.ok()) return p.status();
-    absl::StatusOr<std::optional<storage::OutcomeRecord>> o =
-        c_.store->GetOutcome(pending.event_id());
-    if (!o.ok()) return o.status();
-    if (p->has_value() || o->has_value()) {
-      return absl::AlreadyExistsError(
-          absl::StrCat("event_id \"", pending.event_id(), "\" was already used"));
-    }
+absl::Status Replica::CheckUnused(std::string_view id, std::string_view named) {
+  absl::StatusOr<bool> stored = c_.log->Stored(std::string(id));
+  if (!stored.ok()) return stored.status();
+  if (*stored) {
+    return absl::AlreadyExistsError(
+        absl::StrCat("event_id \"", bandit::Sv(named), "\" was already used"));
   }
-  // The publisher's wall clock moves the log clock; the core's clock is the log clock.
-  storage::PendingDecision record = pending;
-  record.set_decision_time_us(WallClockMicros());
+  return absl::OkStatus();
+}
+
+absl::Status Replica::PublishDecisionRecord(std::string_view subject, std::string_view event_id,
+                                            std::string_view data) {
   absl::StatusOr<PublishAck> ack =
-      Publish(kDecisionSubject, absl::StrCat("d:", pending.event_id()), record.SerializeAsString(),
-              /*derive=*/true);
+      Publish(subject, absl::StrCat("d:", bandit::Sv(event_id)), data, /*derive=*/true);
   if (!ack.ok()) return ack.status();
   NoteAcked(ack->sequence);
   if (ack->duplicate) {
-    return absl::AlreadyExistsError(absl::StrCat("event_id \"", pending.event_id(),
+    return absl::AlreadyExistsError(absl::StrCat("event_id \"", bandit::Sv(event_id),
                                                  "\" was already used (stream sequence ",
                                                  ack->sequence, ")"));
   }
   return absl::OkStatus();
+}
+
+absl::StatusOr<Replica::Result> Replica::PublishAdmin(std::string_view subject,
+                                                      std::string_view rpc,
+                                                      const std::string& data) {
+  auto r = PublishAndWait(subject, absl::StrCat("m:", RandomId()), data);
+  if (!r.ok()) return r.status();
+  if (!r->second.has_value()) {
+    return absl::AbortedError(absl::StrCat(bandit::Sv(rpc), ": outcome no longer known"));
+  }
+  if (!r->second->status.ok()) return r->second->status;
+  return *std::move(r->second);
+}
+
+absl::Status Replica::PublishDecision(const storage::PendingDecision& pending, bool client_id) {
+  if (client_id) {
+    if (absl::Status s = CheckUnused(pending.event_id(), pending.event_id()); !s.ok()) return s;
+  }
+  // The publisher's wall clock moves the log clock; the core's clock is the log clock.
+  storage::PendingDecision record = pending;
+  record.set_decision_time_us(WallClockMicros());
+  return PublishDecisionRecord(kDecisionSubject, pending.event_id(), record.SerializeAsString());
 }
 
 absl::StatusOr<RewardVerdict> Replica::PublishReward(std::string_view event_id, double reward,
@@ -957,29 +973,19 @@ absl::StatusOr<RewardVerdict> Replica::PublishActivate(std::string_view event_id
 }
 
 absl::StatusOr<bandit::v1::Model> Replica::CreateModel(const bandit::v1::CreateModelRequest& req) {
-  auto r = PublishAndWait(kCreateModelSubject, absl::StrCat("m:", RandomId()),
-                          req.SerializeAsString());
+  absl::StatusOr<Result> r = PublishAdmin(kCreateModelSubject, "CreateModel", req.SerializeAsString());
   if (!r.ok()) return r.status();
-  if (!r->second.has_value()) return absl::AbortedError("CreateModel: outcome no longer known");
-  if (!r->second->status.ok()) return r->second->status;
-  return *r->second->model;
+  return *std::move(r->model);
 }
 
 absl::StatusOr<bandit::v1::Model> Replica::UpdateModel(const bandit::v1::UpdateModelRequest& req) {
-  auto r = PublishAndWait(kUpdateModelSubject, absl::StrCat("m:", RandomId()),
-                          req.SerializeAsString());
+  absl::StatusOr<Result> r = PublishAdmin(kUpdateModelSubject, "UpdateModel", req.SerializeAsString());
   if (!r.ok()) return r.status();
-  if (!r->second.has_value()) return absl::AbortedError("UpdateModel: outcome no longer known");
-  if (!r->second->status.ok()) return r->second->status;
-  return *r->second->model;
+  return *std::move(r->model);
 }
 
 absl::Status Replica::DeleteModel(const bandit::v1::DeleteModelRequest& req) {
-  auto r = PublishAndWait(kDeleteModelSubject, absl::StrCat("m:", RandomId()),
-                          req.SerializeAsString());
-  if (!r.ok()) return r.status();
-  if (!r->second.has_value()) return absl::AbortedError("DeleteModel: outcome no longer known");
-  return r->second->status;
+  return PublishAdmin(kDeleteModelSubject, "DeleteModel", req.SerializeAsString()).status();
 }
 
 absl::Status Replica::PublishGroupDecision(const std::vector<storage::PendingDecision>& rows,
@@ -989,14 +995,7 @@ absl::Status Replica::PublishGroupDecision(const std::vector<storage::PendingDec
     // rest: a duplicate PubAck below, or the applier ignoring a reuse after the window).
     for (size_t i = 0; i <= rows.size(); ++i) {
       const std::string id = i < rows.size() ? rows[i].event_id() : std::string(event_id);
-      absl::StatusOr<std::optional<storage::PendingDecision>> p = c_.store->GetPending(id);
-      if (!p.ok()) return p.status();
-      absl::StatusOr<std::optional<storage::OutcomeRecord>> o = c_.store->GetOutcome(id);
-      if (!o.ok()) return o.status();
-      if (p->has_value() || o->has_value()) {
-        return absl::AlreadyExistsError(
-            absl::StrCat("event_id \"", bandit::Sv(event_id), "\" was already used"));
-      }
+      if (absl::Status s = CheckUnused(id, event_id); !s.ok()) return s;
     }
   }
   std::string data;
@@ -1008,17 +1007,7 @@ absl::Status Replica::PublishGroupDecision(const std::vector<storage::PendingDec
       google::protobuf::util::SerializeDelimitedToZeroCopyStream(row, &out);
     }
   }
-  absl::StatusOr<PublishAck> ack =
-      Publish(kGroupDecisionSubject, absl::StrCat("d:", bandit::Sv(event_id)), data,
-              /*derive=*/true);
-  if (!ack.ok()) return ack.status();
-  NoteAcked(ack->sequence);
-  if (ack->duplicate) {
-    return absl::AlreadyExistsError(absl::StrCat("event_id \"", bandit::Sv(event_id),
-                                                 "\" was already used (stream sequence ",
-                                                 ack->sequence, ")"));
-  }
-  return absl::OkStatus();
+  return PublishDecisionRecord(kGroupDecisionSubject, event_id, data);
 }
 
 absl::StatusOr<bandit::v1::ImportModelResponse> Replica::ImportModel(
@@ -1060,20 +1049,13 @@ absl::StatusOr<bandit::v1::ImportModelResponse> Replica::ImportModel(
 
 absl::StatusOr<bandit::v1::TaskGroup> Replica::CreateGroup(
     const bandit::v1::CreateGroupRequest& req) {
-  auto r = PublishAndWait(kCreateGroupSubject, absl::StrCat("m:", RandomId()),
-                          req.SerializeAsString());
+  absl::StatusOr<Result> r = PublishAdmin(kCreateGroupSubject, "CreateGroup", req.SerializeAsString());
   if (!r.ok()) return r.status();
-  if (!r->second.has_value()) return absl::AbortedError("CreateGroup: outcome no longer known");
-  if (!r->second->status.ok()) return r->second->status;
-  return *r->second->group;
+  return *std::move(r->group);
 }
 
 absl::Status Replica::DeleteGroup(const bandit::v1::DeleteGroupRequest& req) {
-  auto r = PublishAndWait(kDeleteGroupSubject, absl::StrCat("m:", RandomId()),
-                          req.SerializeAsString());
-  if (!r.ok()) return r.status();
-  if (!r->second.has_value()) return absl::AbortedError("DeleteGroup: outcome no longer known");
-  return r->second->status;
+  return PublishAdmin(kDeleteGroupSubject, "DeleteGroup", req.SerializeAsString()).status();
 }
 
 bool Replica::WaitCaughtUp(absl::Duration max_wait) {

@@ -185,6 +185,16 @@ class Replica final : public SharedLog {
   // else answered UNAVAILABLE. Thread-safe.
   absl::StatusOr<PublishAck> Publish(std::string_view subject, const std::string& message_id,
                                      std::string_view data, bool derive);
+  // ALREADY_EXISTS (naming `named`) when this replica holds a decision or outcome under `id`.
+  absl::Status CheckUnused(std::string_view id, std::string_view named);
+  // Publish of a decision record (`d:<event id>`, derived ids allowed) that answers a
+  // duplicate PubAck with ALREADY_EXISTS.
+  absl::Status PublishDecisionRecord(std::string_view subject, std::string_view event_id,
+                                     std::string_view data);
+  // An admin record (`m:<random>`) published and applied: the applier's result, or its error
+  // status, or ABORTED when the result is no longer known (`rpc` names the call).
+  absl::StatusOr<Result> PublishAdmin(std::string_view subject, std::string_view rpc,
+                                      const std::string& data);
   // Publishes and waits for the applier's result at the acknowledged sequence.
   absl::StatusOr<std::pair<PublishAck, std::optional<Result>>> PublishAndWait(
       std::string_view subject, std::string message_id, const std::string& data);

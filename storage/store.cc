@@ -355,14 +355,29 @@ void Batch::SetReplicaCursor(uint64_t stream_sequence, int64_t log_clock_us) {
   batch_->Put(store_->cf(kMeta), S(kReplicaCursorKey), Be64(stream_sequence));
   batch_->Put(store_->cf(kMeta), S(kReplicaClockKey), Be64(static_cast<uint64_t>(log_clock_us)));
 }
-void Batch::PutReplicaRejections(uint64_t model_id, const RejectionTotals& totals) {
+
+namespace {
+
+// meta keys of the replicated log's rows (storage/FORMAT.md).
+std::string ReplicaRejectionsKey(uint64_t model_id) {
   std::string key(kReplicaRejectionsPrefix);
   AppendBe64(&key, model_id);
+  return key;
+}
+std::string ReplicaImportChunkKey(std::string_view import_id, uint32_t index) {
+  std::string key = absl::StrCat(bandit::Sv(kReplicaImportPrefix), bandit::Sv(import_id), "/");
+  AppendBe32(&key, index);
+  return key;
+}
+
+}  // namespace
+
+void Batch::PutReplicaRejections(uint64_t model_id, const RejectionTotals& totals) {
   std::string value(1, kRejectionsVersion);
   for (int64_t v : {totals.duplicate, totals.unknown, totals.late}) {
     AppendBe64(&value, static_cast<uint64_t>(v));
   }
-  batch_->Put(store_->cf(kMeta), key, value);
+  batch_->Put(store_->cf(kMeta), ReplicaRejectionsKey(model_id), value);
 }
 void Batch::PutQuarantined(const QuarantinedEvent& q) {
   std::string key(kQuarantinePrefix);
@@ -370,20 +385,16 @@ void Batch::PutQuarantined(const QuarantinedEvent& q) {
   batch_->Put(store_->cf(kMeta), key, Encode(q));
 }
 void Batch::PutReplicaImportChunk(const ReplicaImportChunk& chunk) {
-  std::string key = absl::StrCat(bandit::Sv(kReplicaImportPrefix), chunk.import_id, "/");
-  AppendBe32(&key, chunk.index);
   std::string value(1, kValueVersion);
   AppendBe64(&value, chunk.sequence);
   AppendBe32(&value, chunk.count);
   value.append(chunk.data);
-  batch_->Put(store_->cf(kMeta), key, value);
+  batch_->Put(store_->cf(kMeta), ReplicaImportChunkKey(chunk.import_id, chunk.index), value);
 }
 void Batch::DeleteReplicaImport(std::string_view import_id, uint32_t count) {
   // Point deletes (see TrimEvents: no range tombstones in a column family read on every call).
   for (uint32_t i = 0; i < count; ++i) {
-    std::string key = absl::StrCat(bandit::Sv(kReplicaImportPrefix), bandit::Sv(import_id), "/");
-    AppendBe32(&key, i);
-    batch_->Delete(store_->cf(kMeta), key);
+    batch_->Delete(store_->cf(kMeta), ReplicaImportChunkKey(import_id, i));
   }
 }
 void Batch::TrimEvents(uint64_t begin, uint64_t end) {
@@ -394,9 +405,7 @@ void Batch::DeleteModelData(uint64_t model_id) {
   for (int cf : {kArms, kDecisions, kCounters, kRegret}) {
     batch_->DeleteRange(store_->cf(cf), lo, hi);
   }
-  std::string rejections(kReplicaRejectionsPrefix);
-  AppendBe64(&rejections, model_id);
-  batch_->Delete(store_->cf(kMeta), rejections);
+  batch_->Delete(store_->cf(kMeta), ReplicaRejectionsKey(model_id));
 }
 
 // ---------------------------------------------------------------- Store
@@ -763,10 +772,9 @@ absl::StatusOr<Store::ReplicaCursor> Store::GetReplicaCursor() {
 
 absl::StatusOr<std::optional<Batch::RejectionTotals>> Store::GetReplicaRejections(
     uint64_t model_id) {
-  std::string key(kReplicaRejectionsPrefix);
-  AppendBe64(&key, model_id);
   std::string value;
-  rocksdb::Status s = db_->Get(rocksdb::ReadOptions(), cf(kMeta), key, &value);
+  rocksdb::Status s =
+      db_->Get(rocksdb::ReadOptions(), cf(kMeta), ReplicaRejectionsKey(model_id), &value);
   if (s.IsNotFound()) return std::optional<Batch::RejectionTotals>();
   if (!s.ok()) return Check(s, StoreFault::kReadFailed);
   if (value.size() != 25 || value[0] != kRejectionsVersion) {

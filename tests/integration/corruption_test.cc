@@ -108,14 +108,23 @@ class CorruptionTest : public ::testing::Test {
         ASSERT_THAT(ToAbsl(server_->stub().Reward(MakeContext().get(), r, &rr)), IsOk());
       }
     }
-    // Everything applied, so the WAL's last record is the learner batch of the last reward
-    // (whose events stay in the log until it commits), not an acknowledged reward.
+    // Everything applied, so the WAL's last record is a learner batch (whose events stay in
+    // the log until it commits), not an acknowledged decision or reward. The regret counters
+    // alone do not say so: they can count the last reward while the last decision (odd, never
+    // rewarded) is still waiting for its own batch, whose record a cut then loses.
     ASSERT_THAT(WaitForRegret(*server_, "m", "every reward applied",
                               [](const v1::GetRegretResponse& r) {
                                 return r.rewards_received() == kDecisions / 2;
                               })
                     .status(),
                 IsOk());
+    v1::DrainResponse drained;
+    for (int i = 0; i < 20 && !drained.caught_up(); ++i) {
+      v1::DrainRequest drain;
+      ASSERT_THAT(ToAbsl(server_->stub().Drain(MakeContext().get(), drain, &drained)), IsOk());
+    }
+    ASSERT_TRUE(drained.caught_up()) << "applied " << drained.applied() << " of "
+                                     << drained.logged();
   }
 
   // Restart must fail: the server exits during start-up with status 1, naming `file`.

@@ -99,6 +99,10 @@ class AdmittedUnaryReactor final : public grpc::ServerUnaryReactor {
     Finish(status);
   }
   void OnDone() override { delete this; }
+  // OnDone only frees (the live count's decrement is one uncontended lock), so gRPC may run it
+  // on the thread that completes the call instead of handing it to its executor thread: one
+  // thread wake-up less per call (bench/server_load_notes.md, "Context switches per call").
+  bool InternalInlineable() override { return true; }
 
  private:
   Admission::Ticket ticket_;

@@ -31,15 +31,6 @@ std::optional<RewardVerdict> Rewards::CheckRequest(std::string_view event_id,
   return std::nullopt;
 }
 
-absl::StatusOr<bool> Rewards::Known(const std::string& id) {
-  absl::StatusOr<std::optional<storage::PendingDecision>> p = core_->store->GetPending(id);
-  if (!p.ok()) return p.status();
-  if (p->has_value()) return true;
-  absl::StatusOr<std::optional<storage::OutcomeRecord>> o = core_->store->GetOutcome(id);
-  if (!o.ok()) return o.status();
-  return o->has_value();
-}
-
 absl::StatusOr<std::optional<Rewards::GroupEvent>> Rewards::FindGroupEvent(
     std::string_view event_id, const ModelState* model) {
   std::vector<std::shared_ptr<const TaskGroupState>> groups;
@@ -54,7 +45,7 @@ absl::StatusOr<std::optional<Rewards::GroupEvent>> Rewards::FindGroupEvent(
     for (uint64_t id : g->task_ids) {
       e.rows.push_back(GroupRowId(event_id, id));
       if (any) continue;
-      absl::StatusOr<bool> known = Known(e.rows.back());
+      absl::StatusOr<bool> known = core_->log->Stored(e.rows.back());
       if (!known.ok()) return known.status();
       any = *known;
     }

@@ -57,8 +57,6 @@ class Rewards {
   // named model, or null when none was named), else the kInvalid / kUnknown verdict.
   std::optional<RewardVerdict> CheckRequest(std::string_view event_id, std::string_view model_name,
                                             std::shared_ptr<const ModelState>* model);
-  // Whether the store has a pending row or an outcome under `id`.
-  absl::StatusOr<bool> Known(const std::string& id);
   // The group whose decision `event_id` is, with its rows' ids: through `model`'s current group
   // when given, else by probing every group's tasks. nullopt when it is no group decision.
   struct GroupEvent {

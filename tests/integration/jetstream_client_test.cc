@@ -282,6 +282,57 @@ TEST_F(JetStreamClientTest, ReaderBehindTheRetainedFrontIsOutOfRange) {
   EXPECT_EQ((*slow)->next_sequence(), 41u);
 }
 
+// The crash of issue 12's replicas with 512 KiB import chunks: a reader that drops its consumer
+// while the server is still sending it large messages. libnats 3.4's delivery thread looks the
+// subscription up, lets go of the connection's lock and copies the message (long for 512 KiB)
+// before it locks the subscription, holding no reference; a subscription freed in that window
+// (natsSubscription_Destroy) crashed the process in natsConn_processMsg -> natsMutex_Lock.
+// Here the drop is the retention gap (the front moved past the reader), found in the first
+// message of a batch whose other messages are still arriving, as the applier fetches while
+// behind: 256 at most, a 2 ms wait. Before the fix the test process died with SIGSEGV in about
+// 2 of 3 runs; the reader must free the subscription only once nothing can still deliver to it.
+TEST_F(JetStreamClientTest, AReaderDroppingItsConsumerWhileLargeMessagesArriveDoesNotCrash) {
+  StreamSpec big = Spec();
+  big.name = "BIG";
+  big.subjects = {"big.>"};
+  big.replicas = 1;  // the defect is the client's; one copy keeps the test light
+  big.max_messages = 16;
+  ASSERT_THAT(client_->EnsureStream(big), IsOk());  // R1: led by its one node once created
+  constexpr int kRounds = 12;
+  constexpr int kPublishedPerRound = 24;  // 8 more than the stream keeps: the reader's are gone
+  const std::string payload(512 << 10, 'b');
+  uint64_t published = 0;
+  for (int round = 0; round < kRounds; ++round) {
+    SCOPED_TRACE(absl::StrCat("round ", round));
+    absl::StatusOr<std::unique_ptr<StreamReader>> reader =
+        client_->OpenReader("BIG", "big.>", published + 1);
+    ASSERT_THAT(reader, IsOk());
+    for (int i = 0; i < kPublishedPerRound; ++i) {
+      ++published;
+      ASSERT_THAT(client_->Publish("BIG", "big.chunk", absl::StrCat("b", published), payload,
+                                   kPublishTimeout),
+                  IsOk());
+    }
+    absl::StatusOr<std::vector<LogMessage>> got = std::vector<LogMessage>();
+    for (int fetch = 0; fetch < kMaxFetches && got.ok() && got->empty(); ++fetch) {
+      got = (*reader)->Next(256, absl::Milliseconds(2));
+    }
+    EXPECT_THAT(got, StatusIs(absl::StatusCode::kOutOfRange,
+                              HasSubstr(absl::StrCat("from sequence ", published -
+                                                                           kPublishedPerRound + 1))));
+  }
+  // The client still works: a reader from the front gets the 16 messages kept, intact.
+  absl::StatusOr<server::replicated::StreamState> state = client_->GetStreamState("BIG");
+  ASSERT_THAT(state, IsOk());
+  absl::StatusOr<std::unique_ptr<StreamReader>> reader =
+      client_->OpenReader("BIG", "big.>", state->first_sequence);
+  ASSERT_THAT(reader, IsOk());
+  const std::vector<LogMessage> kept = ReadAll(**reader, 16);
+  ASSERT_EQ(kept.size(), 16u);
+  EXPECT_EQ(kept.back().message_id, absl::StrCat("b", published));
+  EXPECT_EQ(kept.back().data, payload);
+}
+
 TEST_F(JetStreamClientTest, OneNodeKilledPublishesAndReadersContinue) {
   std::map<uint64_t, std::string> id_at;
   absl::StatusOr<std::unique_ptr<StreamReader>> reader = client_->OpenReader(kStream, kFilter, 1);

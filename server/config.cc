@@ -62,7 +62,7 @@ void ApplyConfigDefaults(bandit::server::v1::ServerConfig* c) {
     if (r->apply_timeout_ms() == 0) r->set_apply_timeout_ms(5000);
     if (r->max_publisher_lead_ms() == 0) r->set_max_publisher_lead_ms(5000);
     if (r->duplicate_window_s() == 0) r->set_duplicate_window_s(120);
-    if (r->import_chunk_bytes() == 0) r->set_import_chunk_bytes(64 << 10);
+    if (r->import_chunk_bytes() == 0) r->set_import_chunk_bytes(512 << 10);
     if (r->import_buffer_bytes() == 0) r->set_import_buffer_bytes(int64_t{256} << 20);
     if (r->import_span_records() == 0) r->set_import_span_records(100000);
   }
@@ -167,10 +167,12 @@ absl::Status ValidateConfig(const bandit::server::v1::ServerConfig& c) {
     if (r.max_publisher_lead_ms() < 0)
       return bad("replicated_log.max_publisher_lead_ms", "must be >= 0");
     if (r.duplicate_window_s() < 1) return bad("replicated_log.duplicate_window_s", "must be >= 1");
-    // At most 64 KiB: with 512 KiB chunks replicas crashed in libnats' message delivery
-    // (server/replicated/README.md), a defect not found yet.
-    if (r.import_chunk_bytes() < 256 || r.import_chunk_bytes() > (64 << 10))
-      return bad("replicated_log.import_chunk_bytes", "must be in [256, 65536]");
+    // At most what nats-server's default max_payload (1 MiB, headers + data) takes, with 2 KiB
+    // kept for a chunk's headers and stream name; a replica also checks it against its server's
+    // actual max_payload at start (server/replicated/import_chunks.h, CheckChunkFitsMaxPayload).
+    if (r.import_chunk_bytes() < 256 || r.import_chunk_bytes() > (1 << 20) - 2048)
+      return bad("replicated_log.import_chunk_bytes",
+                 "must be in [256, 1046528] (one NATS message of at most 1 MiB with its headers)");
     if (r.import_buffer_bytes() < r.import_chunk_bytes())
       return bad("replicated_log.import_buffer_bytes", "must be >= import_chunk_bytes");
     if (r.import_span_records() < 1)

@@ -29,7 +29,7 @@ if(BANDIT_HAVE_NATS)
   add_library(bandit_replicated STATIC jetstream_client.cc)
   target_include_directories(bandit_replicated PUBLIC ${replicated_root})
   target_link_libraries(bandit_replicated PUBLIC absl::status absl::statusor absl::time
-    PRIVATE PkgConfig::NATS absl::strings)
+    absl::synchronization PRIVATE PkgConfig::NATS absl::strings)
   # bandit_replica: bandit-server as one replica on the JetStream log (replica.h): the core's
   # SharedLog, the applier and the ticker. bandit-server links it and defines BANDIT_HAVE_NATS.
   add_library(bandit_replica STATIC replica.cc)

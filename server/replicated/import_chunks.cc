@@ -44,6 +44,16 @@ absl::StatusOr<ChunkId> ParseChunkMessageId(std::string_view message_id_std) {
   return id;
 }
 
+absl::Status CheckChunkFitsMaxPayload(int64_t chunk_bytes, std::string_view stream,
+                                      int64_t max_payload) {
+  const int64_t room = kChunkHeaderRoom + static_cast<int64_t>(stream.size());
+  if (chunk_bytes + room <= max_payload) return absl::OkStatus();
+  return absl::InvalidArgumentError(absl::StrCat(
+      "replicated_log.import_chunk_bytes ", chunk_bytes, " does not fit one NATS message: the "
+      "server's max_payload is ", max_payload, " bytes, of which ", room,
+      " are kept for headers; use at most ", max_payload - room));
+}
+
 std::vector<std::string> SplitIntoChunks(std::string_view data, size_t chunk_bytes) {
   std::vector<std::string> out;
   for (size_t at = 0; at < data.size(); at += chunk_bytes) {

@@ -56,6 +56,17 @@ absl::StatusOr<ChunkId> ParseChunkMessageId(std::string_view message_id);
 // empty data.
 std::vector<std::string> SplitIntoChunks(std::string_view data, size_t chunk_bytes);
 
+// What a chunk's NATS message holds beyond its data, rounded up: the headers of a publish,
+// "NATS/1.0", Nats-Msg-Id (ChunkMessageId: at most 61 bytes) and Nats-Expected-Stream (the
+// stream name), ~112 bytes + the name. A server's max_payload limits headers + data.
+inline constexpr int64_t kChunkHeaderRoom = 1024;
+// OK when a chunk of `chunk_bytes` with its headers (kChunkHeaderRoom, and the stream name)
+// fits a message of `max_payload` bytes, the limit of the NATS server connected to (1 MiB by
+// default). Else INVALID_ARGUMENT naming replicated_log.import_chunk_bytes and both sizes: a
+// replica refuses to start rather than have every import's publish refused.
+absl::Status CheckChunkFitsMaxPayload(int64_t chunk_bytes, std::string_view stream,
+                                      int64_t max_payload);
+
 struct ImportLimits {
   int64_t max_buffered_bytes = 256 << 20;  // over every open import
   uint64_t max_span_records = 100000;     // last chunk at most this many sequences after the first

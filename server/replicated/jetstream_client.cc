@@ -17,6 +17,9 @@ constexpr jsErrCode kNoJsError = static_cast<jsErrCode>(0);
 // A consumer the reader abandoned (its server died, or a gap) is removed by the cluster after
 // this long without pull requests, so re-creations leave no garbage behind.
 constexpr int64_t kConsumerInactiveNs = 30LL * 1000 * 1000 * 1000;
+// How long freeing retired subscriptions waits for its flush round trip (a loopback or LAN
+// round trip takes well under a millisecond; when it does not come, they wait for a later call).
+constexpr absl::Duration kRetiredFlushWait = absl::Milliseconds(200);
 
 int64_t Millis(absl::Duration d) { return std::max<int64_t>(1, absl::ToInt64Milliseconds(d)); }
 int64_t Nanos(absl::Duration d) { return absl::ToInt64Nanoseconds(d); }
@@ -75,6 +78,7 @@ absl::Status ToStatus(natsStatus s, jsErrCode jerr, const std::string& what,
       return absl::NotFoundError(message);
     case NATS_INVALID_ARG:
     case NATS_INVALID_SUBJECT:
+    case NATS_MAX_PAYLOAD:  // headers + data over the server's max_payload: never fits
       return absl::InvalidArgumentError(message);
     default:
       return absl::InternalError(message);
@@ -165,8 +169,45 @@ JetStreamClient::JetStreamClient(JetStreamOptions options, natsConnection* nc, j
 
 JetStreamClient::~JetStreamClient() {
   jsCtx_Destroy(js_);
+  // Close joins the connection's delivery thread: nothing can deliver to a retired
+  // subscription after it.
   natsConnection_Close(nc_);
+  {
+    absl::MutexLock lock(&retired_mu_);
+    for (natsSubscription* sub : retired_) natsSubscription_Destroy(sub);
+    retired_.clear();
+  }
   natsConnection_Destroy(nc_);
+}
+
+int64_t JetStreamClient::max_payload() const { return natsConnection_GetMaxPayload(nc_); }
+
+void JetStreamClient::Retire(natsSubscription* sub) {
+  // Out of the connection's table: the delivery thread no longer finds it for a new message.
+  // (It fails only when the subscription is out already, or the connection is closed, when
+  // there is no delivery thread.) A bound subscription: no consumer deletion.
+  static_cast<void>(natsSubscription_Unsubscribe(sub));
+  absl::MutexLock lock(&retired_mu_);
+  retired_.push_back(sub);
+}
+
+void JetStreamClient::FreeRetired(absl::Duration wait) {
+  std::vector<natsSubscription*> subs;
+  {
+    absl::MutexLock lock(&retired_mu_);
+    subs.swap(retired_);
+  }
+  if (subs.empty()) return;
+  // Each of `subs` left the table before this PING was written, so the delivery thread (the
+  // same one, or a newer one, started only after a reconnect joined the old) parses the PONG
+  // after finishing any message it had already looked up for them: then nothing refers to
+  // them but us. Without a connection the flush could only time out: try again later.
+  if (connected() && natsConnection_FlushTimeout(nc_, Millis(wait)) == NATS_OK) {
+    for (natsSubscription* sub : subs) natsSubscription_Destroy(sub);
+    return;
+  }
+  absl::MutexLock lock(&retired_mu_);
+  retired_.insert(retired_.end(), subs.begin(), subs.end());
 }
 
 absl::StatusOr<std::unique_ptr<JetStreamClient>> JetStreamClient::Connect(
@@ -331,21 +372,28 @@ StreamReader::StreamReader(JetStreamClient* client, std::string stream, std::str
       next_sequence_(start_sequence) {}
 
 StreamReader::~StreamReader() {
-  if (sub_ == nullptr) return;
-  // Unsubscribe deletes the consumer (a request to the cluster); skip it when the connection
-  // is down rather than wait out its timeout: the inactivity threshold removes it anyway.
-  if (client_->connected()) natsSubscription_Unsubscribe(sub_);
-  natsSubscription_Destroy(sub_);
+  const std::string consumer = consumer_;
+  DropConsumer();
+  // Delete the consumer (a request to the cluster) rather than leave it to its inactivity
+  // threshold; skip it when the connection is down rather than wait out its timeout.
+  if (!consumer.empty() && client_->connected()) {
+    static_cast<void>(js_DeleteConsumer(client_->js_, stream_.c_str(), consumer.c_str(),
+                                        nullptr, nullptr));
+  }
+  client_->FreeRetired(kRetiredFlushWait);
 }
 
 void StreamReader::DropConsumer() {
   if (sub_ == nullptr) return;
-  natsSubscription_Destroy(sub_);  // since libnats 3.4 this leaves the consumer on the server
+  // Never natsSubscription_Destroy here: the delivery thread may be inside a message for it.
+  client_->Retire(sub_);
   sub_ = nullptr;
+  consumer_.clear();
 }
 
 absl::Status StreamReader::CreateConsumer() {
   DropConsumer();
+  client_->FreeRetired(kRetiredFlushWait);
   // Retention may have removed next_sequence_ already; a consumer would silently start at the
   // first message still held.
   absl::StatusOr<StreamState> state = client_->GetStreamState(stream_);
@@ -355,24 +403,41 @@ absl::Status StreamReader::CreateConsumer() {
         "JetStream stream ", stream_, " no longer holds sequence ", next_sequence_,
         " (oldest held: ", state->first_sequence, "); catch up from a snapshot"));
   }
-  jsSubOptions so;
-  jsSubOptions_Init(&so);
-  so.Stream = stream_.c_str();
-  so.Config.DeliverPolicy = js_DeliverByStartSequence;
-  so.Config.OptStartSeq = next_sequence_;
-  so.Config.AckPolicy = js_AckNone;
-  so.Config.MemoryStorage = true;
-  so.Config.Replicas = 1;
-  so.Config.InactiveThreshold = kConsumerInactiveNs;
+  // Created here and then bound by name, not created by js_PullSubscribe: libnats deletes a
+  // consumer it created when its subscription is unsubscribed, a blocking request to the
+  // cluster that DropConsumer must not make (it runs when that cluster may not answer).
+  jsConsumerConfig cfg;
+  jsConsumerConfig_Init(&cfg);
+  cfg.FilterSubject = filter_.c_str();
+  cfg.DeliverPolicy = js_DeliverByStartSequence;
+  cfg.OptStartSeq = next_sequence_;
+  cfg.AckPolicy = js_AckNone;
+  cfg.MemoryStorage = true;
+  cfg.Replicas = 1;
+  cfg.InactiveThreshold = kConsumerInactiveNs;
+  Owned<jsConsumerInfo, jsConsumerInfo_Destroy> info;
   jsErrCode jerr = kNoJsError;
-  natsSubscription* sub = nullptr;
-  natsStatus s =
-      js_PullSubscribe(&sub, client_->js_, filter_.c_str(), nullptr, nullptr, &so, &jerr);
+  natsStatus s = js_AddConsumer(&info.p, client_->js_, stream_.c_str(), &cfg, nullptr, &jerr);
   if (s != NATS_OK) {
     return ToStatus(s, jerr, absl::StrCat("consumer create at ", next_sequence_), stream_,
                     client_->servers_);
   }
+  const std::string name = info.p->Name != nullptr ? info.p->Name : "";
+  jsSubOptions so;
+  jsSubOptions_Init(&so);
+  so.Stream = stream_.c_str();
+  so.Consumer = name.c_str();
+  so.Config = cfg;  // libnats checks a bound consumer against it (memory storage: no default)
+  natsSubscription* sub = nullptr;
+  jerr = kNoJsError;
+  s = js_PullSubscribe(&sub, client_->js_, filter_.c_str(), nullptr, nullptr, &so, &jerr);
+  if (s != NATS_OK) {
+    // The consumer stays behind until its inactivity threshold removes it.
+    return ToStatus(s, jerr, absl::StrCat("subscribe to consumer ", name, " at ", next_sequence_),
+                    stream_, client_->servers_);
+  }
   sub_ = sub;
+  consumer_ = name;
   last_consumer_sequence_ = 0;
   ++consumers_created_;
   return absl::OkStatus();

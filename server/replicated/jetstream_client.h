@@ -11,6 +11,16 @@
 // Threading: JetStreamClient is thread-safe (libnats' connection and JetStream context are), so
 // any number of threads may Publish at once. A StreamReader is for one thread at a time (one
 // fetch in flight) and must be destroyed before the client that opened it.
+//
+// Subscription lifetime (the issue 12 replica crash): libnats 3.4's delivery thread takes a
+// subscription out of the connection's table, lets go of the table's lock, copies the message
+// and only then locks the subscription, holding no reference (natsConn_processMsg; fixed
+// upstream in 3.6, nats.c commit 0a7dd28b). A subscription freed in that window is used after
+// free, and the window grows with the message (a 512 KiB copy). So a subscription is never
+// destroyed while a message may be on its way to it: it is unsubscribed (out of the table, so
+// no later message finds it), and freed only after a flush round trip (the server's PONG is
+// parsed by the same delivery thread after every message read before it) or once the
+// connection is closed (its delivery thread joined).
 #ifndef SERVER_REPLICATED_JETSTREAM_CLIENT_H_
 #define SERVER_REPLICATED_JETSTREAM_CLIENT_H_
 
@@ -20,8 +30,10 @@
 #include <string_view>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 
 // libnats' types, kept out of this header.
@@ -100,7 +112,8 @@ class JetStreamClient {
 
   JetStreamClient(const JetStreamClient&) = delete;
   JetStreamClient& operator=(const JetStreamClient&) = delete;
-  // Closes the connection. Readers must be gone first.
+  // Closes the connection, then frees the subscriptions readers gave up whose round trip had
+  // not completed. Readers must be gone first.
   ~JetStreamClient();
 
   // Creates the stream when it does not exist; when it does, checks it has spec's subjects,
@@ -144,15 +157,30 @@ class JetStreamClient {
   bool connected() const;
   // The URLs given to Connect, joined by commas: what error messages name.
   const std::string& servers() const { return servers_; }
+  // The largest message (headers + data) the server this client is connected to accepts
+  // (its max_payload, 1 MiB by default), as announced when the connection was made.
+  int64_t max_payload() const;
 
  private:
   friend class StreamReader;
   JetStreamClient(JetStreamOptions options, __natsConnection* nc, __jsCtx* js);
 
+  // Takes a reader's subscription out of the connection's table (no message is delivered to
+  // it from then on) and keeps it until FreeRetired can free it safely (see the top of this
+  // file). Never deletes the consumer behind it: that needs the cluster, and an abandoned
+  // consumer is removed by its inactivity threshold. Any thread.
+  void Retire(__natsSubscription* sub);
+  // Frees the retired subscriptions once a flush round trip started after their retirement
+  // completes; keeps them for a later call when it does not (connection down, no PONG within
+  // `wait`). Any thread; waits at most `wait`.
+  void FreeRetired(absl::Duration wait);
+
   const JetStreamOptions options_;
   const std::string servers_;
   __natsConnection* const nc_;
   __jsCtx* const js_;
+  absl::Mutex retired_mu_;
+  std::vector<__natsSubscription*> retired_ ABSL_GUARDED_BY(retired_mu_);
 };
 
 // Delivers a stream in sequence order from a start sequence, resuming by itself after the
@@ -189,13 +217,18 @@ class StreamReader {
   StreamReader(JetStreamClient* client, std::string stream, std::string filter,
                uint64_t start_sequence);
   absl::Status CreateConsumer();
+  // Stops using the consumer: its subscription is retired (JetStreamClient::Retire), never
+  // destroyed here, and the consumer is left to its inactivity threshold.
   void DropConsumer();
 
   JetStreamClient* const client_;
   const std::string stream_;
   const std::string filter_;
   uint64_t next_sequence_;
+  // Bound to a consumer this reader created (js_AddConsumer), so unsubscribing never deletes
+  // the consumer as a side effect (libnats does for consumers it created itself).
   __natsSubscription* sub_ = nullptr;
+  std::string consumer_;  // sub_'s consumer name
   uint64_t last_consumer_sequence_ = 0;  // of sub_'s consumer
   int consumers_created_ = 0;
 };

@@ -66,6 +66,11 @@ absl::StatusOr<std::unique_ptr<Replica>> Replica::Start(
   jo.connection_name = "bandit-server replica";
   absl::StatusOr<std::unique_ptr<JetStreamClient>> js = JetStreamClient::Connect(jo);
   if (!js.ok()) return js.status();
+  if (absl::Status s = CheckChunkFitsMaxPayload(config.import_chunk_bytes(), config.stream(),
+                                                (*js)->max_payload());
+      !s.ok()) {
+    return s;
+  }
   StreamSpec spec;
   spec.name = config.stream();
   spec.subjects = {kSubjects};

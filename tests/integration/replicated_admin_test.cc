@@ -422,7 +422,7 @@ TEST_F(ReplicatedAdminTest, AReplicaKilledBetweenChunksAppliesTheImportLikeTheOt
   EXPECT_EQ(counters.rewards_received(), 20);
 }
 
-// With the default chunk size (64 KiB) an import larger than nats-server's default max_payload
+// With the default chunk size (512 KiB) an import larger than nats-server's default max_payload
 // (1 MB: one message could not carry it) goes through in chunks.
 TEST_F(ReplicatedAdminTest, AnImportLargerThanOneNatsMessageIsAppliedEverywhere) {
   AddReplicas(3, /*chunk_bytes=*/0);
@@ -439,6 +439,44 @@ TEST_F(ReplicatedAdminTest, AnImportLargerThanOneNatsMessageIsAppliedEverywhere)
     ASSERT_THAT(m, IsOk());
     EXPECT_EQ(m->arm_count(), 1000);
   }
+}
+
+// Issue 12's crash: with 512 KiB chunks a replica died (SIGSEGV in libnats' delivery thread,
+// natsConn_processMsg) when its reader dropped a consumer while a large message was still
+// arriving for it; a replica catching up (batches of 256, a 2 ms wait) fetches with large
+// messages in flight all the time. Here one replica is down while two imports of ~3 MB (6
+// chunks of 512 KiB each) go through another, then catches up over them while a third import
+// goes through the third replica. Every replica must stay up (Drain answers) and hold the
+// snapshot. With the reader freeing dropped subscriptions at once, 3 of 8 runs lost a replica.
+TEST_F(ReplicatedAdminTest, LargeChunksWhileAReplicaCatchesUpCrashNoReplica) {
+  AddReplicas(3, /*chunk_bytes=*/0);  // the default, 512 KiB
+  // d = 16: 1,285 bytes per posterior; 2,400 arms ~3.1 MB.
+  const v1::ImportModelRequest create = ImportRequest(Spec("huge", 15), 2400, 16, /*create=*/true);
+  ASSERT_GT(create.ByteSizeLong(), 5u * (512 << 10));
+  v1::ImportModelRequest update = create;
+  update.set_create(false);
+  ASSERT_THAT(CreateModel(*replicas_[0], Spec("small")), IsOk());
+  ASSERT_THAT(replicas_[2]->Kill(), IsOk());
+  ASSERT_THAT(Import(*replicas_[0], create), IsOk());
+  for (int i = 0; i < 20; ++i) {
+    ASSERT_THAT(Choose(*replicas_[1], "small", absl::StrCat("c-", i)), IsOk());
+  }
+  ASSERT_THAT(Import(*replicas_[1], update), IsOk());
+  ASSERT_THAT(replicas_[2]->Restart(), IsOk());
+  // Replica 2 is behind by ~12 chunks (it serves only once caught up): this import's chunks
+  // arrive while it fetches the backlog.
+  ASSERT_THAT(Import(*replicas_[0], update), IsOk());
+  CatchUpAll();
+  for (size_t i = 0; i < replicas_.size(); ++i) {
+    EXPECT_TRUE(replicas_[i]->running()) << "replica " << i << " died:\n"
+                                         << replicas_[i]->LogTail(3000);
+    absl::StatusOr<v1::Model> m = GetModel(*replicas_[i], "huge");
+    ASSERT_THAT(m, IsOk());
+    EXPECT_EQ(m->version(), 3);
+    EXPECT_EQ(m->arm_count(), 2400);
+  }
+  ExpectArmsAre("huge", create);
+  EXPECT_EQ(ExpectSameCounters("small").decisions(), 20);
 }
 
 TEST_F(ReplicatedAdminTest, ATaskGroupOnTheLogDecidesAndIsDeletedAlikeOnEveryReplica) {

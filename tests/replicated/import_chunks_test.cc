@@ -15,6 +15,7 @@
 
 namespace {
 
+using server::replicated::CheckChunkFitsMaxPayload;
 using server::replicated::ChunkId;
 using server::replicated::ChunkMessageId;
 using server::replicated::ImportAssembler;
@@ -80,6 +81,24 @@ TEST(ImportChunksTest, SplitPiecesConcatenateToTheDataAndRespectTheSize) {
   }
   EXPECT_EQ(joined, data);
   EXPECT_EQ(SplitIntoChunks("", 64), std::vector<std::string>{""});
+}
+
+TEST(ImportChunksTest, AChunkMustFitTheServersMaxPayloadWithItsHeaders) {
+  // nats-server's default max_payload (1 MiB) and the config's largest chunk.
+  EXPECT_THAT(CheckChunkFitsMaxPayload((1 << 20) - 1024 - 13, "BANDIT_EVENTS", 1 << 20), IsOk());
+  // The headers of the longest chunk message id really fit the room kept for them.
+  const std::string longest = ChunkMessageId(Id(kA, 4294967294u, 4294967295u));
+  EXPECT_LE(static_cast<int64_t>(longest.size()) + 112,
+            server::replicated::kChunkHeaderRoom);
+  // One byte more, or a server configured smaller: refused, naming the field and the sizes.
+  EXPECT_THAT(CheckChunkFitsMaxPayload((1 << 20) - 1024 - 12, "BANDIT_EVENTS", 1 << 20),
+              testutil::StatusIs(absl::StatusCode::kInvalidArgument,
+                                 testing::AllOf(testing::HasSubstr("replicated_log.import_chunk_bytes"),
+                                                testing::HasSubstr("max_payload is 1048576"),
+                                                testing::HasSubstr("at most 1047539"))));
+  EXPECT_THAT(CheckChunkFitsMaxPayload(512 << 10, "S", 256 << 10),
+              testutil::StatusIs(absl::StatusCode::kInvalidArgument,
+                                 testing::HasSubstr("max_payload is 262144")));
 }
 
 TEST(ImportChunksTest, ChunksInterleavedWithAnotherImportReassembleAtTheLastChunk) {

@@ -121,8 +121,11 @@ class ReplicatedAdminTest : public testing::Test {
   }
 
   // One more replica; `chunk_bytes` > 0 sets replicated_log.import_chunk_bytes (config file).
-  ServerHarness* AddReplica(int chunk_bytes) {
+  // `catching_up_ok`: Start and Restart return once it answers health at all (a replica behind
+  // the stream is NOT_SERVING until caught up; CatchUp waits for that).
+  ServerHarness* AddReplica(int chunk_bytes, bool catching_up_ok = false) {
     ServerOptions options;
+    options.accept_not_serving = catching_up_ok;
     options.extra_flags = {"--nats_urls=" + absl::StrJoin(cluster_->client_urls(), ","),
                            absl::StrCat("--replicated_stream=", kStream)};
     if (chunk_bytes > 0) {
@@ -447,9 +450,12 @@ TEST_F(ReplicatedAdminTest, AnImportLargerThanOneNatsMessageIsAppliedEverywhere)
 // messages in flight all the time. Here one replica is down while two imports of ~3 MB (6
 // chunks of 512 KiB each) go through another, then catches up over them while a third import
 // goes through the third replica. Every replica must stay up (Drain answers) and hold the
-// snapshot. With the reader freeing dropped subscriptions at once, 3 of 8 runs lost a replica.
+// snapshot. With the reader freeing dropped subscriptions at once, a replica died in 2 of 10
+// runs (SIGSEGV; 0 of 10 since); tests/integration/jetstream_client_test.cc has the
+// deterministic reproduction.
 TEST_F(ReplicatedAdminTest, LargeChunksWhileAReplicaCatchesUpCrashNoReplica) {
-  AddReplicas(3, /*chunk_bytes=*/0);  // the default, 512 KiB
+  AddReplicas(2, /*chunk_bytes=*/0);  // the default, 512 KiB
+  ASSERT_NE(AddReplica(0, /*catching_up_ok=*/true), nullptr);
   // d = 16: 1,285 bytes per posterior; 2,400 arms ~3.1 MB.
   const v1::ImportModelRequest create = ImportRequest(Spec("huge", 15), 2400, 16, /*create=*/true);
   ASSERT_GT(create.ByteSizeLong(), 5u * (512 << 10));

@@ -15,7 +15,7 @@
 // Subscription lifetime (the issue 12 replica crash): libnats 3.4's delivery thread takes a
 // subscription out of the connection's table, lets go of the table's lock, copies the message
 // and only then locks the subscription, holding no reference (natsConn_processMsg; fixed
-// upstream in 3.6, nats.c commit 0a7dd28b). A subscription freed in that window is used after
+// upstream in 3.6.1, nats.c commit 0a7dd28b). A subscription freed in that window is used after
 // free, and the window grows with the message (a 512 KiB copy). So a subscription is never
 // destroyed while a message may be on its way to it: it is unsubscribed (out of the table, so
 // no later message finds it), and freed only after a flush round trip (the server's PONG is

@@ -12,8 +12,8 @@
 // any number of threads may Publish at once. A StreamReader is for one thread at a time (one
 // fetch in flight) and must be destroyed before the client that opened it.
 //
-// Subscription lifetime (the issue 12 replica crash): libnats 3.4's delivery thread takes a
-// subscription out of the connection's table, lets go of the table's lock, copies the message
+// Subscription lifetime (the issue 12 replica crash): libnats 3.4's delivery thread looks a
+// subscription up in the connection's table, lets go of the table's lock, copies the message
 // and only then locks the subscription, holding no reference (natsConn_processMsg; fixed
 // upstream in 3.6.1, nats.c commit 0a7dd28b). A subscription freed in that window is used after
 // free, and the window grows with the message (a 512 KiB copy). So a subscription is never

@@ -26,7 +26,10 @@ using ::testutil::IsOk;
 
 constexpr int kDecisions = 80;
 
-// Decisions d0..d{n-1} on a fresh model "m"; returns the chosen arm of each.
+// Decisions d0..d{n-1} on a fresh model "m"; returns the chosen arm of each. Each decision is
+// learned (imputed reward) before the next is made, so the choices are a function of the seed
+// and the event ids only, not of how far the learner thread got meanwhile (it is the same on
+// both cores only that way: 2 runs in 12 chose differently without it).
 std::vector<std::string> Decide(testutil::CoreHarness& h) {
   bandit::v1::CreateModelRequest create;
   *create.mutable_spec() = testutil::BasicSpec("m", 2, 600);
@@ -39,8 +42,8 @@ std::vector<std::string> Decide(testutil::CoreHarness& h) {
                                       &resp),
                 IsOk());
     chosen.push_back(resp.arm_id());
+    EXPECT_THAT(h->Drain(), IsOk());
   }
-  EXPECT_THAT(h->Drain(), IsOk());
   return chosen;
 }
 

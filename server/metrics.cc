@@ -175,15 +175,26 @@ std::vector<MetricFamily> CoreCollector::Collect() const {
     Families::Add(errors, {{"kind", ErrorKindName(kind)}}, c.error_count(kind));
   }
 
-  f.Gauge("bandit_learner_lag_events", "Events logged but not yet applied by the learner.",
-          static_cast<double>(core_->learner_lag()));
+  // On a replica the lag starts at the stream: records it knows of but has not applied count too
+  // (server/replicated/shared_log.h, ReplicaLag), as they do for max_learner_lag there.
+  const SharedLog* shared_log = core_->context().shared_log;
+  f.Gauge("bandit_learner_lag_events",
+          "Events logged but not yet applied by the learner (on a replica: plus the stream "
+          "records it knows of but has not applied).",
+          static_cast<double>(shared_log != nullptr ? shared_log->Lag().events()
+                                                    : core_->learner_lag()));
   MetricFamily& lag = f.Family(
       "bandit_learner_lag_seconds",
       "Time from a decision to the posterior that includes it (when the learner applies it).",
       MetricType::Histogram);
   lag.metric.push_back(LagHistogram(c.learner_lag));
 
-  if (const SharedLog* log = core_->context().shared_log; log != nullptr) {
+  if (const SharedLog* log = shared_log; log != nullptr) {
+    f.Gauge("bandit_replica_apply_lag_seconds",
+            "How far this replica's applier is behind the stream in time: the wall clock minus "
+            "the log clock at its position, while it knows of records it has not applied (else "
+            "0). bandit_learner_lag_seconds is in log time on a replica: it adds to this.",
+            static_cast<double>(log->Lag().apply_age_us) * 1e-6);
     // One series per state, 1 for the current one (a replica's health says only SERVING or
     // NOT_SERVING; this says why).
     MetricFamily& state = f.Family(

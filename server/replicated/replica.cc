@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <limits>
 #include <random>
 
 #include "absl/strings/match.h"
@@ -83,6 +84,12 @@ absl::StatusOr<std::unique_ptr<Replica>> Replica::Start(
   // Serving waits until the stream's last sequence as of now is applied (else the replica
   // would answer from state the others left behind: models it has not read are NOT_FOUND).
   replica->start_time_ = absl::Now();
+  if (config.hold_at_sequence() > 0) {
+    std::fprintf(stderr,
+                 "replica: holding at stream sequence %llu (replicated_log.hold_at_sequence): "
+                 "nothing after it is applied\n",
+                 static_cast<unsigned long long>(config.hold_at_sequence()));
+  }
   replica->LearnCatchUpTarget();
   replica->apply_thread_ = std::thread([r = replica.get()] { r->ApplyLoop(); });
   replica->tick_thread_ = std::thread([r = replica.get()] { r->TickLoop(); });
@@ -167,6 +174,41 @@ void Replica::NoteAcked(uint64_t seq) {
   uint64_t seen = max_acked_.load();
   while (seen < seq && !max_acked_.compare_exchange_weak(seen, seq)) {
   }
+  NoteKnown(seq);
+}
+
+void Replica::NoteKnown(uint64_t seq) {
+  uint64_t seen = known_.load();
+  while (seen < seq && !known_.compare_exchange_weak(seen, seq)) {
+  }
+}
+
+uint64_t Replica::HoldSequence() const {
+  return config_.hold_at_sequence() > 0 ? config_.hold_at_sequence()
+                                        : std::numeric_limits<uint64_t>::max();
+}
+
+ReplicaLag Replica::Lag() const {
+  uint64_t applied = 0;
+  {
+    absl::MutexLock lock(&mu_);
+    applied = applied_seq_;
+  }
+  ReplicaLag lag;
+  const uint64_t known = known_.load();
+  lag.stream_records = known > applied ? known - applied : 0;
+  // The learner's own backlog: what the applier logged locally and the learner has not applied.
+  const uint64_t learned = c_.log->applied_seq();
+  const uint64_t logged = c_.log->end_seq();
+  lag.local_events = logged > learned ? logged - learned : 0;
+  if (lag.stream_records > 0) {
+    lag.apply_age_us = std::max<int64_t>(0, WallClockMicros() - log_clock_us_->load());
+  }
+  return lag;
+}
+
+absl::Status Replica::CheckLag() const {
+  return CheckReplicaLag(Lag(), c_.config.max_learner_lag(), config_.stream());
 }
 
 bool Replica::serving() const { return State() == ReplicaState::kServing; }
@@ -218,6 +260,7 @@ bool Replica::LearnCatchUpTarget() {
   absl::MutexLock lock(&mu_);
   catch_up_target_ = state->last_sequence;
   target_known_ = true;
+  NoteKnown(state->last_sequence);
   start_sequence_ = applied_seq_;
   if (state->first_sequence > applied_seq_ + 1 && state->last_sequence > applied_seq_) {
     // Retention removed this replica's position already: the reader will say OUT_OF_RANGE.
@@ -238,7 +281,11 @@ bool Replica::LearnCatchUpTarget() {
 }
 
 void Replica::NoteCaughtUpLocked() {
-  if (caught_up_.load() || !target_known_.load() || applied_seq_ < catch_up_target_.load()) return;
+  // A held replica serves once it reached its hold (replicated_log.hold_at_sequence).
+  if (caught_up_.load() || !target_known_.load() ||
+      applied_seq_ < std::min(catch_up_target_.load(), HoldSequence())) {
+    return;
+  }
   caught_up_ = true;
   const double seconds = absl::ToDoubleSeconds(absl::Now() - start_time_);
   const uint64_t records = applied_seq_ - start_sequence_;
@@ -285,6 +332,7 @@ ReplicaStats Replica::stats() const {
   s.apply_errors = errors_.load();
   s.ticks_published = ticks_.load();
   s.open_decisions = open_count_.load();
+  s.known_sequence = known_.load();
   return s;
 }
 
@@ -295,10 +343,18 @@ void Replica::ApplyLoop() {
   // asks for one message (delivered the moment it is stored: what a waiting Reward needs) and
   // a replica behind asks for full batches with a short wait.
   bool behind = true;
+  const uint64_t hold = HoldSequence();
   for (;;) {
+    uint64_t applied = 0;
     {
       absl::MutexLock lock(&mu_);
       if (stopping_) return;
+      applied = applied_seq_;
+    }
+    if (applied >= hold) {
+      // Held (replicated_log.hold_at_sequence): nothing more until Stop.
+      Pause(absl::InfiniteDuration());
+      return;
     }
     if (reader_ == nullptr) {
       uint64_t next = 0;
@@ -317,7 +373,8 @@ void Replica::ApplyLoop() {
       reader_ = *std::move(r);
     }
     if (!target_known_.load()) LearnCatchUpTarget();  // the stream did not answer at start
-    const int want = behind ? kFetchBatch : 1;
+    const int want = static_cast<int>(
+        std::min<uint64_t>(behind ? kFetchBatch : 1, hold - applied));
     absl::StatusOr<std::vector<LogMessage>> msgs =
         reader_->Next(want, behind ? absl::Milliseconds(2) : absl::Milliseconds(200));
     if (!msgs.ok()) {
@@ -327,7 +384,9 @@ void Replica::ApplyLoop() {
       continue;
     }
     behind = static_cast<int>(msgs->size()) == want;
+    if (!msgs->empty()) NoteKnown(msgs->back().sequence);
     for (const LogMessage& m : *msgs) {
+      if (m.sequence > hold) break;
       for (;;) {
         absl::Status s = ApplyMessage(m);
         if (s.ok()) break;
@@ -782,10 +841,14 @@ void Replica::TickLoop() {
     const int64_t now = WallClockMicros();
     const int64_t period = now / interval_us;
     // Every replica publishes the same id for a period: the stream keeps one of them.
-    if (js_->Publish(config_.stream(), kTickSubject, absl::StrCat("tick:", period),
-                     absl::StrCat(now), absl::Milliseconds(config_.publish_timeout_ms()))
-            .ok()) {
+    // Its acknowledgement (the first copy's sequence when another replica's came first) also
+    // tells this replica how far the stream is, for the lag, at least once an interval.
+    if (absl::StatusOr<PublishAck> ack =
+            js_->Publish(config_.stream(), kTickSubject, absl::StrCat("tick:", period),
+                         absl::StrCat(now), absl::Milliseconds(config_.publish_timeout_ms()));
+        ack.ok()) {
       ticks_.fetch_add(1);
+      NoteKnown(ack->sequence);
     }
     const int64_t wait_us = (period + 1) * interval_us - WallClockMicros();
     if (!Pause(absl::Microseconds(std::max<int64_t>(wait_us, 1000)))) return;
@@ -907,6 +970,8 @@ absl::StatusOr<Replica::Result> Replica::PublishAdmin(std::string_view subject,
 }
 
 absl::Status Replica::PublishDecision(const storage::PendingDecision& pending, bool client_id) {
+  // As the embedded log: the lag first, then the id (nothing is published when refused).
+  if (absl::Status s = CheckLag(); !s.ok()) return s;
   if (client_id) {
     if (absl::Status s = CheckUnused(pending.event_id(), pending.event_id()); !s.ok()) return s;
   }
@@ -924,6 +989,9 @@ absl::StatusOr<RewardVerdict> Replica::PublishReward(std::string_view event_id, 
     CountRewardVerdict(c_.counters, *rejected);
     return *std::move(rejected);
   }
+  // Every other verdict comes from the log, so a lagging replica refuses them all (the
+  // embedded log answers duplicate / unknown / late without a lag check: it logs nothing).
+  if (absl::Status s = CheckLag(); !s.ok()) return s;
   storage::LogEvent e;
   e.set_type(records::REWARD);
   e.set_event_id(std::string(event_id));
@@ -955,6 +1023,7 @@ absl::StatusOr<RewardVerdict> Replica::PublishReward(std::string_view event_id, 
 
 absl::StatusOr<RewardVerdict> Replica::PublishActivate(std::string_view event_id,
                                                        const ModelState* model) {
+  if (absl::Status s = CheckLag(); !s.ok()) return s;
   storage::LogEvent e;
   e.set_type(records::ACTIVATE);
   e.set_event_id(std::string(event_id));
@@ -990,6 +1059,7 @@ absl::Status Replica::DeleteModel(const bandit::v1::DeleteModelRequest& req) {
 
 absl::Status Replica::PublishGroupDecision(const std::vector<storage::PendingDecision>& rows,
                                            std::string_view event_id, bool client_id) {
+  if (absl::Status s = CheckLag(); !s.ok()) return s;
   if (client_id) {
     // What this replica already holds under the id or any of its rows (the stream decides the
     // rest: a duplicate PubAck below, or the applier ignoring a reuse after the window).
@@ -1076,6 +1146,7 @@ bool Replica::WaitCaughtUp(absl::Duration max_wait) {
     mu_.AwaitWithDeadline(absl::Condition(&stopping), deadline);
     return false;
   }
+  NoteKnown(state->sequence);
   // Never below the catch-up target: a Drain that reports caught up means serving too.
   const uint64_t target = std::max({state->sequence, max_acked_.load(),
                                     target_known_.load() ? catch_up_target_.load() : 0});

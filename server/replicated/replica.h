@@ -27,6 +27,11 @@
 // - Readiness: a replica serves (health SERVING; CheckServing OK) once it has applied the
 //   stream's last sequence as of its start, while connected, and never after OUT_OF_RANGE
 //   (retention removed its position: restore it from another replica's checkpoint).
+// - Learner lag (SharedLog::Lag, CheckReplicaLag): the stream records it knows of (read, or
+//   acknowledged to any of its publishes, ticks included) but has not applied, plus the local
+//   events its learner has not applied. Choose, Reward and Activate are refused with
+//   RESOURCE_EXHAUSTED (max_learner_lag) before publishing once it reaches max_learner_lag.
+// - Hold (replicated_log.hold_at_sequence): the applier applies nothing past that sequence.
 //
 // Threading: the SharedLog methods are thread-safe; Start/Stop from one thread.
 #ifndef SERVER_REPLICATED_REPLICA_H_
@@ -89,6 +94,8 @@ struct ReplicaStats {
   int64_t apply_errors = 0;       // store errors retried, undecodable records skipped
   int64_t ticks_published = 0;
   int64_t open_decisions = 0;
+  // The highest stream sequence this replica knows the stream holds (read or acknowledged).
+  uint64_t known_sequence = 0;
 };
 
 class Replica final : public SharedLog {
@@ -135,6 +142,7 @@ class Replica final : public SharedLog {
   bool WaitCaughtUp(absl::Duration max_wait) override;
   absl::Status CheckServing() const override;
   ReplicaState State() const override;
+  ReplicaLag Lag() const override;
 
  private:
   // What the applier recorded for a record a caller may be waiting for.
@@ -204,7 +212,14 @@ class Replica final : public SharedLog {
   bool LearnCatchUpTarget();
   void NoteCaughtUpLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void NoteOutOfRange(const absl::Status& s);
+  // An acknowledgement of a publish of this replica: Drain waits for it (NoteAcked), and the
+  // stream holds at least that sequence (NoteKnown, for the lag).
   void NoteAcked(uint64_t seq);
+  void NoteKnown(uint64_t seq);
+  // CheckReplicaLag on Lag() with the core's max_learner_lag.
+  absl::Status CheckLag() const;
+  // The sequence the applier stops at: the hold, else the largest.
+  uint64_t HoldSequence() const;
   // Waits until the applier's sleep would end or Stop is called; false once stopping.
   bool Pause(absl::Duration d);
   absl::Status PreCheckReward(std::string_view event_id, double reward, bool activate,
@@ -244,6 +259,8 @@ class Replica final : public SharedLog {
   // The highest sequence a publish of this replica was acknowledged at: Drain waits for it too
   // (a stream state answered by a node still catching up may be older).
   std::atomic<uint64_t> max_acked_{0};
+  // The highest sequence this replica knows the stream holds (NoteKnown): the lag (Lag()).
+  std::atomic<uint64_t> known_{0};
   std::atomic<int64_t> records_{0}, expiries_{0}, errors_{0}, ticks_{0}, open_count_{0};
   std::thread apply_thread_;
   std::thread tick_thread_;

@@ -9,11 +9,14 @@
 #ifndef SERVER_REPLICATED_SHARED_LOG_H_
 #define SERVER_REPLICATED_SHARED_LOG_H_
 
+#include <cstdint>
+#include <string>
 #include <string_view>
 #include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
 #include "absl/time/time.h"
 #include "bandit/v1/bandit.pb.h"
 #include "server/event_log.h"
@@ -26,13 +29,49 @@ namespace server {
 // bandit_replica_state).
 enum class ReplicaState { kServing, kCatchingUp, kDisconnected, kOutOfRange };
 
+// How far a replica's posteriors are behind the stream (server/replicated/README.md, "Learner
+// lag on a replica"). A replica knows of the stream what it has read and what its publishes
+// (Choose, Reward, its ticks, Drain's barrier) were acknowledged at; it does not ask the stream
+// per call.
+struct ReplicaLag {
+  // Records the replica knows the stream holds (its highest sequence read or acknowledged, or
+  // the catch-up target) and its applier has not applied.
+  uint64_t stream_records = 0;
+  // Local events its applier logged that its learner has not applied yet.
+  uint64_t local_events = 0;
+  // While stream_records > 0: the wall clock minus the log clock at the applier's position
+  // (about the age of the oldest record not applied); else 0.
+  int64_t apply_age_us = 0;
+  // The lag in events: each stream record counts as one (a decision, reward or activation
+  // becomes one local event; a tick becomes the expiries it derives, often none).
+  uint64_t events() const { return stream_records + local_events; }
+};
+
+// The lag rule of Choose, Reward and Activate on a replica, the embedded log's own
+// (EventLog::AppendDecision): OK while lag.events() < max_learner_lag, so this replica's calls
+// never take it past max_learner_lag (other replicas' publishes may: then it refuses until
+// its applier and learner caught up); else RESOURCE_EXHAUSTED naming max_learner_lag, the lag
+// and its two parts. Checked before anything is published.
+inline absl::Status CheckReplicaLag(const ReplicaLag& lag, int64_t max_learner_lag,
+                                    const std::string& stream) {
+  if (max_learner_lag <= 0 || lag.events() < static_cast<uint64_t>(max_learner_lag)) {
+    return absl::OkStatus();
+  }
+  return absl::ResourceExhaustedError(absl::StrCat(
+      "max_learner_lag (", max_learner_lag, "): this replica's learner is ", lag.events(),
+      " events behind stream ", stream, " (", lag.stream_records, " records not applied, ",
+      lag.local_events, " local events not learned); nothing was published; retry with backoff "
+      "or on another replica"));
+}
+
 class SharedLog {
  public:
   virtual ~SharedLog() = default;
 
   // Choose: appends the decision (the whole pending row, scored here) to the stream and returns
   // once the stream acknowledged it (stored on a quorum); every replica's applier then stores it
-  // with the log clock's decision time and deadline. Errors: ALREADY_EXISTS when `client_id`
+  // with the log clock's decision time and deadline. Errors: RESOURCE_EXHAUSTED when this
+  // replica lags (CheckReplicaLag; nothing published); ALREADY_EXISTS when `client_id`
   // and the event id is known here or the stream already holds a decision with it (a retry
   // within the duplicate window); UNAVAILABLE when no acknowledgement came (no quorum, the
   // connection down): outcome unknown, a retry with the same event id is deduplicated.
@@ -47,8 +86,10 @@ class SharedLog {
   // and returns the verdict given at its position (the same on every replica). A retry the
   // stream deduplicates answers the first copy's verdict, kAccepted turned into kDuplicate.
   // `model`: the model the request named (null: none). Not counted: the applier counts every
-  // record's verdict once, on every replica. Errors: UNAVAILABLE (no acknowledgement, or not
-  // applied here within the apply timeout: retry with the same event id).
+  // record's verdict once, on every replica. Errors: RESOURCE_EXHAUSTED (CheckReplicaLag,
+  // nothing published; a reward outside the range of a decision held here is answered
+  // kInvalid first); UNAVAILABLE (no acknowledgement, or not applied here within the apply
+  // timeout: retry with the same event id).
   virtual absl::StatusOr<RewardVerdict> PublishReward(std::string_view event_id, double reward,
                                                       const ModelState* model) = 0;
   virtual absl::StatusOr<RewardVerdict> PublishActivate(std::string_view event_id,
@@ -87,6 +128,9 @@ class SharedLog {
   // again only when restored from a checkpoint). Cheap (atomics); any thread.
   virtual absl::Status CheckServing() const = 0;
   virtual ReplicaState State() const = 0;
+  // This replica's lag (metrics: bandit_learner_lag_events is lag.events() on a replica).
+  // Cheap (atomics and two short locks); any thread.
+  virtual ReplicaLag Lag() const = 0;
 };
 
 // What a serving RPC checks first: OK without a replicated log.

@@ -7,8 +7,12 @@ Starts a 3-node nats-server cluster on free loopback ports and bandit-server rep
     stream records/s and local events/s;
   - convergence time of a replica SIGKILLed while the others went on, from its restart to
     "caught up" (Drain);
-  - Choose / Reward latency through a replica while traffic runs (client side, one call in
-    flight per thread), for comparison with bench/server_load against the embedded log.
+  - Choose / Reward latency and throughput through the replicas while traffic runs (client
+    side, one call in flight per thread): with both replicas up, and with one of them down;
+    then the same traffic against one server on the embedded log, in the same run;
+  - each replica's own catch-up report ("caught up with stream ...": records, seconds,
+    records/s from Replica::Start, i.e. after RocksDB opened and the local tail was learned).
+The load average (os.getloadavg) is printed at the start and the end: the machine is shared.
 
 Usage: /usr/bin/python3 server/replicated/replica_figures.py BUILD_DIR [--decisions=N]
 (Debian's python3-grpcio; the stubs come from BUILD_DIR/client/python/gen, target python_client).
@@ -85,6 +89,15 @@ class Replica:
         self.proc.send_signal(signal.SIGTERM)
         self.proc.wait()
 
+    def caught_up_line(self):
+        """The replica's last "caught up with stream ..." log line (Replica), or ""."""
+        try:
+            lines = open(os.path.join(self.dir, "server.log")).read().splitlines()
+        except OSError:
+            return ""
+        found = [l for l in lines if "caught up with stream" in l]
+        return found[-1].split("replica: ", 1)[-1] if found else ""
+
     def catch_up(self):
         """Drain until caught up; returns the last DrainResponse."""
         for _ in range(100000):
@@ -133,6 +146,19 @@ def quantile(xs, q):
     return xs[min(len(xs) - 1, int(q * len(xs)))] if xs else float("nan")
 
 
+def summary(name, xs, secs, decisions):
+    c = [v for k, v in xs if k == "choose"]
+    w = [v for k, v in xs if k == "reward"]
+    return (f"{name}: {len(xs) / secs:.0f} calls/s ({decisions / secs:.0f} decisions/s, "
+            f"{len(w)} rewards); Choose p50 {quantile(c, .5) * 1e3:.2f} p99 "
+            f"{quantile(c, .99) * 1e3:.2f} ms; Reward p50 {quantile(w, .5) * 1e3:.2f} p99 "
+            f"{quantile(w, .99) * 1e3:.2f} ms")
+
+
+def load():
+    return "load average %.1f %.1f %.1f" % os.getloadavg()
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("build")
@@ -144,6 +170,7 @@ def main():
     import grpc
     from bandit.v1 import bandit_pb2 as pb, bandit_pb2_grpc as pb_grpc
 
+    print(f"start: {time.strftime('%Y-%m-%d %H:%M:%S')}, {load()}", flush=True)
     root = tempfile.mkdtemp(prefix="replica_figures-")
     nats, urls = nats_cluster(root, shutil.which("nats-server") or "/usr/sbin/nats-server")
     reps = []
@@ -155,12 +182,12 @@ def main():
         reps[0].stub.CreateModel(pb.CreateModelRequest(spec=spec(3600)), timeout=60)
         for r in reps[:2]:
             r.catch_up()
-        lat = []
+        lat, lat1 = [], []
         n = args.decisions
         secs = traffic(reps[:2], n // 2, args.threads, "a", lat)
         # A replica is SIGKILLed; the other goes on; time its convergence after the restart.
         reps[1].kill()
-        secs += traffic(reps[:1], n // 2, args.threads, "b", lat)
+        secs1 = traffic(reps[:1], n // 2, args.threads, "b", lat1)
         reps[0].catch_up()
         t0 = time.perf_counter()
         reps[1].start()
@@ -191,23 +218,19 @@ def main():
         emb.stub.CreateModel(pb.CreateModelRequest(spec=spec(3600)), timeout=60)
         elat = []
         esecs = traffic([emb], n, args.threads, "e", elat)
-        for name, xs, s in (("JetStream log (2 replicas)", lat, secs), ("embedded log", elat, esecs)):
-            c = [v for k, v in xs if k == "choose"]
-            w = [v for k, v in xs if k == "reward"]
-            print(f"{name}: {len(xs) / s:.0f} calls/s ({n / s:.0f} decisions/s); Choose p50 "
-                  f"{quantile(c, .5) * 1e3:.2f} p99 {quantile(c, .99) * 1e3:.2f} ms; Reward p50 "
-                  f"{quantile(w, .5) * 1e3:.2f} p99 {quantile(w, .99) * 1e3:.2f} ms")
-        chooses = [s for k, s in lat if k == "choose"]
-        rewards = [s for k, s in lat if k == "reward"]
-        print(f"decisions={n} rewards={len(rewards)} threads={args.threads} replicas=2 (R=3)")
-        print(f"traffic: {len(lat) / secs:.0f} calls/s, {n / secs:.0f} decisions/s")
-        print(f"Choose p50 {quantile(chooses, .5) * 1e3:.2f} ms p99 {quantile(chooses, .99) * 1e3:.2f} ms")
-        print(f"Reward p50 {quantile(rewards, .5) * 1e3:.2f} ms p99 {quantile(rewards, .99) * 1e3:.2f} ms")
+        print(f"decisions={n} threads={args.threads}, 3 nats-server (R=3); K=20, d=8; 30% of "
+              "decisions rewarded (through the other replica when two are up)")
+        print(summary("JetStream log, 2 replicas up", lat, secs, n // 2))
+        print(summary("JetStream log, 1 replica (the other SIGKILLed)", lat1, secs1, n // 2))
+        print(summary("embedded log, 1 server", elat, esecs, n))
         print(f"restart of a SIGKILLed replica ({n // 2} decisions behind): caught up {converge:.2f} s"
-              " after its start (process start included)")
-        print(f"empty replica: serving after {started:.2f} s, caught up after {catch:.2f} s; "
-              f"stream records {records}, local events {d.applied}; "
-              f"{(records or 0) / catch:.0f} records/s, {d.applied / catch:.0f} events/s")
+              " after its start (process start and RocksDB recovery included); its report: "
+              f"{reps[1].caught_up_line()}")
+        print(f"empty replica: serving after {started:.2f} s, applier + learner caught up after "
+              f"{catch:.2f} s (process start included); stream records {records}, local events "
+              f"{d.applied}: {(records or 0) / catch:.0f} records/s, {d.applied / catch:.0f} "
+              f"events/s; its report: {reps[2].caught_up_line()}")
+        print(f"end: {time.strftime('%Y-%m-%d %H:%M:%S')}, {load()}")
     finally:
         for r in reps:
             if r.proc is not None and r.proc.poll() is None:

@@ -10,6 +10,8 @@
 //   2. Two of three NATS nodes down: Choose and Reward answer UNAVAILABLE and nothing is applied
 //      anywhere; after recovery the same calls (same event ids) succeed, once.
 //   3. A new, empty replica started later reads the stream from its start and converges.
+//   4. A replica whose learner lags the stream by max_learner_lag refuses Choose, Reward and
+//      Activate (RESOURCE_EXHAUSTED), publishing nothing, until it caught up.
 //
 // Waiting: never on the wall clock. Drain (caught up with what the stream holds), counters,
 // and the cluster's monitoring endpoints (NatsCluster). Skips when nats-server is missing.
@@ -20,6 +22,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <map>
 #include <memory>
 #include <random>
@@ -307,6 +310,23 @@ class ReplicatedTest : public testing::Test {
     const std::string log = s.LogTail(100000);
     const size_t at = log.rfind("caught up with stream");
     return at == std::string::npos ? "" : log.substr(at, log.find('\n', at) - at);
+  }
+
+  // The stream's last sequence: the highest any running node reports (its leader's).
+  uint64_t StreamLastSequence() {
+    uint64_t last = 0;
+    for (int n = 0; n < cluster_->size(); ++n) {
+      if (!cluster_->running(n)) continue;
+      absl::StatusOr<integration::JetStreamView> v = cluster_->Inspect(n, kStream);
+      EXPECT_THAT(v, IsOk());
+      if (v.ok()) last = std::max(last, v->stream_last_seq);
+    }
+    return last;
+  }
+  // Writes a ServerConfig text file (for --config; flags override it).
+  static std::string WriteConfig(const std::filesystem::path& path, const std::string& text) {
+    std::ofstream(path) << text;
+    return "--config=" + path.string();
   }
 
   // A new directory under /tmp, removed with the fixture (after its replicas stopped).
@@ -606,6 +626,97 @@ TEST_F(ReplicatedTest, AReplicaBehindRetentionServesOnlyOnceSeededFromACheckpoin
   integration::HealthWatch seeded_watch(seeded->channel());
   EXPECT_EQ(NextStatus(seeded_watch), integration::ServingStatus::kServing);
   Traffic("seeded", 20, /*rewarded=*/true);
+  CatchUpAll();
+  ExpectConverged(/*defaulted=*/0);
+}
+
+// max_learner_lag on a replica (server/replicated/README.md, "Learner lag on a replica"). A
+// replica held at its own position (replicated_log.hold_at_sequence: its applier applies
+// nothing after it) serves, but once the stream records it knows of and has not applied (here:
+// another replica's decisions, learnt from its own publish's acknowledgement) reach
+// max_learner_lag, it refuses Choose, Reward and Activate with RESOURCE_EXHAUSTED naming the
+// field, and publishes nothing (the stream's last sequence stays; the refused event ids are new
+// to the stream later). The other replica is not affected. Restarted without the hold, it
+// catches up, serves the same calls (applied once) and converges.
+TEST_F(ReplicatedTest, AReplicaWhoseLearnerLagsRefusesPublishesUntilCaughtUp) {
+  const std::filesystem::path dir = TempDir("replicated-lag");
+  ASSERT_FALSE(dir.empty());
+  // No periodic ticks (one per ~24 days): between the test's calls nothing else is published,
+  // so what the held replica knows of the stream is exact. (Windows do not expire here.)
+  const std::string ticks = "tick_interval_ms: 2000000000";
+  const std::string b_config =
+      WriteConfig(dir / "b.textproto", absl::StrCat("replicated_log { ", ticks, " }\n"));
+  constexpr int kMaxLag = 4;
+  const std::string lag = absl::StrCat("max_learner_lag: ", kMaxLag, "\n");
+  const std::string a_config = WriteConfig(
+      dir / "a.textproto", absl::StrCat(lag, "replicated_log { ", ticks, " }\n"));
+  ASSERT_NE(AddReplica({b_config}), nullptr);
+  ASSERT_NE(AddReplica({a_config}), nullptr);
+  ServerHarness& b = *replicas_[0];
+  ServerHarness& a = *replicas_[1];
+  ASSERT_THAT(CreateModel(b), IsOk());
+  CatchUpAll();
+  Traffic("before", 10, /*rewarded=*/true);
+  CatchUpAll();  // a's Drain last: its barrier is the stream's last record, and a applied it
+  const uint64_t hold = StreamLastSequence();
+
+  // Restarted held at its own position: serving at once, with nothing to apply or learn (the
+  // local tail is learned at start).
+  ASSERT_THAT(a.Stop(), IsOk());
+  WriteConfig(dir / "a.textproto",
+              absl::StrCat(lag, "replicated_log { ", ticks, " hold_at_sequence: ", hold, " }\n"));
+  ASSERT_THAT(a.Restart(), IsOk());  // waits for SERVING
+  ASSERT_THAT(a.LogTail(100000), testing::HasSubstr("holding at stream sequence"));
+
+  // b goes on; a applies none of it and does not know of it yet.
+  for (int i = 0; i < 5; ++i) {
+    ASSERT_THAT(Choose(b, ChooseRequest(absl::StrCat("by-b-", i))), IsOk());
+    ++decisions_;
+  }
+  // a's lag is 0 (1 if its restart's tick was stored: the duplicate window had passed), below
+  // the bound: published. Its acknowledgement tells a the stream is 6 or more records ahead.
+  ASSERT_THAT(ChooseOnce(a, "held-0"), IsOk());
+  ++decisions_;
+  const uint64_t last = StreamLastSequence();
+  ASSERT_GE(last, hold + 6);
+  // Every call that would add learner work, refused before publishing, naming the field and
+  // the lag: everything after the hold is known to a, its learner has nothing left.
+  const auto refused = StatusIs(
+      absl::StatusCode::kResourceExhausted,
+      testing::AllOf(testing::HasSubstr(absl::StrCat("max_learner_lag (", kMaxLag, ")")),
+                     testing::HasSubstr(absl::StrCat(last - hold, " events behind")),
+                     testing::HasSubstr("0 local events not learned")));
+  EXPECT_THAT(ChooseOnce(a, "held-1"), refused);
+  {
+    v1::RewardRequest req;
+    req.set_event_id("held-0");
+    req.set_reward(1.0);
+    v1::RewardResponse resp;
+    EXPECT_THAT(ToAbsl(a.stub().Reward(MakeContext().get(), req, &resp)), refused);
+    req.set_event_id("by-b-0");  // a decision a never applied: the same
+    EXPECT_THAT(ToAbsl(a.stub().Reward(MakeContext().get(), req, &resp)), refused);
+    v1::ActivateRequest act;
+    act.set_event_id("held-0");
+    v1::ActivateResponse aresp;
+    EXPECT_THAT(ToAbsl(a.stub().Activate(MakeContext().get(), act, &aresp)), refused);
+  }
+  EXPECT_EQ(StreamLastSequence(), last) << "a refused call published something";
+  // Reads still answer from a's state; b is not behind and serves.
+  ASSERT_THAT(GetRegret(a, kModel), IsOk());
+  ASSERT_THAT(Reward(b, "by-b-0", 0.5), IsOk());
+  ++rewards_;
+
+  // Without the hold, a catches up (UNAVAILABLE "catching up" until then, as any replica behind)
+  // and serves again; the refused calls were never published: their ids are new to the stream
+  // (a published decision would be ALREADY_EXISTS, a published reward "duplicate").
+  ASSERT_THAT(a.Stop(), IsOk());
+  WriteConfig(dir / "a.textproto", absl::StrCat(lag, "replicated_log { ", ticks, " }\n"));
+  ASSERT_THAT(a.Restart(), IsOk());
+  ASSERT_THAT(CatchUp(a), IsOk());
+  ASSERT_THAT(ChooseOnce(a, "held-1"), IsOk());
+  ++decisions_;
+  ASSERT_THAT(Reward(a, "held-0", 1.0), IsOk());
+  ++rewards_;
   CatchUpAll();
   ExpectConverged(/*defaulted=*/0);
 }

@@ -623,6 +623,7 @@ TEST_F(ReplicatedTest, AReplicaBehindRetentionServesOnlyOnceSeededFromACheckpoin
   ServerHarness* seeded = AddSeededReplica(root / "ck" / "1", root / "seeded", {retention});
   ASSERT_NE(seeded, nullptr);
   ASSERT_THAT(CatchUp(*seeded), IsOk());
+  std::printf("seeded replica: %s\n", CatchUpLine(*seeded).c_str());  // the README's figures
   integration::HealthWatch seeded_watch(seeded->channel());
   EXPECT_EQ(NextStatus(seeded_watch), integration::ServingStatus::kServing);
   Traffic("seeded", 20, /*rewarded=*/true);

@@ -292,11 +292,12 @@ void Replica::NoteCaughtUpLocked() {
   // The figures of a restart (server/replicated/README.md): records applied and how fast.
   std::fprintf(stderr,
                "replica: caught up with stream %s: applied sequence %llu (the stream's last at "
-               "start: %llu), %llu records in %.3f s (%.0f records/s): serving\n",
+               "start: %llu), %llu records in %.3f s (%.0f records/s): serving%s\n",
                config_.stream().c_str(), static_cast<unsigned long long>(applied_seq_),
                static_cast<unsigned long long>(catch_up_target_.load()),
                static_cast<unsigned long long>(records), seconds,
-               seconds > 0 ? static_cast<double>(records) / seconds : 0.0);
+               seconds > 0 ? static_cast<double>(records) / seconds : 0.0,
+               applied_seq_ < catch_up_target_.load() ? " (held: hold_at_sequence)" : "");
 }
 
 void Replica::NoteOutOfRange(const absl::Status& s) {

@@ -88,6 +88,8 @@ add_subdirectory(storage)
 add_subdirectory(server)
 add_subdirectory(replay)
 add_subdirectory(client)
+# ASan build: the tools no test runs at -O0 (cmake/sanitizers.cmake, BANDIT_ASAN_O0).
+bandit_asan_o0(cli client_commands offline_commands banditctl jetstream_load)
 
 if(BANDIT_BUILD_TESTS)
   enable_testing()

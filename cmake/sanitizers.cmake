@@ -41,6 +41,29 @@ if(BANDIT_SANITIZE)
   endif()
 endif()
 
+# BANDIT_ASAN_O0 (with address; default ON): -O0 instead of -O1 for code the suite compiles but
+# barely runs: the gRPC tests' own translation units (the server_*, client_* and integration_*
+# tests, their harnesses and precompiled header: tests/CMakeLists.txt) and the tools no test
+# runs (banditctl's libraries and main, jetstream_load: bandit_asan_o0 in CMakeLists.txt). They
+# parse gRPC, protobuf and gtest, and then wait on a server or on the libraries under test,
+# which stay at -O1: the optimiser is about a third of their compile and nothing of the suite's
+# run (README, "Development"). ASan checks at -O0 at least what it checks at -O1.
+if("address" IN_LIST BANDIT_SANITIZERS)
+  option(BANDIT_ASAN_O0 "ASan build: -O0 for the gRPC tests' own files and the unrun tools" ON)
+else()
+  set(BANDIT_ASAN_O0 OFF)
+endif()
+# bandit_asan_o0(<target>...): those targets at -O0 (after the -O1 above, so it wins).
+function(bandit_asan_o0)
+  if(BANDIT_ASAN_O0)
+    foreach(t ${ARGN})
+      if(TARGET ${t})
+        target_compile_options(${t} PRIVATE -O0)
+      endif()
+    endforeach()
+  endif()
+endfunction()
+
 # BANDIT_TEST_TIMEOUT_FACTOR: ctest's per-test TIMEOUTs and gtest's discovery timeout are
 # multiplied by it (bandit_test_timeout below). A timeout only ends a hung test, it asserts no
 # speed: sanitized code runs 2-10x slower, and a loaded machine slower still (click_stream's

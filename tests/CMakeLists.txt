@@ -95,6 +95,19 @@ if(BANDIT_HAVE_NATS)
   target_link_libraries(integration_replicated_admin_test PRIVATE nats_cluster bandit_replicated)
 endif()
 
+# The gRPC tests, their harnesses and their precompiled header (below): one set, so the PCH
+# and the files that reuse it are compiled with the same flags.
+set(_bandit_grpc_test_targets integration_harness)
+if(TARGET nats_cluster)
+  list(APPEND _bandit_grpc_test_targets nats_cluster)
+endif()
+get_property(_bandit_tests DIRECTORY PROPERTY BUILDSYSTEM_TARGETS)
+foreach(t ${_bandit_tests})
+  if(t MATCHES "^(server|client|integration)_.*_test$")
+    list(APPEND _bandit_grpc_test_targets ${t})
+  endif()
+endforeach()
+
 # One precompiled header for the test executables that talk gRPC (server_*, client_*,
 # integration_*): gtest, gmock, grpcpp and the API's generated code are most of what each of
 # those files parses (README, "Development": admission_test 30.5 -> 24.8 CPU-s under ASan+UBSan,
@@ -117,13 +130,17 @@ if(BANDIT_TEST_PCH)
   target_precompile_headers(test_pch PRIVATE
     <gtest/gtest.h> <gmock/gmock.h> <grpcpp/grpcpp.h> <absl/status/statusor.h>
     <absl/strings/str_cat.h> <bandit/v1/bandit.pb.h> <bandit/v1/bandit.grpc.pb.h>)
-  get_property(_bandit_tests DIRECTORY PROPERTY BUILDSYSTEM_TARGETS)
-  foreach(t ${_bandit_tests})
-    if(t MATCHES "^(server|client|integration)_.*_test$")
+  foreach(t ${_bandit_grpc_test_targets})
+    if(t MATCHES "_test$")
       target_precompile_headers(${t} REUSE_FROM test_pch)
     endif()
   endforeach()
+  list(APPEND _bandit_grpc_test_targets test_pch)
   # The sanitizer runtime defaults (cmake/sanitizers.cmake) include nothing: no PCH to load.
   set_source_files_properties(${PROJECT_SOURCE_DIR}/sanitizers/default_options.cc
     PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
 endif()
+
+# ASan build: the gRPC tests' own files at -O0 (cmake/sanitizers.cmake, BANDIT_ASAN_O0); the
+# libraries under test keep -O1.
+bandit_asan_o0(${_bandit_grpc_test_targets})

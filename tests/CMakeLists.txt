@@ -11,6 +11,28 @@ target_compile_definitions(testutil PUBLIC BANDIT_SOURCE_DIR="${PROJECT_SOURCE_D
 target_link_libraries(testutil PUBLIC GTest::gtest GTest::gmock absl::status absl::statusor
   RocksDB::rocksdb-shared)
 
+# ctest -j starts the costliest tests first (the COST of each case of these executables). A
+# clean clone has no timings of ctest's own (Testing/Temporary/CTestCostData.txt), so without
+# these the longest cases, defined last (integration/), would start last and the suite would end
+# waiting on them alone. Figures: about the CPU-s of one case under ASan+UBSan (README,
+# "Development"); only their order matters.
+set(bandit_test_cost_integration_click_stream_test 120)
+set(bandit_test_cost_integration_crash_recovery_test 90)
+set(bandit_test_cost_integration_replicated_test 40)
+set(bandit_test_cost_integration_jetstream_client_test 30)
+set(bandit_test_cost_integration_replicated_admin_test 20)
+set(bandit_test_cost_bandit_regret_calibration_test 30)
+set(bandit_test_cost_bandit_forgetting_drift_test 15)
+set(bandit_test_cost_bandit_multitask_simulator_test 10)
+# bandit_test_cost(<out-var> <target>): "COST <n>" for gtest_discover_tests' PROPERTIES, or empty.
+function(bandit_test_cost out target)
+  if(DEFINED bandit_test_cost_${target})
+    set(${out} COST ${bandit_test_cost_${target}} PARENT_SCOPE)
+  else()
+    set(${out} "" PARENT_SCOPE)
+  endif()
+endfunction()
+
 # One executable per test file: tests/<module>/<name>_test.cc -> <module>_<name>_test.
 function(bandit_add_tests module)
   file(GLOB srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/*_test.cc)
@@ -19,7 +41,13 @@ function(bandit_add_tests module)
     set(target ${module}_${name})
     add_executable(${target} ${src})
     target_link_libraries(${target} PRIVATE ${ARGN} testutil GTest::gtest_main GTest::gmock)
-    gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout})
+    bandit_test_cost(cost ${target})
+    if(cost)
+      gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout}
+        PROPERTIES ${cost})
+    else()
+      gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout})
+    endif()
   endforeach()
 endfunction()
 
@@ -62,8 +90,9 @@ foreach(src ${integration_srcs})
   target_link_libraries(${target} PRIVATE bandit)
   add_dependencies(${target} bandit-server)
   # Each test starts servers and waits for reward windows: minutes, not the default 1500 s cap.
+  bandit_test_cost(cost ${target})
   gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout}
-    PROPERTIES TIMEOUT ${bandit_integration_timeout} LABELS integration)
+    PROPERTIES TIMEOUT ${bandit_integration_timeout} LABELS integration ${cost})
 endforeach()
 # The security test also drives BanditClient's TLS and token options.
 target_link_libraries(integration_security_test PRIVATE client_lib)

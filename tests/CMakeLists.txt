@@ -14,13 +14,14 @@ target_link_libraries(testutil PUBLIC GTest::gtest GTest::gmock absl::status abs
 # ctest -j starts the costliest tests first (the COST of each case of these executables). A
 # clean clone has no timings of ctest's own (Testing/Temporary/CTestCostData.txt), so without
 # these the longest cases, defined last (integration/), would start last and the suite would end
-# waiting on them alone. Figures: about the CPU-s of one case under ASan+UBSan (README,
-# "Development"); only their order matters.
+# waiting on them alone. Figures: about the CPU-s of the costliest case under ASan+UBSan
+# (README, "Development"; jetstream's cases wait on nats-server timeouts instead); only their
+# order matters.
 set(bandit_test_cost_integration_click_stream_test 120)
-set(bandit_test_cost_integration_crash_recovery_test 90)
-set(bandit_test_cost_integration_replicated_test 40)
-set(bandit_test_cost_integration_jetstream_client_test 30)
-set(bandit_test_cost_integration_replicated_admin_test 20)
+set(bandit_test_cost_integration_crash_recovery_test 30)
+set(bandit_test_cost_integration_replicated_test 50)
+set(bandit_test_cost_integration_jetstream_client_test 15)
+set(bandit_test_cost_integration_replicated_admin_test 30)
 set(bandit_test_cost_bandit_regret_calibration_test 30)
 set(bandit_test_cost_bandit_forgetting_drift_test 15)
 set(bandit_test_cost_bandit_multitask_simulator_test 10)

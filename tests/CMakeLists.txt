@@ -11,6 +11,29 @@ target_compile_definitions(testutil PUBLIC BANDIT_SOURCE_DIR="${PROJECT_SOURCE_D
 target_link_libraries(testutil PUBLIC GTest::gtest GTest::gmock absl::status absl::statusor
   RocksDB::rocksdb-shared)
 
+# ctest -j starts the costliest tests first (the COST of each case of these executables). A
+# clean clone has no timings of ctest's own (Testing/Temporary/CTestCostData.txt), so without
+# these the longest cases, defined last (integration/), would start last and the suite would end
+# waiting on them alone. Figures: about the CPU-s of the costliest case under ASan+UBSan
+# (README, "Development"; jetstream's cases wait on nats-server timeouts instead); only their
+# order matters.
+set(bandit_test_cost_integration_click_stream_test 120)
+set(bandit_test_cost_integration_crash_recovery_test 30)
+set(bandit_test_cost_integration_replicated_test 50)
+set(bandit_test_cost_integration_jetstream_client_test 15)
+set(bandit_test_cost_integration_replicated_admin_test 30)
+set(bandit_test_cost_bandit_regret_calibration_test 30)
+set(bandit_test_cost_bandit_forgetting_drift_test 15)
+set(bandit_test_cost_bandit_multitask_simulator_test 10)
+# bandit_test_cost(<out-var> <target>): "COST <n>" for gtest_discover_tests' PROPERTIES, or empty.
+function(bandit_test_cost out target)
+  if(DEFINED bandit_test_cost_${target})
+    set(${out} COST ${bandit_test_cost_${target}} PARENT_SCOPE)
+  else()
+    set(${out} "" PARENT_SCOPE)
+  endif()
+endfunction()
+
 # One executable per test file: tests/<module>/<name>_test.cc -> <module>_<name>_test.
 function(bandit_add_tests module)
   file(GLOB srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/*_test.cc)
@@ -19,7 +42,13 @@ function(bandit_add_tests module)
     set(target ${module}_${name})
     add_executable(${target} ${src})
     target_link_libraries(${target} PRIVATE ${ARGN} testutil GTest::gtest_main GTest::gmock)
-    gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout})
+    bandit_test_cost(cost ${target})
+    if(cost)
+      gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout}
+        PROPERTIES ${cost})
+    else()
+      gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout})
+    endif()
   endforeach()
 endfunction()
 
@@ -62,8 +91,9 @@ foreach(src ${integration_srcs})
   target_link_libraries(${target} PRIVATE bandit)
   add_dependencies(${target} bandit-server)
   # Each test starts servers and waits for reward windows: minutes, not the default 1500 s cap.
+  bandit_test_cost(cost ${target})
   gtest_discover_tests(${target} DISCOVERY_TIMEOUT ${bandit_discovery_timeout}
-    PROPERTIES TIMEOUT ${bandit_integration_timeout} LABELS integration)
+    PROPERTIES TIMEOUT ${bandit_integration_timeout} LABELS integration ${cost})
 endforeach()
 # The security test also drives BanditClient's TLS and token options.
 target_link_libraries(integration_security_test PRIVATE client_lib)
@@ -95,6 +125,19 @@ if(BANDIT_HAVE_NATS)
   target_link_libraries(integration_replicated_admin_test PRIVATE nats_cluster bandit_replicated)
 endif()
 
+# The gRPC tests, their harnesses and their precompiled header (below): one set, so the PCH
+# and the files that reuse it are compiled with the same flags.
+set(_bandit_grpc_test_targets integration_harness)
+if(TARGET nats_cluster)
+  list(APPEND _bandit_grpc_test_targets nats_cluster)
+endif()
+get_property(_bandit_tests DIRECTORY PROPERTY BUILDSYSTEM_TARGETS)
+foreach(t ${_bandit_tests})
+  if(t MATCHES "^(server|client|integration)_.*_test$")
+    list(APPEND _bandit_grpc_test_targets ${t})
+  endif()
+endforeach()
+
 # One precompiled header for the test executables that talk gRPC (server_*, client_*,
 # integration_*): gtest, gmock, grpcpp and the API's generated code are most of what each of
 # those files parses (README, "Development": admission_test 30.5 -> 24.8 CPU-s under ASan+UBSan,
@@ -117,13 +160,17 @@ if(BANDIT_TEST_PCH)
   target_precompile_headers(test_pch PRIVATE
     <gtest/gtest.h> <gmock/gmock.h> <grpcpp/grpcpp.h> <absl/status/statusor.h>
     <absl/strings/str_cat.h> <bandit/v1/bandit.pb.h> <bandit/v1/bandit.grpc.pb.h>)
-  get_property(_bandit_tests DIRECTORY PROPERTY BUILDSYSTEM_TARGETS)
-  foreach(t ${_bandit_tests})
-    if(t MATCHES "^(server|client|integration)_.*_test$")
+  foreach(t ${_bandit_grpc_test_targets})
+    if(t MATCHES "_test$")
       target_precompile_headers(${t} REUSE_FROM test_pch)
     endif()
   endforeach()
+  list(APPEND _bandit_grpc_test_targets test_pch)
   # The sanitizer runtime defaults (cmake/sanitizers.cmake) include nothing: no PCH to load.
   set_source_files_properties(${PROJECT_SOURCE_DIR}/sanitizers/default_options.cc
     PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
 endif()
+
+# ASan build: the gRPC tests' own files at -O0 (cmake/sanitizers.cmake, BANDIT_ASAN_O0); the
+# libraries under test keep -O1.
+bandit_asan_o0(${_bandit_grpc_test_targets})

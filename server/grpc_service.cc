@@ -71,11 +71,12 @@ void CountAnswer(ServerCounters& c, const absl::Status& s) {
   if (absl::IsResourceExhausted(s)) c.resource_exhausted.fetch_add(1);
 }
 
-// The edge from a reactor's StartRead / Finish to the OnReadDone / OnDone that gRPC then runs on
-// another thread, for ThreadSanitizer: gRPC provides it inside libgrpc's completion queue, which
-// TSan cannot see in Debian's uninstrumented library, so it reports the reactor's own members
-// (written before the call, read in the callback) as racing. Released just before each such call
-// and acquired first thing in each callback; it orders nothing that gRPC does not already order.
+// The edge from a reactor's StartRead / StartWrite / Finish to the OnReadDone / OnWriteDone /
+// OnDone that gRPC then runs on another thread, for ThreadSanitizer: gRPC provides it inside
+// libgrpc's completion queue, which TSan cannot see in Debian's uninstrumented library, so it
+// reports the reactor's own members (written before the call, read in the callback) as racing.
+// Released just before each such call and acquired first thing in each callback; it orders
+// nothing that gRPC does not already order.
 class CallbackEdge {
  public:
   void Release() { edge_.fetch_add(1, std::memory_order_release); }
@@ -451,19 +452,24 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
       Next();
     }
     void OnWriteDone(bool ok) override {
+      callback_edge_.Acquire();
       if (!ok) {
         Answer(grpc::Status(grpc::StatusCode::CANCELLED, "client went away"));
         return;
       }
       Next();
     }
-    void OnDone() override { delete this; }
+    void OnDone() override {
+      callback_edge_.Acquire();
+      delete this;
+    }
 
    private:
     // The slot is given back with the final status (see AdmittedUnaryReactor); the records
     // before it were written while the call held it.
     void Answer(const grpc::Status& status) {
       ticket_ = Admission::Ticket();
+      callback_edge_.Release();
       Finish(status);
     }
     void Next() {
@@ -480,6 +486,7 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
       }
       current_ = std::move(buffer_.front());
       buffer_.pop_front();
+      callback_edge_.Release();
       StartWrite(&current_);
     }
     // Reads the next chunk, resuming after the last record sent (same time, larger event id).
@@ -518,6 +525,7 @@ grpc::ServerWriteReactor<bandit::v1::DecisionRecord>* GrpcService::ExportDecisio
     std::string last_id_;
     Admission::Ticket ticket_;  // held until Answer
     LiveCall live_;             // held until OnDone
+    CallbackEdge callback_edge_;
   };
   return new Reactor(core_, *req, Admit(ctx, RpcClass::kOther, "/bandit.v1.BanditService/ExportDecisions"));
 }

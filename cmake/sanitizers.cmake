@@ -109,6 +109,41 @@ set(BANDIT_TSAN_ROCKSDB_PREFIX "" CACHE PATH
 bandit_tsan_library_prefix(BANDIT_TSAN_ROCKSDB_PREFIX RocksDB
   lib/cmake/rocksdb/RocksDBConfig.cmake build_tsan_rocksdb.sh)
 
+# The TSan suppressions every executable reads (BANDIT_TSAN_SUPPRESSIONS, written here into the
+# build tree): sanitizers/tsan.supp, plus sanitizers/tsan-rocksdb.supp only when the RocksDB
+# linked is not instrumented (no BANDIT_TSAN_ROCKSDB_PREFIX, or one whose librocksdb does not
+# link libtsan, e.g. Debian's copied there to configure before the instrumented build is done).
+# Decided from the library's DT_NEEDED; replacing the library or editing either file re-runs CMake.
+if("thread" IN_LIST BANDIT_SANITIZERS)
+  set(_bandit_rocksdb_instrumented FALSE)
+  if(BANDIT_TSAN_ROCKSDB_PREFIX)
+    get_filename_component(_bandit_rocksdb_lib
+                           "${BANDIT_TSAN_ROCKSDB_PREFIX}/lib/librocksdb.so.7.8" ABSOLUTE)
+    file(REAL_PATH "${_bandit_rocksdb_lib}" _bandit_rocksdb_lib)
+    set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${_bandit_rocksdb_lib}")
+    execute_process(COMMAND readelf -d "${_bandit_rocksdb_lib}" OUTPUT_VARIABLE _bandit_needed
+                    RESULT_VARIABLE _bandit_rc ERROR_QUIET)
+    if(_bandit_rc EQUAL 0 AND _bandit_needed MATCHES "NEEDED[^\n]*libtsan\\.so")
+      set(_bandit_rocksdb_instrumented TRUE)
+    endif()
+  endif()
+  set(_bandit_supp_files "${PROJECT_SOURCE_DIR}/sanitizers/tsan.supp")
+  if(_bandit_rocksdb_instrumented)
+    message(STATUS "TSan suppressions: tsan.supp (RocksDB instrumented)")
+  else()
+    message(STATUS "TSan suppressions: tsan.supp + tsan-rocksdb.supp (RocksDB not instrumented)")
+    list(APPEND _bandit_supp_files "${PROJECT_SOURCE_DIR}/sanitizers/tsan-rocksdb.supp")
+  endif()
+  set(_bandit_supp "")
+  foreach(f ${_bandit_supp_files})
+    set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${f}")
+    file(READ "${f}" _bandit_part)
+    string(APPEND _bandit_supp "${_bandit_part}")
+  endforeach()
+  set(BANDIT_TSAN_SUPPRESSIONS "${CMAKE_BINARY_DIR}/sanitizers/tsan.supp")
+  file(CONFIGURE OUTPUT "${BANDIT_TSAN_SUPPRESSIONS}" CONTENT "${_bandit_supp}")
+endif()
+
 # Adds the sanitizer runtime defaults to every executable target defined under `dir`.
 function(bandit_sanitizer_hooks dir)
   if(NOT BANDIT_SANITIZERS)
@@ -121,6 +156,10 @@ function(bandit_sanitizer_hooks dir)
       target_sources(${t} PRIVATE ${PROJECT_SOURCE_DIR}/sanitizers/default_options.cc)
       target_compile_definitions(${t} PRIVATE
         BANDIT_SANITIZER_DIR="${PROJECT_SOURCE_DIR}/sanitizers")
+      if(BANDIT_TSAN_SUPPRESSIONS)
+        target_compile_definitions(${t} PRIVATE
+          BANDIT_TSAN_SUPPRESSIONS="${BANDIT_TSAN_SUPPRESSIONS}")
+      endif()
     endif()
   endforeach()
   get_property(subdirs DIRECTORY ${dir} PROPERTY SUBDIRECTORIES)

@@ -7,6 +7,11 @@
 #ifndef BANDIT_SANITIZER_DIR
 #error "BANDIT_SANITIZER_DIR must name the sanitizers/ folder"
 #endif
+// A TSan build's suppressions: tsan.supp, and tsan-rocksdb.supp if its RocksDB is not
+// instrumented, joined by cmake/sanitizers.cmake into the build tree.
+#ifndef BANDIT_TSAN_SUPPRESSIONS
+#define BANDIT_TSAN_SUPPRESSIONS BANDIT_SANITIZER_DIR "/tsan.supp"
+#endif
 
 extern "C" {
 
@@ -27,8 +32,8 @@ __attribute__((visibility("default"), used)) const char* __ubsan_default_options
 
 // halt_on_error: the first race fails the test (exit code 66) instead of scrolling past.
 __attribute__((visibility("default"), used)) const char* __tsan_default_options() {
-  return "halt_on_error=1:second_deadlock_stack=1:history_size=4:suppressions=" BANDIT_SANITIZER_DIR
-         "/tsan.supp:print_suppressions=0";
+  return "halt_on_error=1:second_deadlock_stack=1:history_size=4:"
+         "suppressions=" BANDIT_TSAN_SUPPRESSIONS ":print_suppressions=0";
 }
 
 }  // extern "C"

@@ -237,7 +237,9 @@ TEST(DecisionsPropensityTest, EveryPolicyAnswersAPropensityInZeroOne) {
       reward.set_event_id(resp.event_id());
       reward.set_reward(resp.arm_id() == "b" ? 1.0 : 0.2);
       ASSERT_THAT(h->rewards().Reward(reward), IsOk());
-      if (i % 8 == 7) ASSERT_THAT(h->Drain(), IsOk());
+      if (i % 8 == 7) {
+        ASSERT_THAT(h->Drain(), IsOk());
+      }
     }
   }
 }

@@ -66,7 +66,9 @@ class LearnerFaultsTest : public ::testing::Test {
     create.mutable_spec()->set_name("m");
     create.mutable_spec()->set_context_dim(2);
     create.mutable_spec()->mutable_reward_window()->set_seconds(60);
-    if (prefix == "a") ASSERT_THAT(core.admin().CreateModel(create).status(), IsOk());
+    if (prefix == "a") {
+      ASSERT_THAT(core.admin().CreateModel(create).status(), IsOk());
+    }
     for (int t = 0; t < 40; ++t) {
       v1::ChooseRequest req;
       req.set_model("m");

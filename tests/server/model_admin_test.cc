@@ -469,8 +469,9 @@ TEST_F(ModelAdminTest, ArmCountFollowsLearningImportAndRowsWithoutTheCounter) {
   // Strip the counter, as a row written before it existed, and restart: it is recounted.
   h_.Close();
   {
-    absl::StatusOr<std::unique_ptr<storage::Store>> store =
-        storage::Store::Open({.path = h_.config().data_dir()});
+    storage::StoreOptions options;
+    options.path = h_.config().data_dir();
+    absl::StatusOr<std::unique_ptr<storage::Store>> store = storage::Store::Open(options);
     ASSERT_THAT(store, IsOk());
     absl::StatusOr<std::optional<storage::StoredModel>> m = (*store)->GetModel("w");
     ASSERT_THAT(m, IsOk());

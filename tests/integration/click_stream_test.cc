@@ -236,14 +236,6 @@ double InProcessRegret(const PolicyCase& pc, const Truth& truth,
   return regret;
 }
 
-v1::GetRegretResponse Regret(ServerHarness& server, const std::string& model) {
-  v1::GetRegretRequest req;
-  req.set_model(model);
-  v1::GetRegretResponse resp;
-  EXPECT_THAT(ToAbsl(server.stub().GetRegret(MakeContext().get(), req, &resp)), IsOk());
-  return resp;
-}
-
 struct StreamFigures {
   double true_regret = 0.0, true_regret_half = 0.0;
   int64_t accepted = 0, late = 0;
@@ -299,10 +291,7 @@ void RunStream(const PolicyCase& pc, bool long_window, StreamFigures* figures) {
   double true_regret = 0.0, true_regret_half = 0.0;
   int64_t clicks = 0;
   int64_t finalized = 0;  // decisions learned from, as last polled
-  const auto start = Clock::now();
-  // Where the loop's time goes, for the printed figures.
-  Clock::duration choose_time{}, throttle_time{};
-  int64_t learned_polls = 0;
+  int64_t learned_polls = 0;  // flow-control polls of the learned count, printed
   // Flow control polls the learned count (the sum of the arms' update counts: GetArm is cheap,
   // GetRegret re-scores the reservoir on every call) with short pauses; the bound is generous
   // because a loaded machine may make the learner slow, and only a stalled learner should fail.
@@ -317,7 +306,6 @@ void RunStream(const PolicyCase& pc, bool long_window, StreamFigures* figures) {
   for (int t = 0; t < kDecisions; ++t) {
     if (t % 25 == 0 && t - finalized > kMaxFinalizationLag) {
       // Flow control: stay within kMaxFinalizationLag decisions of what the posteriors learned.
-      const auto throttle_start = Clock::now();
       absl::StatusOr<std::vector<v1::GetArmResponse>> learned = WaitForArms(
           server, model, arm_ids, "the posteriors learned within kMaxFinalizationLag decisions",
           [&](const std::vector<v1::GetArmResponse>& arms) {
@@ -327,17 +315,14 @@ void RunStream(const PolicyCase& pc, bool long_window, StreamFigures* figures) {
           flow_policy);
       ASSERT_THAT(learned.status(), IsOk()) << "decisions stopped finalising at decision " << t;
       finalized = TotalUpdates(*learned);
-      throttle_time += Clock::now() - throttle_start;
     }
     x = contexts[t];
     req.mutable_context()->clear_dense();
     for (int j = 1; j < kDim; ++j) req.mutable_context()->add_dense(x(j));
     req.set_event_id(model + "-" + std::to_string(t));
     v1::ChooseResponse resp;
-    const auto choose_start = Clock::now();
     ASSERT_THAT(ToAbsl(server.stub().Choose(MakeContext().get(), req, &resp)), IsOk()) << "decision " << t;
     const auto decided = Clock::now();
-    choose_time += decided - choose_start;
     auto it = arm_index.find(resp.arm_id());
     ASSERT_NE(it, arm_index.end()) << "Choose returned a non-candidate arm " << resp.arm_id();
     double best = 0.0;
@@ -354,7 +339,6 @@ void RunStream(const PolicyCase& pc, bool long_window, StreamFigures* figures) {
     }
   }
   sender.Finish();
-  const double loop_seconds = std::chrono::duration<double>(Clock::now() - start).count();
   for (const std::string& err : sender.errors()) ADD_FAILURE() << err;
   EXPECT_EQ(sender.duplicate(), 0) << "each click is sent once";
   figures->true_regret = true_regret;
@@ -371,8 +355,7 @@ void RunStream(const PolicyCase& pc, bool long_window, StreamFigures* figures) {
         });
     ASSERT_THAT(learned.status(), IsOk());
     std::cout << "[long " << pc.name << "] window " << window_ms << " ms; " << kDecisions
-              << " decisions in " << std::chrono::duration<double>(Clock::now() - start).count()
-              << " s; clicks " << clicks << " (accepted " << sender.accepted() << ", late "
+              << " decisions; clicks " << clicks << " (accepted " << sender.accepted() << ", late "
               << sender.late() << "); pending " << learned->pending() << "\n"
               << "[long " << pc.name << "] true regret: 10k " << true_regret_half << ", 20k "
               << true_regret << ", ratio " << true_regret / true_regret_half << "\n"
@@ -392,17 +375,8 @@ void RunStream(const PolicyCase& pc, bool long_window, StreamFigures* figures) {
   ASSERT_THAT(finalised.status(), IsOk());
   const v1::GetRegretResponse regret = *finalised;
 
-  const auto regret_start = Clock::now();
-  Regret(server, model);
-  const double regret_latency = std::chrono::duration<double>(Clock::now() - regret_start).count();
-
-  std::cout << "[clicks " << pc.name << "] one GetRegret call: " << regret_latency << " s\n"
-            << "[clicks " << pc.name << "] " << kDecisions << " decisions in " << loop_seconds
-            << " s; clicks " << clicks << " (accepted " << sender.accepted() << ", late "
-            << sender.late() << ")\n"
-            << "[clicks " << pc.name << "] loop time: Choose "
-            << std::chrono::duration<double>(choose_time).count() << " s, flow control "
-            << std::chrono::duration<double>(throttle_time).count() << " s in "
+  std::cout << "[clicks " << pc.name << "] " << kDecisions << " decisions; clicks " << clicks
+            << " (accepted " << sender.accepted() << ", late " << sender.late() << "); "
             << learned_polls << " learned-count polls\n"
             << "[clicks " << pc.name << "] true regret: 10k " << true_regret_half << ", 20k "
             << true_regret << ", ratio " << true_regret / true_regret_half << "\n"

@@ -175,13 +175,6 @@ bool Replica::Pause(absl::Duration d) {
   return !stopping_;
 }
 
-void Replica::NoteAcked(uint64_t seq) {
-  uint64_t seen = max_acked_.load();
-  while (seen < seq && !max_acked_.compare_exchange_weak(seen, seq)) {
-  }
-  NoteKnown(seq);
-}
-
 void Replica::NoteKnown(uint64_t seq) {
   uint64_t seen = known_.load();
   while (seen < seq && !known_.compare_exchange_weak(seen, seq)) {
@@ -895,7 +888,7 @@ absl::StatusOr<std::pair<PublishAck, std::optional<Replica::Result>>> Replica::P
   absl::StatusOr<PublishAck> ack = Publish(subject, message_id, data, derive);
   if (!ack.ok()) return ack.status();
   const uint64_t seq = ack->sequence;
-  NoteAcked(seq);
+  NoteKnown(seq);
   absl::MutexLock lock(&mu_);
   auto applied = [this, seq]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     return stopping_ || applied_seq_ >= seq;
@@ -954,7 +947,7 @@ absl::Status Replica::PublishDecisionRecord(std::string_view subject, std::strin
   absl::StatusOr<PublishAck> ack =
       Publish(subject, absl::StrCat("d:", bandit::Sv(event_id)), data, /*derive=*/true);
   if (!ack.ok()) return ack.status();
-  NoteAcked(ack->sequence);
+  NoteKnown(ack->sequence);
   if (ack->duplicate) {
     return absl::AlreadyExistsError(absl::StrCat("event_id \"", bandit::Sv(event_id),
                                                  "\" was already used (stream sequence ",
@@ -1112,7 +1105,7 @@ absl::StatusOr<bandit::v1::ImportModelResponse> Replica::ImportModel(
       if (ack.ok() || !absl::IsUnavailable(ack.status())) break;
     }
     if (!ack.ok()) return ack.status();
-    NoteAcked(ack->sequence);
+    NoteKnown(ack->sequence);
   }
   id.index = id.count - 1;
   auto r = PublishAndWait(kImportModelSubject, ChunkMessageId(id), chunks.back());
@@ -1153,9 +1146,9 @@ bool Replica::WaitCaughtUp(absl::Duration max_wait) {
     return false;
   }
   NoteKnown(state->sequence);
-  // Never below the catch-up target: a Drain that reports caught up means serving too.
-  const uint64_t target = std::max({state->sequence, max_acked_.load(),
-                                    target_known_.load() ? catch_up_target_.load() : 0});
+  // known_ is at least the barrier, every acknowledged publish of this replica, and the
+  // catch-up target (a Drain that reports caught up means serving too).
+  const uint64_t target = known_.load();
   {
     absl::MutexLock lock(&mu_);
     auto applied = [this, target]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {

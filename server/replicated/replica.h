@@ -212,9 +212,8 @@ class Replica final : public SharedLog {
   bool LearnCatchUpTarget();
   void NoteCaughtUpLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void NoteOutOfRange(const absl::Status& s);
-  // An acknowledgement of a publish of this replica: Drain waits for it (NoteAcked), and the
-  // stream holds at least that sequence (NoteKnown, for the lag).
-  void NoteAcked(uint64_t seq);
+  // The stream holds at least `seq` (a publish of this replica acknowledged there, a record
+  // read, a tick's or barrier's acknowledgement, the catch-up target): raises known_.
   void NoteKnown(uint64_t seq);
   // CheckReplicaLag on Lag() with the core's max_learner_lag.
   absl::Status CheckLag() const;
@@ -256,10 +255,8 @@ class Replica final : public SharedLog {
   std::atomic<bool> caught_up_{false};
   uint64_t start_sequence_ = 0;  // the cursor at start (for the catch-up log line)
   absl::Time start_time_;
-  // The highest sequence a publish of this replica was acknowledged at: Drain waits for it too
-  // (a stream state answered by a node still catching up may be older).
-  std::atomic<uint64_t> max_acked_{0};
-  // The highest sequence this replica knows the stream holds (NoteKnown): the lag (Lag()).
+  // The highest sequence this replica knows the stream holds (NoteKnown): the lag (Lag()), and
+  // what Drain waits for (never below a publish of this replica that was acknowledged).
   std::atomic<uint64_t> known_{0};
   std::atomic<int64_t> records_{0}, expiries_{0}, errors_{0}, ticks_{0}, open_count_{0};
   std::thread apply_thread_;
